@@ -1,0 +1,59 @@
+//! # t4d-nodes
+//!
+//! Every step of the Transfer4D pipeline (Maheshwari & Narain) as a node: each module holds one algorithm as
+//! plain functions plus a thin [`Node`](t4d_runtime::Node) adapter. [`registry`] returns all of them.
+
+pub mod geom;
+pub mod types;
+
+pub mod basic;
+
+// Sources and sinks.
+pub mod back_project;
+pub mod depth_loader;
+pub mod export;
+pub mod load_animated_mesh;
+pub mod load_mesh;
+pub mod render_depth;
+
+// Non-rigid registration.
+pub mod deform_graph;
+pub mod nicp;
+
+// Skeletonization and baselines.
+pub mod curve_skeleton;
+pub mod le;
+pub mod split_bones;
+pub mod ssdr;
+pub mod zhang;
+
+// Embedding, retargeting, evaluation.
+pub mod bone_heat;
+pub mod embed;
+pub mod evaluate;
+pub mod retarget;
+
+/// A registry with every node type and value type of t4d.
+pub fn registry() -> t4d_runtime::Registry {
+    let mut r = t4d_runtime::Registry::new();
+    types::register(&mut r);
+    basic::register(&mut r);
+    depth_loader::register(&mut r);
+    load_animated_mesh::register(&mut r);
+    load_mesh::register(&mut r);
+    render_depth::register(&mut r);
+    back_project::register(&mut r);
+    export::register(&mut r);
+    deform_graph::register(&mut r);
+    nicp::register(&mut r);
+    curve_skeleton::register(&mut r);
+    split_bones::register(&mut r);
+    ssdr::register(&mut r);
+    zhang::register(&mut r);
+    le::register(&mut r);
+    embed::register(&mut r);
+    bone_heat::register(&mut r);
+    retarget::register(&mut r);
+    evaluate::register(&mut r);
+    r
+}

@@ -1,0 +1,31 @@
+//! # t4d-runtime
+//!
+//! The dataflow engine of t4d: the graph model and its RON file format, the [`Node`] trait and the
+//! [`Registry`], typed shared values ([`Value`]), a pull-based parallel evaluator with a two-level
+//! content-addressed cache, and typed events. It knows nothing about geometry; node types and the data they
+//! exchange live in `t4d-nodes`.
+
+pub mod cache;
+pub mod digest;
+pub mod events;
+pub mod node;
+pub mod params;
+pub mod port;
+pub mod registry;
+
+pub use cache::{write_atomic, Cache};
+pub use digest::{Digest, KeyHasher};
+pub use events::{CacheLevel, Event, EventLog, EventSink};
+pub use node::{CancelToken, CookCtx, Inputs, Node, NodeError, NodeInfo, Outputs, PortSpec};
+pub use params::{NoParams, ParamKind, ParamMap, ParamSpec, ParamType, ParamValue, Params};
+pub use port::{Files, PortType, PortValue, Scalar, Value};
+pub use registry::Registry;
+
+/// Everything a node implementation needs.
+pub mod prelude {
+    pub use crate::node::{CookCtx, Inputs, Node, NodeError, NodeInfo, Outputs};
+    pub use crate::params::{NoParams, Params};
+    pub use crate::port::{Files, PortType, PortValue, Scalar};
+    pub use crate::registry::Registry;
+    pub use crate::write_atomic;
+}

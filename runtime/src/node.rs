@@ -1,0 +1,298 @@
+//! The node model: a node type declares its name, version, ports and params ([`NodeInfo`]) and cooks input
+//! values into output values ([`Node::cook`]).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use crate::cache::Cache;
+use crate::digest::Digest;
+use crate::events::{Event, EventSink};
+use crate::params::{ParamMap, ParamSpec, Params};
+use crate::port::{PortType, PortValue, Value, ValueError};
+
+/// One input or output port.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PortSpec {
+    pub name: &'static str,
+    pub ty: PortType,
+    /// An optional input may be left unconnected.
+    pub optional: bool,
+    pub doc: &'static str,
+}
+
+/// Everything the runtime and the editor know about a node type.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct NodeInfo {
+    /// Stable type name used in graph files (`NICP`, `SSDR`, ...).
+    pub type_name: &'static str,
+    /// Bumped when the node's output for the same inputs changes; part of the cache key.
+    pub version: u32,
+    /// Palette category (`Sources`, `Registration`, ...).
+    pub category: &'static str,
+    pub doc: &'static str,
+    pub inputs: Vec<PortSpec>,
+    pub outputs: Vec<PortSpec>,
+    pub params: Vec<ParamSpec>,
+}
+
+impl NodeInfo {
+    pub fn new(
+        type_name: &'static str,
+        version: u32,
+        category: &'static str,
+        doc: &'static str,
+    ) -> Self {
+        NodeInfo {
+            type_name,
+            version,
+            category,
+            doc,
+            inputs: vec![],
+            outputs: vec![],
+            params: vec![],
+        }
+    }
+    pub fn input(mut self, name: &'static str, ty: PortType, doc: &'static str) -> Self {
+        self.inputs.push(PortSpec {
+            name,
+            ty,
+            optional: false,
+            doc,
+        });
+        self
+    }
+    pub fn optional_input(mut self, name: &'static str, ty: PortType, doc: &'static str) -> Self {
+        self.inputs.push(PortSpec {
+            name,
+            ty,
+            optional: true,
+            doc,
+        });
+        self
+    }
+    pub fn output(mut self, name: &'static str, ty: PortType, doc: &'static str) -> Self {
+        self.outputs.push(PortSpec {
+            name,
+            ty,
+            optional: false,
+            doc,
+        });
+        self
+    }
+    pub fn params<P: Params>(mut self) -> Self {
+        self.params = P::specs();
+        self
+    }
+    pub fn input_spec(&self, name: &str) -> Option<&PortSpec> {
+        self.inputs.iter().find(|p| p.name == name)
+    }
+    pub fn output_spec(&self, name: &str) -> Option<&PortSpec> {
+        self.outputs.iter().find(|p| p.name == name)
+    }
+    pub fn param_spec(&self, name: &str) -> Option<&ParamSpec> {
+        self.params.iter().find(|p| p.name == name)
+    }
+    /// Signature used to decide whether one node type can replace another.
+    pub fn signature(&self) -> (Vec<(&'static str, PortType)>, Vec<(&'static str, PortType)>) {
+        (
+            self.inputs.iter().map(|p| (p.name, p.ty)).collect(),
+            self.outputs.iter().map(|p| (p.name, p.ty)).collect(),
+        )
+    }
+}
+
+/// A node type. Implementations are stateless: all state is in the params, inputs and outputs.
+pub trait Node: Send + Sync + 'static {
+    fn info(&self) -> NodeInfo;
+    fn cook(&self, ctx: &CookCtx, inputs: &Inputs) -> Result<Outputs, NodeError>;
+}
+
+/// Why a node failed.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// Bad input data or params; the message names the file / param.
+    #[error("{0}")]
+    Invalid(String),
+    /// Reading or writing a file failed.
+    #[error("{path}: {msg}")]
+    Io { path: PathBuf, msg: String },
+    /// The evaluation was cancelled.
+    #[error("cancelled")]
+    Cancelled,
+    /// Anything else.
+    #[error("{0}")]
+    Other(String),
+}
+
+impl NodeError {
+    pub fn invalid(msg: impl Into<String>) -> Self {
+        NodeError::Invalid(msg.into())
+    }
+    pub fn io(path: impl AsRef<Path>, e: impl std::fmt::Display) -> Self {
+        NodeError::Io {
+            path: path.as_ref().to_path_buf(),
+            msg: e.to_string(),
+        }
+    }
+}
+
+impl From<ValueError> for NodeError {
+    fn from(e: ValueError) -> Self {
+        NodeError::Other(e.to_string())
+    }
+}
+
+/// Input values of one cook, by port name.
+#[derive(Default, Clone)]
+pub struct Inputs {
+    pub(crate) values: BTreeMap<String, Value>,
+}
+
+impl Inputs {
+    pub fn from_values(values: BTreeMap<String, Value>) -> Self {
+        Inputs { values }
+    }
+    /// The value on input `name`, which must be connected.
+    pub fn get<T: PortValue>(&self, name: &str) -> Result<Arc<T>, NodeError> {
+        self.get_opt(name)?
+            .ok_or_else(|| NodeError::invalid(format!("input `{name}` is not connected")))
+    }
+    /// The value on an optional input.
+    pub fn get_opt<T: PortValue>(&self, name: &str) -> Result<Option<Arc<T>>, NodeError> {
+        match self.values.get(name) {
+            None => Ok(None),
+            Some(v) => v.get_arc::<T>().map(Some).ok_or_else(|| {
+                NodeError::Other(format!(
+                    "input `{name}` carries a {} value, expected {}",
+                    v.port_type(),
+                    T::PORT
+                ))
+            }),
+        }
+    }
+    pub fn value(&self, name: &str) -> Option<&Value> {
+        self.values.get(name)
+    }
+}
+
+/// Output values of one cook, by port name.
+#[derive(Default)]
+pub struct Outputs {
+    pub(crate) values: BTreeMap<String, (Value, Vec<u8>)>,
+}
+
+impl Outputs {
+    pub fn new() -> Self {
+        Self::default()
+    }
+    /// Add an output value (encodes it once for its digest).
+    pub fn with<T: PortValue>(mut self, name: &str, v: T) -> Result<Self, NodeError> {
+        self.set(name, v)?;
+        Ok(self)
+    }
+    pub fn set<T: PortValue>(&mut self, name: &str, v: T) -> Result<(), NodeError> {
+        let enc = Value::encode(v)?;
+        self.values.insert(name.to_string(), enc);
+        Ok(())
+    }
+}
+
+/// Cancellation flag shared by an evaluation and the nodes it cooks.
+#[derive(Clone, Default, Debug)]
+pub struct CancelToken(Arc<AtomicBool>);
+
+impl CancelToken {
+    pub fn new() -> Self {
+        Self::default()
+    }
+    pub fn cancel(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// What a node sees while cooking: its params, progress and cancellation, a keyed sub-cache, file bookkeeping.
+pub struct CookCtx {
+    pub(crate) node_id: String,
+    pub(crate) params: ParamMap,
+    pub(crate) events: EventSink,
+    pub(crate) cancel: CancelToken,
+    pub(crate) cache: Option<Arc<Cache>>,
+    pub(crate) key: Digest,
+    pub(crate) written: Mutex<Vec<PathBuf>>,
+}
+
+impl CookCtx {
+    /// A context for calling a node directly (tests, tools): no cache, events dropped.
+    pub fn standalone(node_id: &str, params: ParamMap) -> Self {
+        CookCtx {
+            node_id: node_id.to_string(),
+            params,
+            events: EventSink::none(),
+            cancel: CancelToken::new(),
+            cache: None,
+            key: Digest([0; 32]),
+            written: Mutex::new(Vec::new()),
+        }
+    }
+
+    pub fn node_id(&self) -> &str {
+        &self.node_id
+    }
+
+    /// The typed params (defaults filled in; paths already resolved against the graph file's folder).
+    pub fn params<P: Params>(&self) -> Result<P, NodeError> {
+        P::from_map(&self.params)
+            .map_err(|e| NodeError::invalid(format!("node `{}`: {e}", self.node_id)))
+    }
+
+    /// Report progress in [0, 1] with a short message.
+    pub fn progress(&self, fraction: f64, message: impl Into<String>) {
+        self.events.emit(Event::Progress {
+            node: self.node_id.clone(),
+            fraction: fraction.clamp(0.0, 1.0),
+            message: message.into(),
+        });
+    }
+
+    pub fn is_cancelled(&self) -> bool {
+        self.cancel.is_cancelled()
+    }
+
+    /// `Err(Cancelled)` if the evaluation was cancelled; call between iterations of long loops.
+    pub fn check_cancel(&self) -> Result<(), NodeError> {
+        if self.is_cancelled() {
+            Err(NodeError::Cancelled)
+        } else {
+            Ok(())
+        }
+    }
+
+    /// The cache key of this cook (hash of type, version, params and input digests).
+    pub fn key(&self) -> Digest {
+        self.key
+    }
+
+    /// Look up a node-managed sub-result (e.g. one registered frame) in the memory/disk cache.
+    pub fn sub_get(&self, key: &Digest) -> Option<Vec<u8>> {
+        self.cache.as_ref().and_then(|c| c.get_blob(key))
+    }
+
+    /// Store a node-managed sub-result.
+    pub fn sub_put(&self, key: &Digest, bytes: &[u8]) {
+        if let Some(c) = &self.cache {
+            c.put_blob(key, bytes);
+        }
+    }
+
+    /// Record a file this node wrote, so that a cache hit checks it still exists with the same content.
+    pub fn wrote(&self, path: impl Into<PathBuf>) {
+        if let Ok(mut w) = self.written.lock() {
+            w.push(path.into());
+        }
+    }
+}
