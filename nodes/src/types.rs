@@ -219,6 +219,17 @@ impl MotionSkeleton {
 }
 
 /// A skeleton embedded in a target mesh, with skinning weights.
+///
+/// Bone convention (shared by `Embed`, `Retarget`, `Export`): rig joint `j` with parent `p` stands for the
+/// *bone* p→j. Its head is `head(j) = joints[p]` (for the root, `joints[root]`). Joint `j` carries the rotation
+/// of that bone about its head, so the children of a junction rotate independently. At frame t:
+///
+/// `W_root(t) = T(joints[root] + root_translation[t]) · R_root(t)`,
+/// `W_j(t) = W_p(t) · T(head(j) − head(p)) · R_j(t)`,
+///
+/// a vertex weighted to `j` moves by `W_j(t) · T(−head(j))` (LBS over its ≤ 4 joints), and the position of joint
+/// `j` at frame t is `W_j(t) · (joints[j] − head(j))`. In glTF, node `j` sits at `head(j)` (translation
+/// `head(j) − head(p)`), its inverse bind matrix is `T(−head(j))`, and its animated rotation is `R_j(t)`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Rig {
     /// The target mesh (as given: not welded, so that export keeps its layout).
@@ -230,7 +241,7 @@ pub struct Rig {
     pub source_joint: Vec<u32>,
     /// Source joints that were embedded (true) or dropped by partial matching (false).
     pub embedded: Vec<bool>,
-    /// Per target vertex: joint weights (glTF semantics: the vertex follows the joint's node), ≤ 4, sum 1.
+    /// Per target vertex: rig-joint weights (the vertex follows joint j's bone, see above), ≤ 4, sum 1.
     pub weights: SparseWeights,
 }
 
@@ -239,8 +250,7 @@ pub struct Rig {
 pub struct Animation {
     pub rig: Rig,
     pub fps: f64,
-    /// `local_rotations[t][j]`: joint rotation relative to its parent, applied on top of the rest pose
-    /// (identity at rest).
+    /// `local_rotations[t][j]`: `R_j(t)` of the bone convention on [`Rig`] (identity = rest pose).
     pub local_rotations: Vec<Vec<Quat>>,
     /// Root translation per frame, relative to rest.
     pub root_translation: Vec<V3>,
