@@ -154,6 +154,96 @@ pub fn rms(a: &[V3], b: &[V3]) -> f64 {
     ((0..n).map(|i| (a[i] - b[i]).norm_squared()).sum::<f64>() / n as f64).sqrt()
 }
 
+/// Head of rig joint `j` (the bone convention on [`Rig`](crate::types::Rig)): its parent's rest position, or its
+/// own for the root.
+pub fn rig_head(joints: &[V3], parents: &[Option<u32>], j: usize) -> V3 {
+    match parents[j] {
+        Some(p) => joints[p as usize],
+        None => joints[j],
+    }
+}
+
+/// Joint order with every parent before its children (`None` if `parents` is not a forest).
+pub fn topological_joints(parents: &[Option<u32>]) -> Option<Vec<usize>> {
+    let n = parents.len();
+    let mut children = vec![Vec::new(); n];
+    let mut order = Vec::with_capacity(n);
+    for (j, p) in parents.iter().enumerate() {
+        match p {
+            Some(p) if (*p as usize) < n => children[*p as usize].push(j),
+            Some(_) => return None,
+            None => order.push(j),
+        }
+    }
+    let mut i = 0;
+    while i < order.len() {
+        let j = order[i];
+        order.extend(children[j].iter().copied());
+        i += 1;
+    }
+    (order.len() == n).then_some(order)
+}
+
+/// Pose a rig (bone convention on [`Rig`](crate::types::Rig)): world transform of every joint for the given
+/// local rotations `R_j` and root translation. Returns `W_j`.
+pub fn rig_world_transforms(
+    joints: &[V3],
+    parents: &[Option<u32>],
+    rotations: &[crate::types::Quat],
+    root_translation: &V3,
+) -> Vec<Iso3> {
+    let n = joints.len();
+    let mut w = vec![Iso3::identity(); n];
+    let Some(order) = topological_joints(parents) else {
+        return w;
+    };
+    for j in order {
+        let r = rotations
+            .get(j)
+            .copied()
+            .unwrap_or_else(UnitQuaternion::identity);
+        w[j] = match parents[j] {
+            None => Iso3::from_parts(Translation3::from(joints[j] + root_translation), r),
+            Some(p) => {
+                let off = rig_head(joints, parents, j) - rig_head(joints, parents, p as usize);
+                w[p as usize] * Iso3::from_parts(Translation3::from(off), r)
+            }
+        };
+    }
+    w
+}
+
+/// Linear blend skinning of a posed rig: (posed joint positions, posed vertices).
+pub fn pose_rig(
+    rig: &crate::types::Rig,
+    rotations: &[crate::types::Quat],
+    root_translation: &V3,
+) -> (Vec<V3>, Vec<V3>) {
+    let w = rig_world_transforms(&rig.joints, &rig.parents, rotations, root_translation);
+    let heads: Vec<V3> = (0..rig.joints.len())
+        .map(|j| rig_head(&rig.joints, &rig.parents, j))
+        .collect();
+    let joints = (0..rig.joints.len())
+        .map(|j| (w[j] * nalgebra::Point3::from(rig.joints[j] - heads[j])).coords)
+        .collect();
+    let verts = rig
+        .mesh
+        .positions
+        .iter()
+        .enumerate()
+        .map(|(i, v)| match rig.weights.get(i) {
+            Some(ws) if !ws.is_empty() => ws
+                .iter()
+                .map(|&(j, wt)| {
+                    wt * (w[j as usize] * nalgebra::Point3::from(v - heads[j as usize])).coords
+                })
+                .sum(),
+            _ => *v,
+        })
+        .collect();
+    (joints, verts)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -173,6 +263,34 @@ mod tests {
         let est = kabsch(&src, &dst, None);
         assert!((est.rotation.angle_to(&truth.rotation)) < 1e-9);
         assert!((est.translation.vector - truth.translation.vector).norm() < 1e-9);
+    }
+
+    #[test]
+    fn rest_pose_is_identity_and_child_follows_parent() {
+        use crate::types::{Quat, Rig};
+        let rig = Rig {
+            mesh: Mesh {
+                positions: vec![V3::new(0.0, 1.5, 0.0), V3::new(0.0, 0.5, 0.0)],
+                ..Default::default()
+            },
+            joints: vec![V3::zeros(), V3::y(), V3::new(0.0, 2.0, 0.0)],
+            parents: vec![None, Some(0), Some(1)],
+            weights: vec![vec![(2, 1.0)], vec![(1, 1.0)]],
+            ..Default::default()
+        };
+        let id = vec![Quat::identity(); 3];
+        let (j, v) = pose_rig(&rig, &id, &V3::zeros());
+        assert!(
+            (j[2] - rig.joints[2]).norm() < 1e-12 && (v[0] - rig.mesh.positions[0]).norm() < 1e-12
+        );
+        // Rotate bone 0→1 (joint 1) by 90° about z: joint 1 (at y=1) swings to x=-1; joint 2 follows.
+        let mut r = id.clone();
+        r[1] = Quat::from_axis_angle(&V3::z_axis(), std::f64::consts::FRAC_PI_2);
+        let (j, v) = pose_rig(&rig, &r, &V3::zeros());
+        assert!((j[1] - V3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);
+        assert!((j[2] - V3::new(-2.0, 0.0, 0.0)).norm() < 1e-12);
+        assert!((v[1] - V3::new(-0.5, 0.0, 0.0)).norm() < 1e-12);
+        assert!((v[0] - V3::new(-1.5, 0.0, 0.0)).norm() < 1e-12);
     }
 
     #[test]
