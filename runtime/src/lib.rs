@@ -7,7 +7,9 @@
 
 pub mod cache;
 pub mod digest;
+pub mod eval;
 pub mod events;
+pub mod graph;
 pub mod node;
 pub mod params;
 pub mod port;
@@ -15,7 +17,9 @@ pub mod registry;
 
 pub use cache::{write_atomic, Cache};
 pub use digest::{Digest, KeyHasher};
+pub use eval::{EvalResult, Evaluator, NodeResult, NodeStatus};
 pub use events::{CacheLevel, Event, EventLog, EventSink};
+pub use graph::{Graph, GraphError, GraphErrors, NodeDecl, PortRef, Wire};
 pub use node::{CancelToken, CookCtx, Inputs, Node, NodeError, NodeInfo, Outputs, PortSpec};
 pub use params::{NoParams, ParamKind, ParamMap, ParamSpec, ParamType, ParamValue, Params};
 pub use port::{Files, PortType, PortValue, Scalar, Value};

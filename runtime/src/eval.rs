@@ -1,0 +1,663 @@
+//! Pull-based, parallel, cached evaluation.
+//!
+//! Only the nodes that the requested targets need are evaluated; independent branches cook in parallel
+//! (rayon); every node runs at most once per evaluation. A node's cache key is the hash of its type, version,
+//! params (files it reads by *content*) and the content digests of its input values, so a node that
+//! recomputes to an identical output leaves everything downstream cached (early cutoff).
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Instant, SystemTime};
+
+use crate::cache::{Cache, Entry};
+use crate::digest::{Digest, KeyHasher};
+use crate::events::{CacheLevel, Event, EventSink};
+use crate::graph::{Graph, GraphErrors};
+use crate::node::{CancelToken, CookCtx, Inputs, NodeError};
+use crate::params::{ParamKind, ParamMap, ParamValue};
+use crate::port::Value;
+use crate::registry::Registry;
+
+/// How a node ended in one evaluation.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub enum NodeStatus {
+    Computed { ms: f64 },
+    Cached { level: CacheLevel },
+    Failed { error: String },
+    Blocked { by: String },
+    Cancelled,
+}
+
+impl NodeStatus {
+    pub fn label(&self) -> &'static str {
+        match self {
+            NodeStatus::Computed { .. } => "computed",
+            NodeStatus::Cached {
+                level: CacheLevel::Memory,
+            } => "cached",
+            NodeStatus::Cached {
+                level: CacheLevel::Disk,
+            } => "cached (disk)",
+            NodeStatus::Failed { .. } => "failed",
+            NodeStatus::Blocked { .. } => "blocked",
+            NodeStatus::Cancelled => "cancelled",
+        }
+    }
+    pub fn ok(&self) -> bool {
+        matches!(
+            self,
+            NodeStatus::Computed { .. } | NodeStatus::Cached { .. }
+        )
+    }
+}
+
+/// The outcome of one node.
+#[derive(Clone, Debug)]
+pub struct NodeResult {
+    pub type_name: String,
+    pub status: NodeStatus,
+    pub key: Option<Digest>,
+    pub outputs: BTreeMap<String, Value>,
+}
+
+/// The outcome of an evaluation.
+#[derive(Clone, Debug, Default)]
+pub struct EvalResult {
+    pub nodes: BTreeMap<String, NodeResult>,
+    /// Input files and folders read by the evaluated nodes (for watching).
+    pub input_files: BTreeSet<PathBuf>,
+    pub total_ms: f64,
+}
+
+impl EvalResult {
+    pub fn ok(&self) -> bool {
+        self.nodes.values().all(|n| n.status.ok())
+    }
+    pub fn output(&self, node: &str, port: &str) -> Option<&Value> {
+        self.nodes.get(node)?.outputs.get(port)
+    }
+    /// JSON report: per node id, type, status, ms and output summaries, plus total_ms.
+    pub fn report_json(&self) -> serde_json::Value {
+        let nodes: Vec<serde_json::Value> = self
+            .nodes
+            .iter()
+            .map(|(id, r)| {
+                let ms = match &r.status {
+                    NodeStatus::Computed { ms } => *ms,
+                    _ => 0.0,
+                };
+                let mut o = serde_json::json!({ "id": id, "type": r.type_name, "status": r.status.label(), "ms": ms });
+                if let NodeStatus::Failed { error } = &r.status {
+                    o["error"] = serde_json::Value::String(error.clone());
+                }
+                if let NodeStatus::Blocked { by } = &r.status {
+                    o["blocked_by"] = serde_json::Value::String(by.clone());
+                }
+                let outs: serde_json::Map<String, serde_json::Value> =
+                    r.outputs.iter().map(|(k, v)| (k.clone(), serde_json::Value::String(v.summary().to_string()))).collect();
+                o["outputs"] = serde_json::Value::Object(outs);
+                o
+            })
+            .collect();
+        serde_json::json!({ "nodes": nodes, "total_ms": self.total_ms, "ok": self.ok() })
+    }
+}
+
+/// Evaluates graphs against a registry and a cache; reusable across evaluations (the editor keeps one).
+pub struct Evaluator {
+    registry: Arc<Registry>,
+    cache: Arc<Cache>,
+    events: EventSink,
+    cancel: CancelToken,
+    file_digests: Mutex<HashMap<PathBuf, (SystemTime, u64, Digest)>>,
+}
+
+impl Evaluator {
+    pub fn new(registry: Arc<Registry>, cache: Arc<Cache>) -> Self {
+        Evaluator {
+            registry,
+            cache,
+            events: EventSink::none(),
+            cancel: CancelToken::new(),
+            file_digests: Mutex::default(),
+        }
+    }
+    pub fn with_events(mut self, events: EventSink) -> Self {
+        self.events = events;
+        self
+    }
+    pub fn set_events(&mut self, events: EventSink) {
+        self.events = events;
+    }
+    /// The token that cancels the evaluation in progress (and later ones, until reset).
+    pub fn cancel_token(&self) -> CancelToken {
+        self.cancel.clone()
+    }
+    pub fn reset_cancel(&mut self) {
+        self.cancel = CancelToken::new();
+    }
+    pub fn cache(&self) -> &Arc<Cache> {
+        &self.cache
+    }
+    pub fn registry(&self) -> &Arc<Registry> {
+        &self.registry
+    }
+
+    /// Validate and evaluate `targets` (all sinks when empty).
+    pub fn evaluate(&self, graph: &Graph, targets: &[String]) -> Result<EvalResult, GraphErrors> {
+        graph.validate(&self.registry)?;
+        let start = Instant::now();
+        let targets: Vec<String> = if targets.is_empty() {
+            graph.sinks()
+        } else {
+            targets.to_vec()
+        };
+        let mut bad = Vec::new();
+        for t in &targets {
+            if !graph.nodes.contains_key(t) {
+                bad.push(crate::graph::GraphError {
+                    file: graph
+                        .file
+                        .as_ref()
+                        .map_or_else(|| "<graph>".into(), |f| f.display().to_string()),
+                    line: 0,
+                    col: 0,
+                    message: format!(
+                        "--target {t}: no such node{}",
+                        crate::graph::suggest(t, graph.nodes.keys().map(String::as_str))
+                    ),
+                });
+            }
+        }
+        if !bad.is_empty() {
+            return Err(GraphErrors(bad));
+        }
+        // Needed set: the targets and everything upstream of them.
+        let mut inputs_of: BTreeMap<&str, Vec<(&str, &str, &str)>> = BTreeMap::new(); // to_node -> (to_port, from_node, from_port)
+        for w in &graph.wires {
+            inputs_of
+                .entry(&w.to.node)
+                .or_default()
+                .push((&w.to.port, &w.from.node, &w.from.port));
+        }
+        let mut needed: BTreeSet<&str> = BTreeSet::new();
+        let mut stack: Vec<&str> = targets.iter().map(String::as_str).collect();
+        while let Some(n) = stack.pop() {
+            if needed.insert(n) {
+                for (_, from, _) in inputs_of.get(n).into_iter().flatten() {
+                    stack.push(from);
+                }
+            }
+        }
+        let order: Vec<String> = graph
+            .topological_order()
+            .unwrap_or_default()
+            .into_iter()
+            .filter(|n| needed.contains(n.as_str()))
+            .collect();
+
+        // Dependency-driven parallel scheduling.
+        let mut deps_left: HashMap<&str, usize> = HashMap::new();
+        let mut dependents: HashMap<&str, Vec<&str>> = HashMap::new();
+        for n in &order {
+            let ups: BTreeSet<&str> = inputs_of
+                .get(n.as_str())
+                .into_iter()
+                .flatten()
+                .map(|(_, f, _)| *f)
+                .collect();
+            deps_left.insert(n.as_str(), ups.len());
+            for u in ups {
+                dependents.entry(u).or_default().push(n.as_str());
+            }
+        }
+        let results: Mutex<BTreeMap<String, NodeResult>> = Mutex::new(BTreeMap::new());
+        let input_files: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
+        let state = Mutex::new(deps_left);
+        let ready: Vec<&str> = order
+            .iter()
+            .map(String::as_str)
+            .filter(|n| inputs_of.get(n).is_none_or(|v| v.is_empty()))
+            .collect();
+
+        fn run<'a>(
+            ev: &'a Evaluator,
+            graph: &'a Graph,
+            node: &'a str,
+            scope: &rayon::Scope<'a>,
+            inputs_of: &'a BTreeMap<&'a str, Vec<(&'a str, &'a str, &'a str)>>,
+            dependents: &'a HashMap<&'a str, Vec<&'a str>>,
+            state: &'a Mutex<HashMap<&'a str, usize>>,
+            results: &'a Mutex<BTreeMap<String, NodeResult>>,
+            input_files: &'a Mutex<BTreeSet<PathBuf>>,
+        ) {
+            let wires = inputs_of.get(node).map(Vec::as_slice).unwrap_or(&[]);
+            let res = ev.run_node(graph, node, wires, results, input_files);
+            if let Ok(mut r) = results.lock() {
+                r.insert(node.to_string(), res);
+            }
+            let mut now_ready = Vec::new();
+            if let Ok(mut st) = state.lock() {
+                for d in dependents.get(node).into_iter().flatten() {
+                    if let Some(c) = st.get_mut(d) {
+                        *c -= 1;
+                        if *c == 0 {
+                            now_ready.push(*d);
+                        }
+                    }
+                }
+            }
+            for d in now_ready {
+                scope.spawn(move |s| {
+                    run(
+                        ev,
+                        graph,
+                        d,
+                        s,
+                        inputs_of,
+                        dependents,
+                        state,
+                        results,
+                        input_files,
+                    )
+                });
+            }
+        }
+
+        rayon::scope(|s| {
+            for n in ready {
+                let (inputs_of, dependents, state, results, input_files) =
+                    (&inputs_of, &dependents, &state, &results, &input_files);
+                s.spawn(move |s| {
+                    run(
+                        self,
+                        graph,
+                        n,
+                        s,
+                        inputs_of,
+                        dependents,
+                        state,
+                        results,
+                        input_files,
+                    )
+                });
+            }
+        });
+        let nodes = results.into_inner().unwrap_or_default();
+        Ok(EvalResult {
+            nodes,
+            input_files: input_files.into_inner().unwrap_or_default(),
+            total_ms: start.elapsed().as_secs_f64() * 1e3,
+        })
+    }
+
+    fn run_node(
+        &self,
+        graph: &Graph,
+        id: &str,
+        wires: &[(&str, &str, &str)],
+        results: &Mutex<BTreeMap<String, NodeResult>>,
+        input_files: &Mutex<BTreeSet<PathBuf>>,
+    ) -> NodeResult {
+        let decl = &graph.nodes[id];
+        let type_name = decl.type_name.clone();
+        let result = |status, key, outputs| NodeResult {
+            type_name: type_name.clone(),
+            status,
+            key,
+            outputs,
+        };
+        let Some((node, info)) = self.registry.get(&decl.type_name) else {
+            return result(
+                NodeStatus::Failed {
+                    error: format!("unknown node type `{}`", decl.type_name),
+                },
+                None,
+                BTreeMap::new(),
+            );
+        };
+        // Gather inputs; blocked if any upstream did not succeed.
+        let mut values = BTreeMap::new();
+        {
+            let Ok(r) = results.lock() else {
+                return result(
+                    NodeStatus::Failed {
+                        error: "internal: poisoned lock".into(),
+                    },
+                    None,
+                    BTreeMap::new(),
+                );
+            };
+            for (port, from, from_port) in wires {
+                match r.get(*from) {
+                    Some(up) if up.status.ok() => {
+                        if let Some(v) = up.outputs.get(*from_port) {
+                            values.insert(port.to_string(), v.clone());
+                        }
+                    }
+                    Some(up) => {
+                        let by = match &up.status {
+                            NodeStatus::Blocked { by } => by.clone(),
+                            _ => from.to_string(),
+                        };
+                        drop(r);
+                        if matches!(up_status_cancelled(results, from), true)
+                            || self.cancel.is_cancelled()
+                        {
+                            self.events.emit(Event::Cancelled {
+                                node: id.to_string(),
+                            });
+                            return result(NodeStatus::Cancelled, None, BTreeMap::new());
+                        }
+                        self.events.emit(Event::Blocked {
+                            node: id.to_string(),
+                            by: by.clone(),
+                        });
+                        return result(NodeStatus::Blocked { by }, None, BTreeMap::new());
+                    }
+                    None => {}
+                }
+            }
+        }
+        if self.cancel.is_cancelled() {
+            self.events.emit(Event::Cancelled {
+                node: id.to_string(),
+            });
+            return result(NodeStatus::Cancelled, None, BTreeMap::new());
+        }
+        // Resolve params (defaults + overrides; paths against the graph folder) and the cache key.
+        let mut params = ParamMap::new();
+        let mut h = KeyHasher::new();
+        h.str(info.type_name)
+            .u64(info.version as u64)
+            .u64(decl.bypass as u64);
+        for spec in &info.params {
+            let mut v = decl
+                .params
+                .get(spec.name)
+                .cloned()
+                .unwrap_or_else(|| spec.default.clone());
+            if matches!(spec.kind, ParamKind::InputPath | ParamKind::OutputPath) {
+                if let ParamValue::Str(s) = &v {
+                    v = ParamValue::Str(graph.resolve_path(s).to_string_lossy().into_owned());
+                }
+            }
+            h.str(spec.name);
+            match (&v, spec.kind) {
+                (ParamValue::Str(s), ParamKind::InputPath) if !s.is_empty() => {
+                    let p = PathBuf::from(s);
+                    h.str("content").digest(&self.path_digest(&p));
+                    if let Ok(mut f) = input_files.lock() {
+                        f.insert(p);
+                    }
+                }
+                (ParamValue::Bool(b), _) => {
+                    h.u64(*b as u64);
+                }
+                (ParamValue::Int(i), _) => {
+                    h.u64(*i as u64);
+                }
+                (ParamValue::Float(x), _) => {
+                    h.f64(*x);
+                }
+                (ParamValue::Str(s), _) => {
+                    h.str(s);
+                }
+            }
+            params.insert(spec.name.to_string(), v);
+        }
+        for (port, v) in &values {
+            h.str(port).digest(&v.digest());
+        }
+        let key = h.finish();
+
+        // Bypass: pass the first input of each output's type through.
+        if decl.bypass {
+            let mut outputs = BTreeMap::new();
+            for o in &info.outputs {
+                let src = info
+                    .inputs
+                    .iter()
+                    .find(|i| i.ty == o.ty)
+                    .and_then(|i| values.get(i.name));
+                match src {
+                    Some(v) => {
+                        outputs.insert(o.name.to_string(), v.clone());
+                    }
+                    None => {
+                        let error = format!(
+                            "cannot bypass: no connected input of type {} for output `{}`",
+                            o.ty, o.name
+                        );
+                        self.events.emit(Event::Failed {
+                            node: id.to_string(),
+                            error: error.clone(),
+                        });
+                        return result(NodeStatus::Failed { error }, Some(key), BTreeMap::new());
+                    }
+                }
+            }
+            self.events.emit(Event::CacheHit {
+                node: id.to_string(),
+                level: CacheLevel::Memory,
+            });
+            return result(
+                NodeStatus::Cached {
+                    level: CacheLevel::Memory,
+                },
+                Some(key),
+                outputs,
+            );
+        }
+
+        if let Some(e) = self.cache.get_memory(&key).filter(Entry::files_intact) {
+            self.events.emit(Event::CacheHit {
+                node: id.to_string(),
+                level: CacheLevel::Memory,
+            });
+            return result(
+                NodeStatus::Cached {
+                    level: CacheLevel::Memory,
+                },
+                Some(key),
+                e.outputs,
+            );
+        }
+        if let Ok(e) = self
+            .cache
+            .get_disk(&key, info.type_name, info.version, &self.registry)
+        {
+            if e.files_intact()
+                && info
+                    .outputs
+                    .iter()
+                    .all(|o| e.outputs.get(o.name).is_some_and(|v| v.port_type() == o.ty))
+            {
+                self.cache.put_memory(key, e.clone());
+                self.events.emit(Event::CacheHit {
+                    node: id.to_string(),
+                    level: CacheLevel::Disk,
+                });
+                return result(
+                    NodeStatus::Cached {
+                        level: CacheLevel::Disk,
+                    },
+                    Some(key),
+                    e.outputs,
+                );
+            }
+        }
+
+        // Cook.
+        self.events.emit(Event::WillCook {
+            node: id.to_string(),
+        });
+        let ctx = CookCtx {
+            node_id: id.to_string(),
+            params,
+            events: self.events.clone(),
+            cancel: self.cancel.clone(),
+            cache: Some(self.cache.clone()),
+            key,
+            written: Mutex::new(Vec::new()),
+        };
+        let inputs = Inputs { values };
+        let t0 = Instant::now();
+        let cooked = catch_unwind(AssertUnwindSafe(|| node.cook(&ctx, &inputs)));
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let fail = |error: String| {
+            self.events.emit(Event::Failed {
+                node: id.to_string(),
+                error: error.clone(),
+            });
+            result(NodeStatus::Failed { error }, Some(key), BTreeMap::new())
+        };
+        let outs = match cooked {
+            Ok(Ok(o)) => o,
+            Ok(Err(NodeError::Cancelled)) => {
+                self.events.emit(Event::Cancelled {
+                    node: id.to_string(),
+                });
+                return result(NodeStatus::Cancelled, Some(key), BTreeMap::new());
+            }
+            Ok(Err(e)) => return fail(e.to_string()),
+            Err(panic) => {
+                let msg = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "unknown panic".into());
+                return fail(format!("panicked: {msg}"));
+            }
+        };
+        for o in &info.outputs {
+            match outs.values.get(o.name) {
+                None => {
+                    return fail(format!(
+                        "internal: node did not produce output `{}`",
+                        o.name
+                    ))
+                }
+                Some((v, _)) if v.port_type() != o.ty => {
+                    return fail(format!(
+                        "internal: output `{}` is {} but declared {}",
+                        o.name,
+                        v.port_type(),
+                        o.ty
+                    ))
+                }
+                _ => {}
+            }
+        }
+        let written: Vec<(PathBuf, Digest)> = ctx
+            .written
+            .lock()
+            .map(|w| {
+                w.iter()
+                    .filter_map(|p| std::fs::read(p).ok().map(|b| (p.clone(), Digest::of(&b))))
+                    .collect()
+            })
+            .unwrap_or_default();
+        let disk: Vec<(String, crate::port::PortType, &[u8])> = outs
+            .values
+            .iter()
+            .map(|(k, (v, b))| (k.clone(), v.port_type(), b.as_slice()))
+            .collect();
+        self.cache
+            .put_disk(&key, info.type_name, info.version, &disk, &written);
+        let outputs: BTreeMap<String, Value> = outs
+            .values
+            .iter()
+            .map(|(k, (v, _))| (k.clone(), v.clone()))
+            .collect();
+        self.cache.put_memory(
+            key,
+            Entry {
+                outputs: outputs.clone(),
+                written,
+            },
+        );
+        self.events.emit(Event::Cooked {
+            node: id.to_string(),
+            ms,
+        });
+        result(NodeStatus::Computed { ms }, Some(key), outputs)
+    }
+
+    /// Content digest of a file, or of a folder (relative names and contents of every file, recursively).
+    /// Memoised by (mtime, size) per file.
+    pub fn path_digest(&self, path: &Path) -> Digest {
+        let mut h = KeyHasher::new();
+        if path.is_dir() {
+            let mut files = Vec::new();
+            collect_files(path, &mut files);
+            files.sort();
+            for f in files {
+                let rel = f
+                    .strip_prefix(path)
+                    .unwrap_or(&f)
+                    .to_string_lossy()
+                    .into_owned();
+                h.str(&rel).digest(&self.file_digest(&f));
+            }
+        } else {
+            h.digest(&self.file_digest(path));
+        }
+        h.finish()
+    }
+
+    fn file_digest(&self, path: &Path) -> Digest {
+        let Ok(meta) = std::fs::metadata(path) else {
+            return Digest::of(b"<missing>");
+        };
+        let mtime = meta.modified().unwrap_or(SystemTime::UNIX_EPOCH);
+        if let Ok(m) = self.file_digests.lock() {
+            if let Some((t, len, d)) = m.get(path) {
+                if *t == mtime && *len == meta.len() {
+                    return *d;
+                }
+            }
+        }
+        let d = match std::fs::read(path) {
+            Ok(b) => Digest::of(&b),
+            Err(_) => Digest::of(b"<unreadable>"),
+        };
+        if let Ok(mut m) = self.file_digests.lock() {
+            m.insert(path.to_path_buf(), (mtime, meta.len(), d));
+        }
+        d
+    }
+}
+
+fn up_status_cancelled(results: &Mutex<BTreeMap<String, NodeResult>>, node: &str) -> bool {
+    results
+        .lock()
+        .ok()
+        .and_then(|r| {
+            r.get(node)
+                .map(|n| matches!(n.status, NodeStatus::Cancelled))
+        })
+        .unwrap_or(false)
+}
+
+fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in rd.flatten() {
+        let p = e.path();
+        let hidden = p
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with('.'));
+        if hidden {
+            continue;
+        }
+        if p.is_dir() {
+            collect_files(&p, out);
+        } else {
+            out.push(p);
+        }
+    }
+}

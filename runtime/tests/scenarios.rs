@@ -1,0 +1,499 @@
+//! Scenario tests in the style of salsa's: each asserts exactly which nodes re-ran, from the event log.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+use t4d_runtime::prelude::*;
+use t4d_runtime::{params, Cache, CacheLevel, Evaluator, EventLog, Graph, NodeStatus};
+
+params! {
+    struct ConstP { value: f64 = 0.0, "value", range(-1e9, 1e9); }
+}
+struct Const;
+impl Node for Const {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new("Const", 1, "Test", "a number")
+            .output("out", PortType::Scalar, "")
+            .params::<ConstP>()
+    }
+    fn cook(&self, ctx: &CookCtx, _: &Inputs) -> Result<Outputs, NodeError> {
+        Outputs::new().with("out", Scalar(ctx.params::<ConstP>()?.value))
+    }
+}
+
+params! {
+    struct AddP { offset: f64 = 0.0, "offset"; }
+}
+struct Add;
+impl Node for Add {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new("Add", 1, "Test", "a + b + offset")
+            .input("a", PortType::Scalar, "")
+            .optional_input("b", PortType::Scalar, "")
+            .output("out", PortType::Scalar, "")
+            .params::<AddP>()
+    }
+    fn cook(&self, ctx: &CookCtx, i: &Inputs) -> Result<Outputs, NodeError> {
+        let b = i.get_opt::<Scalar>("b")?.map_or(0.0, |s| s.0);
+        Outputs::new().with(
+            "out",
+            Scalar(i.get::<Scalar>("a")?.0 + b + ctx.params::<AddP>()?.offset),
+        )
+    }
+}
+
+params! {
+    struct ClampP { max: f64 = 1.0, "upper bound"; }
+}
+/// min(a, max): changing `max` above the input leaves the output unchanged (early cutoff).
+struct Clamp;
+impl Node for Clamp {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new("Clamp", 1, "Test", "min(a, max)")
+            .input("a", PortType::Scalar, "")
+            .output("out", PortType::Scalar, "")
+            .params::<ClampP>()
+    }
+    fn cook(&self, ctx: &CookCtx, i: &Inputs) -> Result<Outputs, NodeError> {
+        Outputs::new().with(
+            "out",
+            Scalar(i.get::<Scalar>("a")?.0.min(ctx.params::<ClampP>()?.max)),
+        )
+    }
+}
+
+params! {
+    struct FailP { panic: bool = false, "panic instead of returning an error"; }
+}
+struct Fail;
+impl Node for Fail {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new("Fail", 1, "Test", "always fails")
+            .input("a", PortType::Scalar, "")
+            .output("out", PortType::Scalar, "")
+            .params::<FailP>()
+    }
+    fn cook(&self, ctx: &CookCtx, _: &Inputs) -> Result<Outputs, NodeError> {
+        if ctx.params::<FailP>()?.panic {
+            panic!("boom");
+        }
+        Err(NodeError::invalid("bad input on purpose"))
+    }
+}
+
+static READS: AtomicUsize = AtomicUsize::new(0);
+params! {
+    struct ReadP { path: std::path::PathBuf = "in.txt".into(), "file to read", input_file(); }
+}
+/// Reads a number from a text file.
+struct ReadNum;
+impl Node for ReadNum {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new("ReadNum", 1, "Test", "number from a file")
+            .output("out", PortType::Scalar, "")
+            .params::<ReadP>()
+    }
+    fn cook(&self, ctx: &CookCtx, _: &Inputs) -> Result<Outputs, NodeError> {
+        READS.fetch_add(1, Ordering::SeqCst);
+        let p = ctx.params::<ReadP>()?.path;
+        let t = std::fs::read_to_string(&p).map_err(|e| NodeError::io(&p, e))?;
+        let v: f64 = t
+            .trim()
+            .parse()
+            .map_err(|_| NodeError::io(&p, "not a number"))?;
+        Outputs::new().with("out", Scalar(v))
+    }
+}
+
+params! {
+    struct WriteP { path: std::path::PathBuf = "out.txt".into(), "file to write", output_file(); }
+}
+/// Writes its input to a file.
+struct WriteNum;
+impl Node for WriteNum {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new("WriteNum", 1, "Test", "writes a number")
+            .input("a", PortType::Scalar, "")
+            .output("files", PortType::Files, "")
+            .params::<WriteP>()
+    }
+    fn cook(&self, ctx: &CookCtx, i: &Inputs) -> Result<Outputs, NodeError> {
+        let p = ctx.params::<WriteP>()?.path;
+        write_atomic(&p, format!("{}", i.get::<Scalar>("a")?.0).as_bytes())
+            .map_err(|e| NodeError::io(&p, e))?;
+        ctx.wrote(&p);
+        Outputs::new().with(
+            "files",
+            Files {
+                files: vec![(p.display().to_string(), String::new())],
+            },
+        )
+    }
+}
+
+/// Takes a Files input (for wire type-mismatch tests).
+struct TakeFiles;
+impl Node for TakeFiles {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new("TakeFiles", 1, "Test", "")
+            .input("files", PortType::Files, "")
+            .output("out", PortType::Scalar, "")
+    }
+    fn cook(&self, _: &CookCtx, _: &Inputs) -> Result<Outputs, NodeError> {
+        Outputs::new().with("out", Scalar(0.0))
+    }
+}
+
+fn registry() -> Arc<Registry> {
+    let mut r = Registry::new();
+    r.register(Const);
+    r.register(Add);
+    r.register(Clamp);
+    r.register(Fail);
+    r.register(ReadNum);
+    r.register(WriteNum);
+    r.register(TakeFiles);
+    Arc::new(r)
+}
+
+fn parse(text: &str, dir: &Path) -> Graph {
+    Graph::parse(text, Some(&dir.join("g.ron")), dir.to_path_buf()).expect("graph parses")
+}
+
+fn ev(reg: &Arc<Registry>, cache: Arc<Cache>, log: &EventLog) -> Evaluator {
+    Evaluator::new(reg.clone(), cache).with_events(log.sink())
+}
+
+const DIAMOND: &str = r#"
+// a → b → d, a → c → d, e (independent)
+(
+    version: 1,
+    nodes: {
+        "a": (type: "Const", params: { "value": 1.0 }),
+        "b": (type: "Add", params: { "offset": 1.0 }),
+        "c": (type: "Add", params: { "offset": 2.0 }),
+        "d": (type: "Add"),
+        "e": (type: "Const", params: { "value": 7.0 }),
+    },
+    wires: [("a.out", "b.a"), ("a.out", "c.a"), ("b.out", "d.a"), ("c.out", "d.b")],
+    layout: { "a": (0.0, 0.0) },
+)
+"#;
+
+fn v(res: &t4d_runtime::EvalResult, node: &str) -> f64 {
+    res.output(node, "out")
+        .and_then(|v| v.get::<Scalar>())
+        .map(|s| s.0)
+        .unwrap_or(f64::NAN)
+}
+
+#[test]
+fn param_change_recomputes_exactly_that_node_and_downstream() {
+    let dir = tempfile::tempdir().unwrap();
+    let reg = registry();
+    let log = EventLog::new();
+    let e = ev(&reg, Arc::new(Cache::memory_only()), &log);
+    let mut g = parse(DIAMOND, dir.path());
+    let r = e.evaluate(&g, &[]).unwrap();
+    assert_eq!(v(&r, "d"), 1.0 + 1.0 + 1.0 + 2.0);
+    assert_eq!(log.cooked(), ["a", "b", "c", "d", "e"]);
+
+    log.clear();
+    let r = e.evaluate(&g, &[]).unwrap();
+    assert!(log.cooked().is_empty());
+    assert_eq!(log.hits(CacheLevel::Memory), ["a", "b", "c", "d", "e"]);
+    assert!(r.ok());
+
+    log.clear();
+    g.set_param_cli(&reg, "c.offset=5", dir.path()).unwrap();
+    let r = e.evaluate(&g, &[]).unwrap();
+    assert_eq!(log.cooked(), ["c", "d"]);
+    assert_eq!(log.hits(CacheLevel::Memory), ["a", "b", "e"]);
+    assert_eq!(v(&r, "d"), 2.0 + 6.0);
+
+    // Layout never changes a key.
+    log.clear();
+    g.layout.insert("b".into(), [10.0, 20.0]);
+    e.evaluate(&g, &[]).unwrap();
+    assert!(log.cooked().is_empty());
+}
+
+#[test]
+fn targets_pull_only_what_they_need() {
+    let dir = tempfile::tempdir().unwrap();
+    let reg = registry();
+    let log = EventLog::new();
+    let e = ev(&reg, Arc::new(Cache::memory_only()), &log);
+    let g = parse(DIAMOND, dir.path());
+    let r = e.evaluate(&g, &["b".to_string()]).unwrap();
+    assert_eq!(log.cooked(), ["a", "b"]);
+    assert_eq!(r.nodes.len(), 2);
+    assert!(e.evaluate(&g, &["zz".to_string()]).is_err());
+}
+
+#[test]
+fn early_cutoff_keeps_downstream_cached() {
+    let dir = tempfile::tempdir().unwrap();
+    let reg = registry();
+    let log = EventLog::new();
+    let e = ev(&reg, Arc::new(Cache::memory_only()), &log);
+    let text = r#"(version: 1, nodes: {
+        "a": (type: "Const", params: { "value": 0.5 }),
+        "clamp": (type: "Clamp", params: { "max": 5.0 }),
+        "down": (type: "Add", params: { "offset": 1.0 }),
+        "down2": (type: "Add"),
+    }, wires: [("a.out", "clamp.a"), ("clamp.out", "down.a"), ("down.out", "down2.a")])"#;
+    let mut g = parse(text, dir.path());
+    e.evaluate(&g, &[]).unwrap();
+    log.clear();
+    g.set_param_cli(&reg, "clamp.max=6", dir.path()).unwrap();
+    let r = e.evaluate(&g, &[]).unwrap();
+    assert_eq!(
+        log.cooked(),
+        ["clamp"],
+        "clamp recomputes to the same 0.5; downstream stays cached"
+    );
+    assert_eq!(log.hits(CacheLevel::Memory), ["a", "down", "down2"]);
+    assert_eq!(v(&r, "down2"), 1.5);
+}
+
+#[test]
+fn second_process_finds_everything_on_disk_and_corruption_is_recomputed() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache_dir = dir.path().join(".t4d-cache");
+    let reg = registry();
+    let g = parse(DIAMOND, dir.path());
+    let log = EventLog::new();
+    let r1 = ev(&reg, Arc::new(Cache::with_disk(&cache_dir)), &log)
+        .evaluate(&g, &[])
+        .unwrap();
+    assert_eq!(log.cooked().len(), 5);
+
+    // "Second process": fresh memory, same disk.
+    log.clear();
+    let r2 = ev(&reg, Arc::new(Cache::with_disk(&cache_dir)), &log)
+        .evaluate(&g, &[])
+        .unwrap();
+    assert!(log.cooked().is_empty());
+    assert_eq!(log.hits(CacheLevel::Disk), ["a", "b", "c", "d", "e"]);
+    assert_eq!(v(&r2, "d"), v(&r1, "d"));
+
+    // Corrupt c's entry (flip a payload byte) and truncate d's: both recompute, nothing else does.
+    let cache = Cache::with_disk(&cache_dir);
+    let pc = cache.disk_entry_path(&r1.nodes["c"].key.unwrap()).unwrap();
+    let mut b = std::fs::read(&pc).unwrap();
+    let n = b.len();
+    b[n - 3] ^= 0xff;
+    std::fs::write(&pc, &b).unwrap();
+    let pd = cache.disk_entry_path(&r1.nodes["d"].key.unwrap()).unwrap();
+    let b = std::fs::read(&pd).unwrap();
+    std::fs::write(&pd, &b[..b.len() / 2]).unwrap();
+    log.clear();
+    let cache = Arc::new(cache);
+    let r3 = ev(&reg, cache.clone(), &log).evaluate(&g, &[]).unwrap();
+    assert_eq!(log.cooked(), ["c", "d"]);
+    assert_eq!(cache.corrupt_seen.lock().unwrap().len(), 2);
+    assert_eq!(v(&r3, "d"), v(&r1, "d"));
+}
+
+#[test]
+fn failures_block_downstream_but_not_independent_branches_and_panics_are_caught() {
+    let dir = tempfile::tempdir().unwrap();
+    let reg = registry();
+    let log = EventLog::new();
+    let e = ev(&reg, Arc::new(Cache::with_disk(dir.path().join("c"))), &log);
+    let text = r#"(version: 1, nodes: {
+        "a": (type: "Const"),
+        "bad": (type: "Fail"),
+        "after": (type: "Add"),
+        "boom": (type: "Fail", params: { "panic": true }),
+        "ok": (type: "Add"),
+    }, wires: [("a.out", "bad.a"), ("bad.out", "after.a"), ("a.out", "boom.a"), ("a.out", "ok.a")])"#;
+    let g = parse(text, dir.path());
+    let r = e.evaluate(&g, &[]).unwrap();
+    assert!(!r.ok());
+    assert!(
+        matches!(&r.nodes["bad"].status, NodeStatus::Failed { error } if error.contains("on purpose"))
+    );
+    assert!(
+        matches!(&r.nodes["boom"].status, NodeStatus::Failed { error } if error.contains("panicked: boom"))
+    );
+    assert_eq!(
+        r.nodes["after"].status,
+        NodeStatus::Blocked { by: "bad".into() }
+    );
+    assert!(r.nodes["ok"].status.ok());
+    // Failures are not cached as successes.
+    log.clear();
+    e.evaluate(&g, &[]).unwrap();
+    let mut cooked_or_failed: Vec<String> = log
+        .events()
+        .iter()
+        .filter_map(|ev| match ev {
+            t4d_runtime::Event::Failed { node, .. } => Some(node.clone()),
+            _ => None,
+        })
+        .collect();
+    cooked_or_failed.sort();
+    assert_eq!(cooked_or_failed, ["bad", "boom"]);
+}
+
+#[test]
+fn file_inputs_are_keyed_by_content_and_outputs_are_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let reg = registry();
+    let log = EventLog::new();
+    let e = ev(&reg, Arc::new(Cache::memory_only()), &log);
+    std::fs::write(dir.path().join("in.txt"), "3").unwrap();
+    let text = r#"(version: 1, nodes: {
+        "read": (type: "ReadNum", params: { "path": "in.txt" }),
+        "write": (type: "WriteNum", params: { "path": "out/o.txt" }),
+    }, wires: [("read.out", "write.a")])"#;
+    let g = parse(text, dir.path());
+    let r = e.evaluate(&g, &[]).unwrap();
+    assert!(r.ok(), "{:?}", r.nodes);
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("out/o.txt")).unwrap(),
+        "3"
+    );
+    assert!(r.input_files.contains(&dir.path().join("in.txt")));
+    // Same content rewritten: still cached.
+    std::fs::write(dir.path().join("in.txt"), "3").unwrap();
+    log.clear();
+    e.evaluate(&g, &[]).unwrap();
+    assert!(log.cooked().is_empty());
+    // New content: read and write recompute.
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    std::fs::write(dir.path().join("in.txt"), "4.5").unwrap();
+    log.clear();
+    e.evaluate(&g, &[]).unwrap();
+    assert_eq!(log.cooked(), ["read", "write"]);
+    // The written file removed: the sink re-runs even though its key is unchanged.
+    std::fs::remove_file(dir.path().join("out/o.txt")).unwrap();
+    log.clear();
+    e.evaluate(&g, &[]).unwrap();
+    assert_eq!(log.cooked(), ["write"]);
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("out/o.txt")).unwrap(),
+        "4.5"
+    );
+    // A missing input file is a clear failure naming the file.
+    std::fs::remove_file(dir.path().join("in.txt")).unwrap();
+    let r = e.evaluate(&g, &[]).unwrap();
+    assert!(
+        matches!(&r.nodes["read"].status, NodeStatus::Failed { error } if error.contains("in.txt"))
+    );
+}
+
+#[test]
+fn cancellation_stops_evaluation() {
+    let dir = tempfile::tempdir().unwrap();
+    let reg = registry();
+    let log = EventLog::new();
+    let e = ev(&reg, Arc::new(Cache::memory_only()), &log);
+    e.cancel_token().cancel();
+    let r = e.evaluate(&parse(DIAMOND, dir.path()), &[]).unwrap();
+    assert!(r.nodes.values().all(|n| n.status == NodeStatus::Cancelled));
+    assert!(log.cooked().is_empty());
+}
+
+fn errors(text: &str) -> Vec<String> {
+    let reg = registry();
+    match Graph::parse(text, Some(Path::new("g.ron")), ".".into()) {
+        Err(e) => e.0.iter().map(|e| e.to_string()).collect(),
+        Ok(g) => match g.validate(&reg) {
+            Ok(()) => vec![],
+            Err(e) => e.0.iter().map(|e| e.to_string()).collect(),
+        },
+    }
+}
+
+#[test]
+fn validation_errors_have_locations() {
+    let e = errors("(version: 1, nodes: { \"a\": (type: \"Const\" ");
+    assert!(
+        e[0].starts_with("g.ron:1:") && e[0].contains("syntax"),
+        "{e:?}"
+    );
+
+    let e = errors("(version: 1,\n nodes: {\n  \"a\": (type: \"Konst\"),\n })");
+    assert_eq!(
+        e,
+        ["g.ron:3:15: node `a`: unknown node type `Konst`, did you mean `Const`?"]
+    );
+
+    let e = errors(
+        "(version: 1,\n nodes: {\n  \"a\": (type: \"Const\", params: { \"valu\": 1.0 }),\n })",
+    );
+    assert_eq!(
+        e,
+        ["g.ron:3:34: node `a` (Const): unknown param `valu`, did you mean `value`?"]
+    );
+
+    let e =
+        errors("(version: 1, nodes: { \"a\": (type: \"Const\", params: { \"value\": \"x\" }) })");
+    assert!(e[0].contains("param `value`: expected float"), "{e:?}");
+    let e =
+        errors("(version: 1, nodes: { \"a\": (type: \"Const\", params: { \"value\": 1e12 }) })");
+    assert!(e[0].contains("above the maximum"), "{e:?}");
+
+    let e = errors("(version: 1, nodes: { \"a\": (type: \"Const\"), \"b\": (type: \"Add\") },\n wires: [(\"a.outt\", \"b.a\")])");
+    assert_eq!(
+        e,
+        ["g.ron:2:11: wire a.outt → b.a: `a` (Const) has no output `outt`, did you mean `out`?"]
+    );
+
+    let e = errors("(version: 1, nodes: { \"w\": (type: \"WriteNum\"), \"a\": (type: \"Const\"), \"t\": (type: \"TakeFiles\"), \"b\": (type: \"Add\") },\n wires: [(\"a.out\", \"w.a\"), (\"w.files\", \"b.a\"), (\"a.out\", \"t.files\")])");
+    assert!(
+        e.iter()
+            .any(|m| m.contains("type mismatch, w.files carries Files but b.a expects Scalar")),
+        "{e:?}"
+    );
+    assert!(
+        e.iter()
+            .any(|m| m.contains("a.out carries Scalar but t.files expects Files")),
+        "{e:?}"
+    );
+
+    let e = errors("(version: 1,\n nodes: {\n  \"b\": (type: \"Add\"),\n })");
+    assert_eq!(
+        e,
+        ["g.ron:3:3: node `b` (Add): required input `a` (Scalar) is not connected"]
+    );
+
+    let e = errors("(version: 1, nodes: { \"x\": (type: \"Add\"), \"y\": (type: \"Add\") }, wires: [(\"x.out\", \"y.a\"), (\"y.out\", \"x.a\")])");
+    assert!(
+        e.iter().any(|m| m.contains("cycle through nodes x → y")),
+        "{e:?}"
+    );
+
+    let e = errors(
+        "(version: 1, nodes: { \"a\": (type: \"Const\") }, wires: [(\"a.out\", \"nobody.a\")])",
+    );
+    assert!(e[0].contains("no node `nobody`"), "{e:?}");
+
+    let e = errors("(version: 2, nodes: {})");
+    assert!(e[0].contains("version 2 is not supported"), "{e:?}");
+
+    let e = errors("(version: 1, nodez: {})");
+    assert!(e[0].contains("syntax"), "{e:?}");
+}
+
+#[test]
+fn save_keeps_meaning_and_drops_defaults() {
+    let dir = tempfile::tempdir().unwrap();
+    let reg = registry();
+    let mut g = parse(DIAMOND, dir.path());
+    g.nodes
+        .get_mut("d")
+        .unwrap()
+        .params
+        .insert("offset".into(), t4d_runtime::ParamValue::Float(0.0));
+    let text = g.to_ron(&reg);
+    assert!(!text.contains("\"d\": (type: \"Add\", params"), "{text}");
+    let g2 = parse(&text, dir.path());
+    assert_eq!(g2.wires, g.wires);
+    assert_eq!(g2.layout, g.layout);
+    assert_eq!(g2.nodes["c"], g.nodes["c"]);
+}
