@@ -1,1 +1,495 @@
-fn main() {}
+//! `t4d-graph`: evaluate, watch, validate and inspect t4d node graphs.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use t4d_runtime::{Cache, Event, EventSink, EvalResult, Evaluator, Graph, NodeStatus, Registry};
+
+#[derive(Parser)]
+#[command(name = "t4d-graph", version, about = "Evaluate and inspect t4d node graphs (Transfer4D in Rust)")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(clap::Args, Clone)]
+struct EvalArgs {
+    /// Override a param: ID.PARAM=VALUE (parsed by the param's type; strings and paths need no quotes).
+    #[arg(long = "set", value_name = "ID.PARAM=VALUE")]
+    set: Vec<String>,
+    /// Evaluate only this node and what it needs (repeatable). Default: every sink node.
+    #[arg(long)]
+    target: Vec<String>,
+    /// Disk cache folder (default: `.t4d-cache/` beside the graph).
+    #[arg(long, conflicts_with = "no_cache")]
+    cache_dir: Option<PathBuf>,
+    /// Do not read or write the disk cache.
+    #[arg(long)]
+    no_cache: bool,
+    /// Write a JSON report (per node id, type, status, ms, output summaries; total_ms).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// No progress bars or table.
+    #[arg(short, long)]
+    quiet: bool,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Evaluate a graph (all sinks, or --target nodes).
+    Eval {
+        graph: PathBuf,
+        #[command(flatten)]
+        args: EvalArgs,
+    },
+    /// Re-evaluate whenever the graph file or an input file it reads changes.
+    Watch {
+        graph: PathBuf,
+        #[command(flatten)]
+        args: EvalArgs,
+    },
+    /// Check a graph without evaluating it.
+    Validate { graph: PathBuf },
+    /// List node types, or show one type's ports and params.
+    Nodes { type_name: Option<String> },
+    /// Print the graph in Graphviz dot format.
+    Dot { graph: PathBuf },
+    /// Evaluate several graphs with one shared cache and print a Table-1 style comparison (PJE, RE, LPE, time).
+    Compare {
+        graphs: Vec<PathBuf>,
+        #[command(flatten)]
+        args: EvalArgs,
+        /// Print JSON instead of markdown.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Benchmarks: `overhead` (runtime cost of a cached 200-node graph).
+    Bench {
+        #[arg(default_value = "overhead")]
+        what: String,
+        /// Number of nodes for `overhead`.
+        #[arg(long, default_value_t = 200)]
+        nodes: usize,
+        /// Repetitions.
+        #[arg(long, default_value_t = 20)]
+        reps: usize,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let code = match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            2
+        }
+    };
+    std::process::exit(code);
+}
+
+fn run(cli: Cli) -> Result<i32> {
+    let registry = Arc::new(t4d_nodes::registry());
+    match cli.cmd {
+        Cmd::Eval { graph, args } => {
+            let g = load_graph(&graph, &registry, &args)?;
+            let ev = evaluator(&registry, &graph, &args);
+            let res = evaluate(&ev, &g, &args)?;
+            finish(&res, &args)
+        }
+        Cmd::Watch { graph, args } => watch(&graph, &registry, &args),
+        Cmd::Validate { graph } => {
+            let g = Graph::load(&graph).map_err(anyhow::Error::new)?;
+            g.validate(&registry).map_err(anyhow::Error::new)?;
+            println!("{}: ok ({} nodes, {} wires)", graph.display(), g.nodes.len(), g.wires.len());
+            Ok(0)
+        }
+        Cmd::Nodes { type_name } => {
+            print_nodes(&registry, type_name.as_deref())?;
+            Ok(0)
+        }
+        Cmd::Dot { graph } => {
+            let g = Graph::load(&graph).map_err(anyhow::Error::new)?;
+            print!("{}", dot(&g, &registry));
+            Ok(0)
+        }
+        Cmd::Compare { graphs, args, json } => compare(&graphs, &registry, &args, json),
+        Cmd::Bench { what, nodes, reps } => match what.as_str() {
+            "overhead" => bench_overhead(&registry, nodes, reps),
+            other => bail!("unknown benchmark `{other}` (available: overhead)"),
+        },
+    }
+}
+
+fn load_graph(path: &Path, registry: &Registry, args: &EvalArgs) -> Result<Graph> {
+    let mut g = Graph::load(path).map_err(anyhow::Error::new)?;
+    let cwd = std::env::current_dir().unwrap_or_default();
+    for s in &args.set {
+        g.set_param_cli(registry, s, &cwd).map_err(anyhow::Error::msg)?;
+    }
+    g.validate(registry).map_err(anyhow::Error::new)?;
+    Ok(g)
+}
+
+fn evaluator(registry: &Arc<Registry>, graph: &Path, args: &EvalArgs) -> Evaluator {
+    let cache = if args.no_cache {
+        Cache::memory_only()
+    } else {
+        let dir = args.cache_dir.clone().unwrap_or_else(|| graph.parent().unwrap_or(Path::new(".")).join(".t4d-cache"));
+        Cache::with_disk(dir)
+    };
+    Evaluator::new(registry.clone(), Arc::new(cache))
+}
+
+/// Progress bars for cooking nodes, driven by runtime events.
+fn progress_sink(quiet: bool) -> (EventSink, Arc<Mutex<BTreeMap<String, ProgressBar>>>) {
+    let bars: Arc<Mutex<BTreeMap<String, ProgressBar>>> = Arc::default();
+    if quiet {
+        return (EventSink::none(), bars);
+    }
+    let multi = MultiProgress::new();
+    let style = ProgressStyle::with_template("{spinner} {prefix:>16} [{bar:30}] {percent:>3}% {msg} ({elapsed})")
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> ");
+    let b2 = bars.clone();
+    let sink = EventSink::new(move |e| {
+        let Ok(mut bars) = b2.lock() else { return };
+        match e {
+            Event::WillCook { node } => {
+                let pb = multi.add(ProgressBar::new(1000));
+                pb.set_style(style.clone());
+                pb.set_prefix(node.clone());
+                pb.enable_steady_tick(Duration::from_millis(200));
+                bars.insert(node.clone(), pb);
+            }
+            Event::Progress { node, fraction, message } => {
+                if let Some(pb) = bars.get(node) {
+                    pb.set_position((fraction * 1000.0) as u64);
+                    pb.set_message(message.clone());
+                }
+            }
+            Event::Cooked { node, .. } | Event::Failed { node, .. } | Event::Cancelled { node } => {
+                if let Some(pb) = bars.remove(node) {
+                    pb.finish_and_clear();
+                }
+            }
+            _ => {}
+        }
+    });
+    (sink, bars)
+}
+
+fn evaluate(ev: &Evaluator, g: &Graph, args: &EvalArgs) -> Result<EvalResult> {
+    let (sink, _bars) = progress_sink(args.quiet);
+    let mut ev2 = Evaluator::new(ev.registry().clone(), ev.cache().clone());
+    ev2.set_events(sink);
+    ev2.evaluate(g, &args.target).map_err(anyhow::Error::new)
+}
+
+fn finish(res: &EvalResult, args: &EvalArgs) -> Result<i32> {
+    if !args.quiet {
+        print_table(res);
+    }
+    if let Some(path) = &args.report {
+        let text = serde_json::to_string_pretty(&res.report_json())?;
+        t4d_runtime::write_atomic(path, text.as_bytes()).with_context(|| format!("writing report {}", path.display()))?;
+    }
+    for (id, n) in &res.nodes {
+        if let NodeStatus::Failed { error } = &n.status {
+            eprintln!("error: node `{id}` ({}): {error}", n.type_name);
+        }
+    }
+    Ok(if res.ok() { 0 } else { 1 })
+}
+
+fn print_table(res: &EvalResult) {
+    let w = res.nodes.keys().map(String::len).max().unwrap_or(4).max(4);
+    let tw = res.nodes.values().map(|n| n.type_name.len()).max().unwrap_or(4).max(4);
+    println!("{:<w$}  {:<tw$}  {:<14} {:>10}  output", "node", "type", "status", "ms");
+    for (id, n) in &res.nodes {
+        let ms = match n.status {
+            NodeStatus::Computed { ms } => format!("{ms:.1}"),
+            _ => "-".into(),
+        };
+        let detail = match &n.status {
+            NodeStatus::Failed { error } => error.clone(),
+            NodeStatus::Blocked { by } => format!("blocked by `{by}`"),
+            _ => n.outputs.iter().map(|(k, v)| format!("{k}: {}", v.summary())).collect::<Vec<_>>().join("; "),
+        };
+        println!("{:<w$}  {:<tw$}  {:<14} {:>10}  {}", id, n.type_name, n.status.label(), ms, detail);
+    }
+    println!("total {:.1} ms", res.total_ms);
+}
+
+fn watch(path: &Path, registry: &Arc<Registry>, args: &EvalArgs) -> Result<i32> {
+    use notify::{RecursiveMode, Watcher};
+    let ev = evaluator(registry, path, args);
+    let (tx, rx) = std::sync::mpsc::channel();
+    let mut watcher = notify::recommended_watcher(move |r: notify::Result<notify::Event>| {
+        if let Ok(e) = r {
+            if !matches!(e.kind, notify::EventKind::Access(_)) {
+                let _ = tx.send(e.paths);
+            }
+        }
+    })
+    .context("starting the file watcher")?;
+    let mut watched: Vec<PathBuf> = Vec::new();
+    let mut last_good: Option<Graph> = None;
+    loop {
+        match load_graph(path, registry, args) {
+            Ok(g) => {
+                match evaluate(&ev, &g, args) {
+                    Ok(res) => {
+                        finish(&res, args)?;
+                        let mut want: Vec<PathBuf> = res.input_files.iter().cloned().collect();
+                        want.push(path.to_path_buf());
+                        for p in &watched {
+                            let _ = watcher.unwatch(p);
+                        }
+                        watched.clear();
+                        for p in want {
+                            let mode = if p.is_dir() { RecursiveMode::Recursive } else { RecursiveMode::NonRecursive };
+                            if watcher.watch(&p, mode).is_ok() {
+                                watched.push(p);
+                            }
+                        }
+                    }
+                    Err(e) => eprintln!("error: {e:#}"),
+                }
+                last_good = Some(g);
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                if last_good.is_some() {
+                    eprintln!("(keeping the last good result; fix the graph and save)");
+                }
+                if watched.is_empty() && watcher.watch(path, RecursiveMode::NonRecursive).is_ok() {
+                    watched.push(path.to_path_buf());
+                }
+            }
+        }
+        println!("watching {} file(s) for changes (Ctrl-C to stop)", watched.len().max(1));
+        // Block for the next change, then debounce.
+        if rx.recv().is_err() {
+            return Ok(0);
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        while rx.try_recv().is_ok() {}
+    }
+}
+
+fn print_nodes(registry: &Registry, type_name: Option<&str>) -> Result<()> {
+    match type_name {
+        None => {
+            let mut by_cat: BTreeMap<&str, Vec<&t4d_runtime::NodeInfo>> = BTreeMap::new();
+            for i in registry.infos() {
+                by_cat.entry(i.category).or_default().push(i);
+            }
+            for (cat, infos) in by_cat {
+                println!("{cat}:");
+                for i in infos {
+                    println!("  {:<20} {}", i.type_name, i.doc.lines().next().unwrap_or(""));
+                }
+            }
+        }
+        Some(t) => {
+            let Some(i) = registry.info(t) else {
+                bail!("unknown node type `{t}`{}", t4d_runtime::graph::suggest(t, registry.type_names().into_iter()));
+            };
+            println!("{} (v{}, {})\n  {}", i.type_name, i.version, i.category, i.doc);
+            println!("inputs:");
+            for p in &i.inputs {
+                println!("  {:<14} {:<14}{} {}", p.name, p.ty.name(), if p.optional { " (optional)" } else { "" }, p.doc);
+            }
+            println!("outputs:");
+            for p in &i.outputs {
+                println!("  {:<14} {:<14} {}", p.name, p.ty.name(), p.doc);
+            }
+            println!("params:");
+            for p in &i.params {
+                let mut extra = String::new();
+                if let (Some(a), Some(b)) = (p.min, p.max) {
+                    extra += &format!(" [{a} .. {b}]");
+                } else if let Some(a) = p.min {
+                    extra += &format!(" [>= {a}]");
+                }
+                if !p.choices.is_empty() {
+                    extra += &format!(" {{{}}}", p.choices.join(", "));
+                }
+                if !p.unit.is_empty() {
+                    extra += &format!(" {}", p.unit);
+                }
+                println!("  {:<22} {:<12} = {}{}  {}", p.name, p.kind.to_string(), p.default, extra, p.doc);
+            }
+            let swaps = registry.swappable_with(t);
+            if !swaps.is_empty() {
+                println!("can be swapped for: {}", swaps.join(", "));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn dot(g: &Graph, registry: &Registry) -> String {
+    let mut s = String::from("digraph t4d {\n  rankdir=LR;\n  node [shape=record, fontname=\"Helvetica\"];\n");
+    for (id, n) in &g.nodes {
+        let (ins, outs) = registry.info(&n.type_name).map_or((vec![], vec![]), |i| {
+            (i.inputs.iter().map(|p| p.name).collect::<Vec<_>>(), i.outputs.iter().map(|p| p.name).collect::<Vec<_>>())
+        });
+        let ports = |v: &[&str]| v.iter().map(|p| format!("<{p}> {p}")).collect::<Vec<_>>().join("|");
+        s += &format!("  \"{id}\" [label=\"{{{{{}}}|{id}\\n({})|{{{}}}}}\"];\n", ports(&ins), n.type_name, ports(&outs));
+    }
+    for w in &g.wires {
+        let color = g
+            .nodes
+            .get(&w.from.node)
+            .and_then(|n| registry.info(&n.type_name))
+            .and_then(|i| i.output_spec(&w.from.port))
+            .map(|p| p.ty.color())
+            .unwrap_or([0, 0, 0]);
+        s += &format!(
+            "  \"{}\":\"{}\" -> \"{}\":\"{}\" [color=\"#{:02x}{:02x}{:02x}\"];\n",
+            w.from.node, w.from.port, w.to.node, w.to.port, color[0], color[1], color[2]
+        );
+    }
+    s + "}\n"
+}
+
+fn compare(graphs: &[PathBuf], registry: &Arc<Registry>, args: &EvalArgs, json: bool) -> Result<i32> {
+    if graphs.is_empty() {
+        bail!("compare needs at least one graph");
+    }
+    let first = &graphs[0];
+    let shared = evaluator(registry, first, args);
+    let mut rows = Vec::new();
+    let mut code = 0;
+    for path in graphs {
+        let g = load_graph(path, registry, args)?;
+        let t0 = Instant::now();
+        let res = evaluate(&shared, &g, &EvalArgs { quiet: true, ..args.clone() })?;
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        if !res.ok() {
+            code = 1;
+            for (id, n) in &res.nodes {
+                if let NodeStatus::Failed { error } = &n.status {
+                    eprintln!("error: {}: node `{id}` ({}): {error}", path.display(), n.type_name);
+                }
+            }
+        }
+        let metrics = res
+            .nodes
+            .values()
+            .filter(|n| n.type_name == "Evaluate")
+            .find_map(|n| n.outputs.get("metrics").and_then(|v| v.get::<t4d_nodes::types::Metrics>()).cloned());
+        let get = |k: &str| metrics.as_ref().and_then(|m| m.values.get(k).copied());
+        let computed: Vec<&str> = res.nodes.iter().filter(|(_, n)| matches!(n.status, NodeStatus::Computed { .. })).map(|(k, _)| k.as_str()).collect();
+        rows.push(serde_json::json!({
+            "graph": path.display().to_string(),
+            "pje": get("pje"), "re": get("re"), "lpe": get("lpe"),
+            "ms": ms, "computed": computed,
+        }));
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        let f = |v: &serde_json::Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.3}"));
+        println!("| graph | PJE | RE | LPE | time (s) |\n|---|---|---|---|---|");
+        for r in &rows {
+            println!(
+                "| {} | {} | {} | {} | {:.1} |",
+                r["graph"].as_str().unwrap_or(""),
+                f(&r["pje"]),
+                f(&r["re"]),
+                f(&r["lpe"]),
+                r["ms"].as_f64().unwrap_or(0.0) / 1e3
+            );
+        }
+    }
+    Ok(code)
+}
+
+/// Runtime overhead: a graph of `n` trivial nodes (a binary tree of Add over Constants), all cached.
+fn bench_overhead(registry: &Arc<Registry>, n: usize, reps: usize) -> Result<i32> {
+    let dir = std::env::temp_dir().join(format!("t4d-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join("overhead.ron");
+    std::fs::write(&path, overhead_graph(n))?;
+    let cache_dir = dir.join(".t4d-cache");
+    let cold = {
+        let t0 = Instant::now();
+        let g = Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?;
+        let ev = Evaluator::new(registry.clone(), Arc::new(Cache::with_disk(&cache_dir)));
+        let r = ev.evaluate(&g, &[]).map_err(anyhow::Error::new)?;
+        if !r.ok() {
+            bail!("benchmark graph failed");
+        }
+        t0.elapsed().as_secs_f64() * 1e3
+    };
+    let mut mem = Vec::new();
+    let mut disk = Vec::new();
+    let ev = Evaluator::new(registry.clone(), Arc::new(Cache::with_disk(&cache_dir)));
+    ev.evaluate(&Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?, &[]).map_err(anyhow::Error::new)?;
+    for _ in 0..reps {
+        let t0 = Instant::now();
+        let g = Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?;
+        let r = ev.evaluate(&g, &[]).map_err(anyhow::Error::new)?;
+        mem.push(t0.elapsed().as_secs_f64() * 1e3);
+        anyhow::ensure!(r.nodes.values().all(|n| matches!(n.status, NodeStatus::Cached { .. })), "not all cached");
+        let t0 = Instant::now();
+        let g = Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?;
+        let ev2 = Evaluator::new(registry.clone(), Arc::new(Cache::with_disk(&cache_dir)));
+        let r = ev2.evaluate(&g, &[]).map_err(anyhow::Error::new)?;
+        disk.push(t0.elapsed().as_secs_f64() * 1e3);
+        anyhow::ensure!(r.nodes.values().all(|n| matches!(n.status, NodeStatus::Cached { .. })), "not all cached");
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    println!("overhead benchmark: {n} nodes, {reps} repetitions (graph load + validate + evaluate)");
+    println!("  cold (all computed, disk writes): {cold:.2} ms");
+    println!("  all cached, memory (median):      {:.2} ms", med(&mut mem));
+    println!("  all cached, new process / disk (median): {:.2} ms", med(&mut disk));
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(0)
+}
+
+fn overhead_graph(n: usize) -> String {
+    let leaves = n.div_ceil(2).max(1);
+    let mut nodes = String::new();
+    let mut wires = String::new();
+    for i in 0..leaves {
+        nodes += &format!("    \"c{i}\": (type: \"Constant\", params: {{ \"value\": {i}.0 }}),\n");
+    }
+    // Sum the leaves pairwise into a tree of Add nodes.
+    let mut level: Vec<String> = (0..leaves).map(|i| format!("c{i}")).collect();
+    let mut k = 0;
+    let mut total = leaves;
+    while total < n {
+        let mut next = Vec::new();
+        let mut i = 0;
+        while i < level.len() && total < n {
+            let id = format!("add{k}");
+            k += 1;
+            total += 1;
+            nodes += &format!("    \"{id}\": (type: \"Add\", params: {{ \"offset\": 1.0 }}),\n");
+            wires += &format!("    (\"{}.out\", \"{id}.a\"),\n", level[i]);
+            if i + 1 < level.len() {
+                wires += &format!("    (\"{}.out\", \"{id}.b\"),\n", level[i + 1]);
+            }
+            next.push(id);
+            i += 2;
+        }
+        next.extend(level[i.min(level.len())..].iter().cloned());
+        if next.len() == level.len() {
+            break;
+        }
+        level = next;
+    }
+    format!("// generated by t4d-graph bench overhead\n(\n  version: 1,\n  nodes: {{\n{nodes}  }},\n  wires: [\n{wires}  ],\n)\n")
+}

@@ -1,0 +1,115 @@
+//! The `t4d-graph` command line: exit codes, error messages, --set, --report, caching across processes.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_t4d-graph"))
+}
+
+fn run(args: &[&str], cwd: &Path) -> (i32, String, String) {
+    let out = Command::new(bin()).args(args).current_dir(cwd).output().expect("run t4d-graph");
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+const G: &str = r#"// two constants and a sum
+(
+    version: 1,
+    nodes: {
+        "x": (type: "Constant", params: { "value": 2.0 }),
+        "y": (type: "Constant", params: { "value": 3.0 }),
+        "sum": (type: "Add"),
+    },
+    wires: [("x.out", "sum.a"), ("y.out", "sum.b")],
+)
+"#;
+
+#[test]
+fn eval_report_set_and_second_process_cache() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    std::fs::write(&g, G).unwrap();
+    let (code, out, err) = run(&["eval", "g.ron", "--report", "r.json"], dir.path());
+    assert_eq!(code, 0, "{out}\n{err}");
+    assert!(out.contains("sum") && out.contains("computed"), "{out}");
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("r.json")).unwrap()).unwrap();
+    let sum = r["nodes"].as_array().unwrap().iter().find(|n| n["id"] == "sum").unwrap().clone();
+    assert_eq!(sum["type"], "Add");
+    assert_eq!(sum["status"], "computed");
+    assert_eq!(sum["outputs"]["out"], "5");
+    assert!(r["total_ms"].as_f64().is_some());
+    assert!(dir.path().join(".t4d-cache").is_dir());
+
+    // A second process finds everything on disk.
+    let (code, out, _) = run(&["eval", "g.ron", "--report", "r.json"], dir.path());
+    assert_eq!(code, 0);
+    assert_eq!(out.matches("cached (disk)").count(), 3, "{out}");
+
+    // --set changes one node and its downstream only.
+    let (code, _, _) = run(&["eval", "g.ron", "--set", "y.value=10", "--report", "r.json"], dir.path());
+    assert_eq!(code, 0);
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("r.json")).unwrap()).unwrap();
+    let status = |id: &str| r["nodes"].as_array().unwrap().iter().find(|n| n["id"] == id).unwrap()["status"].clone();
+    assert_eq!(status("x"), "cached (disk)");
+    assert_eq!(status("y"), "computed");
+    assert_eq!(status("sum"), "computed");
+
+    // --no-cache computes everything; --target restricts.
+    let (code, out, _) = run(&["eval", "g.ron", "--no-cache", "--target", "x"], dir.path());
+    assert_eq!(code, 0);
+    assert!(out.contains("computed") && !out.contains("sum"), "{out}");
+}
+
+#[test]
+fn bad_input_gives_located_errors_and_nonzero_exit() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path();
+    std::fs::write(p.join("bad.ron"), G.replace("\"Add\"", "\"Ad\"")).unwrap();
+    let (code, _, err) = run(&["eval", "bad.ron"], p);
+    assert_ne!(code, 0);
+    assert!(err.contains("bad.ron:7:") && err.contains("unknown node type `Ad`, did you mean `Add`?"), "{err}");
+
+    let (code, _, err) = run(&["eval", "g.ron"], p);
+    assert_ne!(code, 0);
+    assert!(err.contains("g.ron"), "{err}");
+
+    std::fs::write(p.join("g.ron"), G).unwrap();
+    let (code, _, err) = run(&["eval", "g.ron", "--set", "x.valeu=1"], p);
+    assert_ne!(code, 0);
+    assert!(err.contains("no param `valeu`, did you mean `value`?"), "{err}");
+    let (code, _, err) = run(&["eval", "g.ron", "--set", "x.value=abc"], p);
+    assert_ne!(code, 0);
+    assert!(err.contains("expected a number"), "{err}");
+    let (code, _, err) = run(&["validate", "bad.ron"], p);
+    assert_ne!(code, 0);
+    assert!(err.contains("Ad"), "{err}");
+    let (code, out, _) = run(&["validate", "g.ron"], p);
+    assert_eq!(code, 0);
+    assert!(out.contains("ok"));
+}
+
+#[test]
+fn nodes_and_dot() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("g.ron"), G).unwrap();
+    let (code, out, _) = run(&["nodes"], dir.path());
+    assert_eq!(code, 0);
+    assert!(out.contains("Constant"));
+    let (code, out, _) = run(&["nodes", "Add"], dir.path());
+    assert_eq!(code, 0);
+    assert!(out.contains("offset") && out.contains("Scalar"), "{out}");
+    let (code, _, err) = run(&["nodes", "Addd"], dir.path());
+    assert_ne!(code, 0);
+    assert!(err.contains("did you mean `Add`"), "{err}");
+    let (code, out, _) = run(&["dot", "g.ron"], dir.path());
+    assert_eq!(code, 0);
+    assert!(out.starts_with("digraph") && out.contains("\"x\":\"out\" -> \"sum\":\"a\""), "{out}");
+}
+
+#[test]
+fn overhead_bench_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let (code, out, err) = run(&["bench", "overhead", "--nodes", "50", "--reps", "2"], dir.path());
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("all cached"), "{out}");
+}
