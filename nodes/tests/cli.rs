@@ -8,8 +8,16 @@ fn bin() -> PathBuf {
 }
 
 fn run(args: &[&str], cwd: &Path) -> (i32, String, String) {
-    let out = Command::new(bin()).args(args).current_dir(cwd).output().expect("run t4d-graph");
-    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+    let out = Command::new(bin())
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("run t4d-graph");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 const G: &str = r#"// two constants and a sum
@@ -32,8 +40,15 @@ fn eval_report_set_and_second_process_cache() {
     let (code, out, err) = run(&["eval", "g.ron", "--report", "r.json"], dir.path());
     assert_eq!(code, 0, "{out}\n{err}");
     assert!(out.contains("sum") && out.contains("computed"), "{out}");
-    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("r.json")).unwrap()).unwrap();
-    let sum = r["nodes"].as_array().unwrap().iter().find(|n| n["id"] == "sum").unwrap().clone();
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("r.json")).unwrap()).unwrap();
+    let sum = r["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["id"] == "sum")
+        .unwrap()
+        .clone();
     assert_eq!(sum["type"], "Add");
     assert_eq!(sum["status"], "computed");
     assert_eq!(sum["outputs"]["out"], "5");
@@ -46,16 +61,31 @@ fn eval_report_set_and_second_process_cache() {
     assert_eq!(out.matches("cached (disk)").count(), 3, "{out}");
 
     // --set changes one node and its downstream only.
-    let (code, _, _) = run(&["eval", "g.ron", "--set", "y.value=10", "--report", "r.json"], dir.path());
+    let (code, _, _) = run(
+        &["eval", "g.ron", "--set", "y.value=10", "--report", "r.json"],
+        dir.path(),
+    );
     assert_eq!(code, 0);
-    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("r.json")).unwrap()).unwrap();
-    let status = |id: &str| r["nodes"].as_array().unwrap().iter().find(|n| n["id"] == id).unwrap()["status"].clone();
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("r.json")).unwrap()).unwrap();
+    let status = |id: &str| {
+        r["nodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|n| n["id"] == id)
+            .unwrap()["status"]
+            .clone()
+    };
     assert_eq!(status("x"), "cached (disk)");
     assert_eq!(status("y"), "computed");
     assert_eq!(status("sum"), "computed");
 
     // --no-cache computes everything; --target restricts.
-    let (code, out, _) = run(&["eval", "g.ron", "--no-cache", "--target", "x"], dir.path());
+    let (code, out, _) = run(
+        &["eval", "g.ron", "--no-cache", "--target", "x"],
+        dir.path(),
+    );
     assert_eq!(code, 0);
     assert!(out.contains("computed") && !out.contains("sum"), "{out}");
 }
@@ -67,7 +97,10 @@ fn bad_input_gives_located_errors_and_nonzero_exit() {
     std::fs::write(p.join("bad.ron"), G.replace("\"Add\"", "\"Ad\"")).unwrap();
     let (code, _, err) = run(&["eval", "bad.ron"], p);
     assert_ne!(code, 0);
-    assert!(err.contains("bad.ron:7:") && err.contains("unknown node type `Ad`, did you mean `Add`?"), "{err}");
+    assert!(
+        err.contains("bad.ron:7:") && err.contains("unknown node type `Ad`, did you mean `Add`?"),
+        "{err}"
+    );
 
     let (code, _, err) = run(&["eval", "g.ron"], p);
     assert_ne!(code, 0);
@@ -76,7 +109,10 @@ fn bad_input_gives_located_errors_and_nonzero_exit() {
     std::fs::write(p.join("g.ron"), G).unwrap();
     let (code, _, err) = run(&["eval", "g.ron", "--set", "x.valeu=1"], p);
     assert_ne!(code, 0);
-    assert!(err.contains("no param `valeu`, did you mean `value`?"), "{err}");
+    assert!(
+        err.contains("no param `valeu`, did you mean `value`?"),
+        "{err}"
+    );
     let (code, _, err) = run(&["eval", "g.ron", "--set", "x.value=abc"], p);
     assert_ne!(code, 0);
     assert!(err.contains("expected a number"), "{err}");
@@ -103,13 +139,76 @@ fn nodes_and_dot() {
     assert!(err.contains("did you mean `Add`"), "{err}");
     let (code, out, _) = run(&["dot", "g.ron"], dir.path());
     assert_eq!(code, 0);
-    assert!(out.starts_with("digraph") && out.contains("\"x\":\"out\" -> \"sum\":\"a\""), "{out}");
+    assert!(
+        out.starts_with("digraph") && out.contains("\"x\":\"out\" -> \"sum\":\"a\""),
+        "{out}"
+    );
 }
 
 #[test]
 fn overhead_bench_runs() {
     let dir = tempfile::tempdir().unwrap();
-    let (code, out, err) = run(&["bench", "overhead", "--nodes", "50", "--reps", "2"], dir.path());
+    let (code, out, err) = run(
+        &["bench", "overhead", "--nodes", "50", "--reps", "2"],
+        dir.path(),
+    );
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("all cached"), "{out}");
+}
+
+#[test]
+fn watch_re_evaluates_on_change_and_survives_a_bad_edit() {
+    use std::io::{BufRead, BufReader};
+    use std::sync::mpsc;
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    std::fs::write(&g, G).unwrap();
+    let mut child = Command::new(bin())
+        .args(["watch", "g.ron", "--no-cache"])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (tx, rx) = mpsc::channel::<String>();
+    let out = child.stdout.take().unwrap();
+    let err = child.stderr.take().unwrap();
+    let tx2 = tx.clone();
+    std::thread::spawn(move || {
+        BufReader::new(out)
+            .lines()
+            .map_while(Result::ok)
+            .for_each(|l| drop(tx.send(l)))
+    });
+    std::thread::spawn(move || {
+        BufReader::new(err)
+            .lines()
+            .map_while(Result::ok)
+            .for_each(|l| drop(tx2.send(format!("ERR {l}"))))
+    });
+    let wait_for = |pred: &dyn Fn(&str) -> bool| -> bool {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+        while std::time::Instant::now() < deadline {
+            if let Ok(l) = rx.recv_timeout(std::time::Duration::from_millis(200)) {
+                if pred(&l) {
+                    return true;
+                }
+            }
+        }
+        false
+    };
+    let ok1 = wait_for(&|l| l.starts_with("sum") && l.contains("out: 5"));
+    let ok1b = ok1 && wait_for(&|l| l.starts_with("watching"));
+    std::fs::write(&g, G.replace("3.0", "4.0")).unwrap();
+    let ok2 = ok1b && wait_for(&|l| l.starts_with("sum") && l.contains("out: 6"));
+    std::fs::write(&g, "(version: 1, nodes: { oops").unwrap();
+    let ok3 = ok2 && wait_for(&|l| l.starts_with("ERR") && l.contains("g.ron"));
+    std::fs::write(&g, G.replace("3.0", "5.0")).unwrap();
+    let ok4 = ok3 && wait_for(&|l| l.starts_with("sum") && l.contains("out: 7"));
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(ok1 && ok1b, "first evaluation");
+    assert!(ok2, "re-evaluation after an edit");
+    assert!(ok3, "a bad edit is reported");
+    assert!(ok4, "watching goes on after a bad edit");
 }

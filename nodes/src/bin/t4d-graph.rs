@@ -8,10 +8,14 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use t4d_runtime::{Cache, Event, EventSink, EvalResult, Evaluator, Graph, NodeStatus, Registry};
+use t4d_runtime::{Cache, EvalResult, Evaluator, Event, EventSink, Graph, NodeStatus, Registry};
 
 #[derive(Parser)]
-#[command(name = "t4d-graph", version, about = "Evaluate and inspect t4d node graphs (Transfer4D in Rust)")]
+#[command(
+    name = "t4d-graph",
+    version,
+    about = "Evaluate and inspect t4d node graphs (Transfer4D in Rust)"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -106,7 +110,12 @@ fn run(cli: Cli) -> Result<i32> {
         Cmd::Validate { graph } => {
             let g = Graph::load(&graph).map_err(anyhow::Error::new)?;
             g.validate(&registry).map_err(anyhow::Error::new)?;
-            println!("{}: ok ({} nodes, {} wires)", graph.display(), g.nodes.len(), g.wires.len());
+            println!(
+                "{}: ok ({} nodes, {} wires)",
+                graph.display(),
+                g.nodes.len(),
+                g.wires.len()
+            );
             Ok(0)
         }
         Cmd::Nodes { type_name } => {
@@ -130,7 +139,8 @@ fn load_graph(path: &Path, registry: &Registry, args: &EvalArgs) -> Result<Graph
     let mut g = Graph::load(path).map_err(anyhow::Error::new)?;
     let cwd = std::env::current_dir().unwrap_or_default();
     for s in &args.set {
-        g.set_param_cli(registry, s, &cwd).map_err(anyhow::Error::msg)?;
+        g.set_param_cli(registry, s, &cwd)
+            .map_err(anyhow::Error::msg)?;
     }
     g.validate(registry).map_err(anyhow::Error::new)?;
     Ok(g)
@@ -140,7 +150,10 @@ fn evaluator(registry: &Arc<Registry>, graph: &Path, args: &EvalArgs) -> Evaluat
     let cache = if args.no_cache {
         Cache::memory_only()
     } else {
-        let dir = args.cache_dir.clone().unwrap_or_else(|| graph.parent().unwrap_or(Path::new(".")).join(".t4d-cache"));
+        let dir = args
+            .cache_dir
+            .clone()
+            .unwrap_or_else(|| graph.parent().unwrap_or(Path::new(".")).join(".t4d-cache"));
         Cache::with_disk(dir)
     };
     Evaluator::new(registry.clone(), Arc::new(cache))
@@ -153,9 +166,11 @@ fn progress_sink(quiet: bool) -> (EventSink, Arc<Mutex<BTreeMap<String, Progress
         return (EventSink::none(), bars);
     }
     let multi = MultiProgress::new();
-    let style = ProgressStyle::with_template("{spinner} {prefix:>16} [{bar:30}] {percent:>3}% {msg} ({elapsed})")
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> ");
+    let style = ProgressStyle::with_template(
+        "{spinner} {prefix:>16} [{bar:30}] {percent:>3}% {msg} ({elapsed})",
+    )
+    .unwrap_or_else(|_| ProgressStyle::default_bar())
+    .progress_chars("=> ");
     let b2 = bars.clone();
     let sink = EventSink::new(move |e| {
         let Ok(mut bars) = b2.lock() else { return };
@@ -167,7 +182,11 @@ fn progress_sink(quiet: bool) -> (EventSink, Arc<Mutex<BTreeMap<String, Progress
                 pb.enable_steady_tick(Duration::from_millis(200));
                 bars.insert(node.clone(), pb);
             }
-            Event::Progress { node, fraction, message } => {
+            Event::Progress {
+                node,
+                fraction,
+                message,
+            } => {
                 if let Some(pb) = bars.get(node) {
                     pb.set_position((fraction * 1000.0) as u64);
                     pb.set_message(message.clone());
@@ -197,7 +216,8 @@ fn finish(res: &EvalResult, args: &EvalArgs) -> Result<i32> {
     }
     if let Some(path) = &args.report {
         let text = serde_json::to_string_pretty(&res.report_json())?;
-        t4d_runtime::write_atomic(path, text.as_bytes()).with_context(|| format!("writing report {}", path.display()))?;
+        t4d_runtime::write_atomic(path, text.as_bytes())
+            .with_context(|| format!("writing report {}", path.display()))?;
     }
     for (id, n) in &res.nodes {
         if let NodeStatus::Failed { error } = &n.status {
@@ -209,8 +229,17 @@ fn finish(res: &EvalResult, args: &EvalArgs) -> Result<i32> {
 
 fn print_table(res: &EvalResult) {
     let w = res.nodes.keys().map(String::len).max().unwrap_or(4).max(4);
-    let tw = res.nodes.values().map(|n| n.type_name.len()).max().unwrap_or(4).max(4);
-    println!("{:<w$}  {:<tw$}  {:<14} {:>10}  output", "node", "type", "status", "ms");
+    let tw = res
+        .nodes
+        .values()
+        .map(|n| n.type_name.len())
+        .max()
+        .unwrap_or(4)
+        .max(4);
+    println!(
+        "{:<w$}  {:<tw$}  {:<14} {:>10}  output",
+        "node", "type", "status", "ms"
+    );
     for (id, n) in &res.nodes {
         let ms = match n.status {
             NodeStatus::Computed { ms } => format!("{ms:.1}"),
@@ -219,9 +248,21 @@ fn print_table(res: &EvalResult) {
         let detail = match &n.status {
             NodeStatus::Failed { error } => error.clone(),
             NodeStatus::Blocked { by } => format!("blocked by `{by}`"),
-            _ => n.outputs.iter().map(|(k, v)| format!("{k}: {}", v.summary())).collect::<Vec<_>>().join("; "),
+            _ => n
+                .outputs
+                .iter()
+                .map(|(k, v)| format!("{k}: {}", v.summary()))
+                .collect::<Vec<_>>()
+                .join("; "),
         };
-        println!("{:<w$}  {:<tw$}  {:<14} {:>10}  {}", id, n.type_name, n.status.label(), ms, detail);
+        println!(
+            "{:<w$}  {:<tw$}  {:<14} {:>10}  {}",
+            id,
+            n.type_name,
+            n.status.label(),
+            ms,
+            detail
+        );
     }
     println!("total {:.1} ms", res.total_ms);
 }
@@ -229,7 +270,7 @@ fn print_table(res: &EvalResult) {
 fn watch(path: &Path, registry: &Arc<Registry>, args: &EvalArgs) -> Result<i32> {
     use notify::{RecursiveMode, Watcher};
     let ev = evaluator(registry, path, args);
-    let (tx, rx) = std::sync::mpsc::channel();
+    let (tx, rx) = std::sync::mpsc::channel::<Vec<PathBuf>>();
     let mut watcher = notify::recommended_watcher(move |r: notify::Result<notify::Event>| {
         if let Ok(e) = r {
             if !matches!(e.kind, notify::EventKind::Access(_)) {
@@ -238,45 +279,70 @@ fn watch(path: &Path, registry: &Arc<Registry>, args: &EvalArgs) -> Result<i32> 
         }
     })
     .context("starting the file watcher")?;
+    let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    // Files are watched through their folder, so that editors that save by rename keep being seen.
+    let mut wanted: Vec<PathBuf> = vec![abs(path)];
     let mut watched: Vec<PathBuf> = Vec::new();
-    let mut last_good: Option<Graph> = None;
+    let mut last_good = false;
     loop {
         match load_graph(path, registry, args) {
             Ok(g) => {
                 match evaluate(&ev, &g, args) {
                     Ok(res) => {
                         finish(&res, args)?;
-                        let mut want: Vec<PathBuf> = res.input_files.iter().cloned().collect();
-                        want.push(path.to_path_buf());
-                        for p in &watched {
-                            let _ = watcher.unwatch(p);
-                        }
-                        watched.clear();
-                        for p in want {
-                            let mode = if p.is_dir() { RecursiveMode::Recursive } else { RecursiveMode::NonRecursive };
-                            if watcher.watch(&p, mode).is_ok() {
-                                watched.push(p);
-                            }
-                        }
+                        wanted = res.input_files.iter().map(|p| abs(p)).collect();
+                        wanted.push(abs(path));
                     }
                     Err(e) => eprintln!("error: {e:#}"),
                 }
-                last_good = Some(g);
+                last_good = true;
             }
             Err(e) => {
                 eprintln!("error: {e:#}");
-                if last_good.is_some() {
+                if last_good {
                     eprintln!("(keeping the last good result; fix the graph and save)");
-                }
-                if watched.is_empty() && watcher.watch(path, RecursiveMode::NonRecursive).is_ok() {
-                    watched.push(path.to_path_buf());
                 }
             }
         }
-        println!("watching {} file(s) for changes (Ctrl-C to stop)", watched.len().max(1));
-        // Block for the next change, then debounce.
-        if rx.recv().is_err() {
-            return Ok(0);
+        for p in watched.drain(..) {
+            let _ = watcher.unwatch(&p);
+        }
+        let mut targets: Vec<(PathBuf, RecursiveMode)> = Vec::new();
+        for p in &wanted {
+            let t = if p.is_dir() {
+                (p.clone(), RecursiveMode::Recursive)
+            } else {
+                (
+                    p.parent()
+                        .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
+                    RecursiveMode::NonRecursive,
+                )
+            };
+            if !targets.iter().any(|(q, _)| *q == t.0) {
+                targets.push(t);
+            }
+        }
+        for (p, mode) in targets {
+            if watcher.watch(&p, mode).is_ok() {
+                watched.push(p);
+            }
+        }
+        println!(
+            "watching {} input(s) for changes (Ctrl-C to stop)",
+            wanted.len()
+        );
+        // Block until a wanted file changes, then debounce.
+        loop {
+            let Ok(paths) = rx.recv() else { return Ok(0) };
+            let hit = paths.iter().any(|p| {
+                let p = abs(p);
+                wanted
+                    .iter()
+                    .any(|w| p == *w || (w.is_dir() && p.starts_with(w)))
+            });
+            if hit {
+                break;
+            }
         }
         std::thread::sleep(Duration::from_millis(300));
         while rx.try_recv().is_ok() {}
@@ -293,18 +359,34 @@ fn print_nodes(registry: &Registry, type_name: Option<&str>) -> Result<()> {
             for (cat, infos) in by_cat {
                 println!("{cat}:");
                 for i in infos {
-                    println!("  {:<20} {}", i.type_name, i.doc.lines().next().unwrap_or(""));
+                    println!(
+                        "  {:<20} {}",
+                        i.type_name,
+                        i.doc.lines().next().unwrap_or("")
+                    );
                 }
             }
         }
         Some(t) => {
             let Some(i) = registry.info(t) else {
-                bail!("unknown node type `{t}`{}", t4d_runtime::graph::suggest(t, registry.type_names().into_iter()));
+                bail!(
+                    "unknown node type `{t}`{}",
+                    t4d_runtime::graph::suggest(t, registry.type_names().into_iter())
+                );
             };
-            println!("{} (v{}, {})\n  {}", i.type_name, i.version, i.category, i.doc);
+            println!(
+                "{} (v{}, {})\n  {}",
+                i.type_name, i.version, i.category, i.doc
+            );
             println!("inputs:");
             for p in &i.inputs {
-                println!("  {:<14} {:<14}{} {}", p.name, p.ty.name(), if p.optional { " (optional)" } else { "" }, p.doc);
+                println!(
+                    "  {:<14} {:<14}{} {}",
+                    p.name,
+                    p.ty.name(),
+                    if p.optional { " (optional)" } else { "" },
+                    p.doc
+                );
             }
             println!("outputs:");
             for p in &i.outputs {
@@ -324,7 +406,14 @@ fn print_nodes(registry: &Registry, type_name: Option<&str>) -> Result<()> {
                 if !p.unit.is_empty() {
                     extra += &format!(" {}", p.unit);
                 }
-                println!("  {:<22} {:<12} = {}{}  {}", p.name, p.kind.to_string(), p.default, extra, p.doc);
+                println!(
+                    "  {:<22} {:<12} = {}{}  {}",
+                    p.name,
+                    p.kind.to_string(),
+                    p.default,
+                    extra,
+                    p.doc
+                );
             }
             let swaps = registry.swappable_with(t);
             if !swaps.is_empty() {
@@ -336,13 +425,28 @@ fn print_nodes(registry: &Registry, type_name: Option<&str>) -> Result<()> {
 }
 
 fn dot(g: &Graph, registry: &Registry) -> String {
-    let mut s = String::from("digraph t4d {\n  rankdir=LR;\n  node [shape=record, fontname=\"Helvetica\"];\n");
+    let mut s = String::from(
+        "digraph t4d {\n  rankdir=LR;\n  node [shape=record, fontname=\"Helvetica\"];\n",
+    );
     for (id, n) in &g.nodes {
         let (ins, outs) = registry.info(&n.type_name).map_or((vec![], vec![]), |i| {
-            (i.inputs.iter().map(|p| p.name).collect::<Vec<_>>(), i.outputs.iter().map(|p| p.name).collect::<Vec<_>>())
+            (
+                i.inputs.iter().map(|p| p.name).collect::<Vec<_>>(),
+                i.outputs.iter().map(|p| p.name).collect::<Vec<_>>(),
+            )
         });
-        let ports = |v: &[&str]| v.iter().map(|p| format!("<{p}> {p}")).collect::<Vec<_>>().join("|");
-        s += &format!("  \"{id}\" [label=\"{{{{{}}}|{id}\\n({})|{{{}}}}}\"];\n", ports(&ins), n.type_name, ports(&outs));
+        let ports = |v: &[&str]| {
+            v.iter()
+                .map(|p| format!("<{p}> {p}"))
+                .collect::<Vec<_>>()
+                .join("|")
+        };
+        s += &format!(
+            "  \"{id}\" [label=\"{{{{{}}}|{id}\\n({})|{{{}}}}}\"];\n",
+            ports(&ins),
+            n.type_name,
+            ports(&outs)
+        );
     }
     for w in &g.wires {
         let color = g
@@ -360,7 +464,12 @@ fn dot(g: &Graph, registry: &Registry) -> String {
     s + "}\n"
 }
 
-fn compare(graphs: &[PathBuf], registry: &Arc<Registry>, args: &EvalArgs, json: bool) -> Result<i32> {
+fn compare(
+    graphs: &[PathBuf],
+    registry: &Arc<Registry>,
+    args: &EvalArgs,
+    json: bool,
+) -> Result<i32> {
     if graphs.is_empty() {
         bail!("compare needs at least one graph");
     }
@@ -371,13 +480,24 @@ fn compare(graphs: &[PathBuf], registry: &Arc<Registry>, args: &EvalArgs, json: 
     for path in graphs {
         let g = load_graph(path, registry, args)?;
         let t0 = Instant::now();
-        let res = evaluate(&shared, &g, &EvalArgs { quiet: true, ..args.clone() })?;
+        let res = evaluate(
+            &shared,
+            &g,
+            &EvalArgs {
+                quiet: true,
+                ..args.clone()
+            },
+        )?;
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         if !res.ok() {
             code = 1;
             for (id, n) in &res.nodes {
                 if let NodeStatus::Failed { error } = &n.status {
-                    eprintln!("error: {}: node `{id}` ({}): {error}", path.display(), n.type_name);
+                    eprintln!(
+                        "error: {}: node `{id}` ({}): {error}",
+                        path.display(),
+                        n.type_name
+                    );
                 }
             }
         }
@@ -385,9 +505,19 @@ fn compare(graphs: &[PathBuf], registry: &Arc<Registry>, args: &EvalArgs, json: 
             .nodes
             .values()
             .filter(|n| n.type_name == "Evaluate")
-            .find_map(|n| n.outputs.get("metrics").and_then(|v| v.get::<t4d_nodes::types::Metrics>()).cloned());
+            .find_map(|n| {
+                n.outputs
+                    .get("metrics")
+                    .and_then(|v| v.get::<t4d_nodes::types::Metrics>())
+                    .cloned()
+            });
         let get = |k: &str| metrics.as_ref().and_then(|m| m.values.get(k).copied());
-        let computed: Vec<&str> = res.nodes.iter().filter(|(_, n)| matches!(n.status, NodeStatus::Computed { .. })).map(|(k, _)| k.as_str()).collect();
+        let computed: Vec<&str> = res
+            .nodes
+            .iter()
+            .filter(|(_, n)| matches!(n.status, NodeStatus::Computed { .. }))
+            .map(|(k, _)| k.as_str())
+            .collect();
         rows.push(serde_json::json!({
             "graph": path.display().to_string(),
             "pje": get("pje"), "re": get("re"), "lpe": get("lpe"),
@@ -433,28 +563,50 @@ fn bench_overhead(registry: &Arc<Registry>, n: usize, reps: usize) -> Result<i32
     let mut mem = Vec::new();
     let mut disk = Vec::new();
     let ev = Evaluator::new(registry.clone(), Arc::new(Cache::with_disk(&cache_dir)));
-    ev.evaluate(&Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?, &[]).map_err(anyhow::Error::new)?;
+    ev.evaluate(
+        &Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?,
+        &[],
+    )
+    .map_err(anyhow::Error::new)?;
     for _ in 0..reps {
         let t0 = Instant::now();
         let g = Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?;
         let r = ev.evaluate(&g, &[]).map_err(anyhow::Error::new)?;
         mem.push(t0.elapsed().as_secs_f64() * 1e3);
-        anyhow::ensure!(r.nodes.values().all(|n| matches!(n.status, NodeStatus::Cached { .. })), "not all cached");
+        anyhow::ensure!(
+            r.nodes
+                .values()
+                .all(|n| matches!(n.status, NodeStatus::Cached { .. })),
+            "not all cached"
+        );
         let t0 = Instant::now();
         let g = Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?;
         let ev2 = Evaluator::new(registry.clone(), Arc::new(Cache::with_disk(&cache_dir)));
         let r = ev2.evaluate(&g, &[]).map_err(anyhow::Error::new)?;
         disk.push(t0.elapsed().as_secs_f64() * 1e3);
-        anyhow::ensure!(r.nodes.values().all(|n| matches!(n.status, NodeStatus::Cached { .. })), "not all cached");
+        anyhow::ensure!(
+            r.nodes
+                .values()
+                .all(|n| matches!(n.status, NodeStatus::Cached { .. })),
+            "not all cached"
+        );
     }
     let med = |v: &mut Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
-    println!("overhead benchmark: {n} nodes, {reps} repetitions (graph load + validate + evaluate)");
+    println!(
+        "overhead benchmark: {n} nodes, {reps} repetitions (graph load + validate + evaluate)"
+    );
     println!("  cold (all computed, disk writes): {cold:.2} ms");
-    println!("  all cached, memory (median):      {:.2} ms", med(&mut mem));
-    println!("  all cached, new process / disk (median): {:.2} ms", med(&mut disk));
+    println!(
+        "  all cached, memory (median):      {:.2} ms",
+        med(&mut mem)
+    );
+    println!(
+        "  all cached, new process / disk (median): {:.2} ms",
+        med(&mut disk)
+    );
     let _ = std::fs::remove_dir_all(&dir);
     Ok(0)
 }
