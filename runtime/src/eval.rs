@@ -98,6 +98,11 @@ impl EvalResult {
                 let outs: serde_json::Map<String, serde_json::Value> =
                     r.outputs.iter().map(|(k, v)| (k.clone(), serde_json::Value::String(v.summary().to_string()))).collect();
                 o["outputs"] = serde_json::Value::Object(outs);
+                let details: serde_json::Map<String, serde_json::Value> =
+                    r.outputs.iter().filter_map(|(k, v)| v.details().map(|d| (k.clone(), d.clone()))).collect();
+                if !details.is_empty() {
+                    o["details"] = serde_json::Value::Object(details);
+                }
                 o
             })
             .collect();

@@ -122,6 +122,10 @@ pub trait PortValue: Any + Send + Sync + Serialize + DeserializeOwned {
     const PORT: PortType;
     /// A one-line human summary (counts, extents) for reports and the editor.
     fn summary(&self) -> String;
+    /// Full details for JSON reports (small values only, e.g. metrics); `None` by default.
+    fn details(&self) -> Option<serde_json::Value> {
+        None
+    }
 }
 
 /// A shared value on a wire: its port type, content digest and the data.
@@ -130,6 +134,7 @@ pub struct Value {
     ty: PortType,
     digest: Digest,
     summary: Arc<str>,
+    details: Option<Arc<serde_json::Value>>,
     data: Arc<dyn Any + Send + Sync>,
 }
 
@@ -191,6 +196,10 @@ impl Value {
     }
     pub fn summary(&self) -> &str {
         &self.summary
+    }
+    /// Full details for reports, when the type provides them.
+    pub fn details(&self) -> Option<&serde_json::Value> {
+        self.details.as_deref()
     }
     /// The data, if it is a `T`.
     pub fn get<T: PortValue>(&self) -> Option<&T> {
