@@ -162,11 +162,13 @@ impl Value {
         })?;
         let digest = Digest::of(&bytes);
         let summary: Arc<str> = v.summary().into();
+        let details = v.details().map(Arc::new);
         Ok((
             Value {
                 ty: T::PORT,
                 digest,
                 summary,
+                details,
                 data: Arc::new(v),
             },
             bytes,
@@ -180,10 +182,12 @@ impl Value {
             msg: e.to_string(),
         })?;
         let summary: Arc<str> = v.summary().into();
+        let details = v.details().map(Arc::new);
         Ok(Value {
             ty: T::PORT,
             digest: Digest::of(bytes),
             summary,
+            details,
             data: Arc::new(v),
         })
     }
