@@ -611,6 +611,21 @@ mod tests {
             );
             assert!(max_motion(&seq) > 0.05);
         }
+        if let Some(p) = shared("threejs-flamingo/Flamingo.glb") {
+            let seq = load_animated_mesh(&p, "0", 30.0, 0, 1.0, true).unwrap();
+            let ext = geom::bbox_diagonal(&seq.mesh.positions);
+            eprintln!(
+                "Flamingo: {} frames of {} welded vertices",
+                seq.frames.len(),
+                seq.mesh.positions.len()
+            );
+            assert!(seq.frames.len() > 5 && max_motion(&seq) > 0.05 * ext);
+        }
+        if let Some(p) = shared("khronos-simpleskin/SimpleSkin.gltf") {
+            let seq = load_animated_mesh(&p, "0", 30.0, 0, 1.0, false).unwrap();
+            assert_eq!(seq.mesh.positions.len(), 10);
+            assert!(max_motion(&seq) > 0.1);
+        }
         if let Some(p) = shared("threejs-robotexpressive/RobotExpressive.glb") {
             let seq = load_animated_mesh(&p, "Dance", 30.0, 10, 1.0, true).unwrap();
             let (lo, hi) = geom::bbox(&seq.mesh.positions).unwrap();
@@ -625,6 +640,125 @@ mod tests {
             assert_eq!(seq.mesh.positions.len(), 1820);
             assert!(max_motion(&seq) > 0.0);
         }
+    }
+
+    fn base64(bytes: &[u8]) -> String {
+        const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+        let mut out = String::new();
+        for c in bytes.chunks(3) {
+            let b = [c[0], *c.get(1).unwrap_or(&0), *c.get(2).unwrap_or(&0)];
+            let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
+            for k in 0..4 {
+                if k <= c.len() {
+                    out.push(A[(n >> (18 - 6 * k) & 63) as usize] as char);
+                } else {
+                    out.push('=');
+                }
+            }
+        }
+        out
+    }
+
+    /// A two-joint skinned triangle with a rotating child joint (LINEAR) and a stepping root (STEP); the skinned
+    /// mesh node's own translation must be ignored (glTF spec).
+    fn two_joint_gltf(dir: &Path) -> PathBuf {
+        let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let mut buf = Vec::new();
+        buf.extend(f32s(&[0.0, 0.5, 0.0, 0.0, 2.0, 0.0, 1.0, 1.0, 0.0])); // 0: positions
+        buf.extend([0u8, 0, 1, 0, 2, 0, 0, 0]); // 36: indices + pad
+        buf.extend([0u8, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0]); // 44: joints
+        buf.extend(f32s(&[
+            1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.0, 0.0,
+        ])); // 56: weights
+        let mut ibm = [0f32; 32];
+        for k in 0..4 {
+            ibm[5 * k] = 1.0;
+            ibm[16 + 5 * k] = 1.0;
+        }
+        ibm[16 + 13] = -1.0; // column-major translation y of IBM1
+        buf.extend(f32s(&ibm)); // 104: IBMs
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        buf.extend(f32s(&[0.0, 1.0])); // 232: rotation times
+        buf.extend(f32s(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h])); // 240: rotations
+        buf.extend(f32s(&[0.0, 0.5])); // 272: translation times
+        buf.extend(f32s(&[0.0, 0.0, 0.0, 0.0, 0.0, 3.0])); // 280: translations
+        assert_eq!(buf.len(), 304);
+        let views: Vec<serde_json::Value> = [
+            (0, 36),
+            (36, 6),
+            (44, 12),
+            (56, 48),
+            (104, 128),
+            (232, 8),
+            (240, 32),
+            (272, 8),
+            (280, 24),
+        ]
+        .iter()
+        .map(|(o, l)| serde_json::json!({"buffer": 0, "byteOffset": o, "byteLength": l}))
+        .collect();
+        let json = serde_json::json!({
+            "asset": {"version": "2.0"},
+            "scene": 0,
+            "scenes": [{"nodes": [0, 2]}],
+            "nodes": [
+                {"children": [1]},
+                {"translation": [0.0, 1.0, 0.0]},
+                {"mesh": 0, "skin": 0, "translation": [5.0, 0.0, 0.0]}
+            ],
+            "skins": [{"joints": [0, 1], "inverseBindMatrices": 4}],
+            "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "JOINTS_0": 2, "WEIGHTS_0": 3}, "indices": 1}]}],
+            "animations": [{"name": "bend", "samplers": [
+                {"input": 5, "output": 6, "interpolation": "LINEAR"},
+                {"input": 7, "output": 8, "interpolation": "STEP"}
+            ], "channels": [
+                {"sampler": 0, "target": {"node": 1, "path": "rotation"}},
+                {"sampler": 1, "target": {"node": 0, "path": "translation"}}
+            ]}],
+            "buffers": [{"byteLength": 304, "uri": format!("data:application/octet-stream;base64,{}", base64(&buf))}],
+            "bufferViews": views,
+            "accessors": [
+                {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0.0, 0.5, 0.0], "max": [1.0, 2.0, 0.0]},
+                {"bufferView": 1, "componentType": 5123, "count": 3, "type": "SCALAR"},
+                {"bufferView": 2, "componentType": 5121, "count": 3, "type": "VEC4"},
+                {"bufferView": 3, "componentType": 5126, "count": 3, "type": "VEC4"},
+                {"bufferView": 4, "componentType": 5126, "count": 2, "type": "MAT4"},
+                {"bufferView": 5, "componentType": 5126, "count": 2, "type": "SCALAR", "min": [0.0], "max": [1.0]},
+                {"bufferView": 6, "componentType": 5126, "count": 2, "type": "VEC4"},
+                {"bufferView": 7, "componentType": 5126, "count": 2, "type": "SCALAR", "min": [0.0], "max": [0.5]},
+                {"bufferView": 8, "componentType": 5126, "count": 2, "type": "VEC3"}
+            ]
+        });
+        let path = dir.join("bend.gltf");
+        std::fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
+        path
+    }
+
+    #[test]
+    fn analytic_two_joint_skin() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = two_joint_gltf(dir.path());
+        let seq = load_animated_mesh(&path, "bend", 4.0, 5, 1.0, false).unwrap();
+        assert_eq!(seq.frames.len(), 5);
+        let close = |a: &V3, b: V3| (a - b).norm() < 1e-6;
+        // t = 0: the bind pose (the mesh node's translation (5, 0, 0) is ignored).
+        let f0 = &seq.frames[0];
+        assert!(close(&f0[0], V3::new(0.0, 0.5, 0.0)) && close(&f0[1], V3::new(0.0, 2.0, 0.0)));
+        assert!(close(&f0[2], V3::new(1.0, 1.0, 0.0)));
+        // t = 0.25: joint 1 rotated 22.5° about z, the root not yet stepped.
+        let a = std::f64::consts::PI / 8.0;
+        assert!(
+            close(&seq.frames[1][1], V3::new(-a.sin(), 1.0 + a.cos(), 0.0)),
+            "{:?}",
+            seq.frames[1][1]
+        );
+        // t = 1: joint 1 at 90°, the root stepped to z = 3; the half/half vertex blends both.
+        let f4 = &seq.frames[4];
+        assert!(close(&f4[0], V3::new(0.0, 0.5, 3.0)), "{:?}", f4[0]);
+        assert!(close(&f4[1], V3::new(-1.0, 1.0, 3.0)), "{:?}", f4[1]);
+        assert!(close(&f4[2], V3::new(0.5, 1.5, 3.0)), "{:?}", f4[2]);
+        // STEP holds the first key until t = 0.5 exactly.
+        assert!(seq.frames[1][0].z.abs() < 1e-12 && (seq.frames[2][0].z - 3.0).abs() < 1e-12);
     }
 
     #[test]

@@ -144,9 +144,9 @@ pub fn world_matrices(parents: &[Option<usize>], pose: &Pose) -> Vec<M4> {
         // Collect the unresolved chain up to a resolved ancestor or a root, then resolve downwards.
         let mut chain = vec![start];
         let mut j = start;
-        while world[j].is_none() {
+        while world[j].is_none() && chain.len() <= n {
             match parents[j] {
-                Some(p) if world[p].is_none() => {
+                Some(p) if p < n && world[p].is_none() => {
                     chain.push(p);
                     j = p;
                 }
@@ -158,10 +158,12 @@ pub fn world_matrices(parents: &[Option<usize>], pose: &Pose) -> Vec<M4> {
                 continue;
             }
             let local = pose.local.get(k).copied().unwrap_or_default().matrix();
-            world[k] = Some(match parents[k].and_then(|p| world[p]) {
-                Some(pw) => pw * local,
-                None => local,
-            });
+            world[k] = Some(
+                match parents[k].and_then(|p| world.get(p).copied().flatten()) {
+                    Some(pw) => pw * local,
+                    None => local,
+                },
+            );
         }
     }
     world
@@ -334,6 +336,9 @@ pub fn slerp(a: &Quat, b: &Quat, u: f64) -> Quat {
 /// Sample one channel at time `t`: the value components (rotation as x, y, z, w).
 pub fn sample_channel(ch: &Channel, t: f64) -> Vec<f64> {
     let n = ch.times.len();
+    if n == 0 || ch.values.len() != n || ch.values.iter().any(|v| v.len() != ch.values[0].len()) {
+        return Vec::new();
+    }
     let cubic = ch.interp == Interp::CubicSpline;
     let width = if cubic {
         ch.values[0].len() / 3
@@ -523,6 +528,15 @@ pub fn read_scene(asset: &GltfAsset) -> Result<Scene, NodeError> {
                 .collect(),
             None => vec![M4::identity(); joints.len()],
         };
+        if inverse_bind
+            .iter()
+            .any(|m| m.iter().any(|x| !x.is_finite()))
+        {
+            return Err(asset.err(format!(
+                "skin {}: non-finite inverse bind matrix",
+                skin.index()
+            )));
+        }
         if inverse_bind.len() < joints.len() {
             return Err(asset.err(format!(
                 "skin {}: {} inverse bind matrices for {} joints",
