@@ -1271,11 +1271,29 @@ pub(crate) mod tests {
         params.insert("cy".into(), ParamValue::Float(24.0));
         params.insert("fx".into(), ParamValue::Float(50.0));
         params.insert("fy".into(), ParamValue::Float(50.0));
-        let ctx = CookCtx::standalone("render", params);
+        let ctx = CookCtx::standalone("render", params.clone());
         let mut inputs = std::collections::BTreeMap::new();
         inputs.insert("sequence".to_string(), Value::encode(seq).unwrap().0);
-        let out = RenderDepthNode.cook(&ctx, &Inputs::from_values(inputs));
+        let out = RenderDepthNode.cook(&ctx, &Inputs::from_values(inputs.clone()));
         assert!(out.is_ok());
+        // With out_dir the node writes the folder and records every file it wrote.
+        let dir = tempfile::tempdir().unwrap();
+        params.insert(
+            "out_dir".into(),
+            ParamValue::Str(dir.path().join("cap").to_string_lossy().into_owned()),
+        );
+        let ctx = CookCtx::standalone("render", params);
+        assert!(RenderDepthNode
+            .cook(&ctx, &Inputs::from_values(inputs))
+            .is_ok());
+        for f in [
+            "depth/000000.png",
+            "mask/000000.png",
+            "intrinsics.txt",
+            "cam_to_world.txt",
+        ] {
+            assert!(dir.path().join("cap").join(f).is_file(), "{f}");
+        }
         let info = RenderDepthNode.info();
         assert_eq!(info.type_name, "RenderDepth");
         assert!(info.output_spec("files").is_some());
@@ -1303,35 +1321,47 @@ pub(crate) mod tests {
         assert!(dt < 10.0);
     }
 
+    /// Process CPU time (user + system, all threads) in seconds, from /proc/self/stat (Linux).
+    fn cpu_seconds() -> f64 {
+        let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+        let rest = s.rsplit(')').next().unwrap_or("");
+        let f: Vec<f64> = rest
+            .split_whitespace()
+            .map(|t| t.parse().unwrap_or(0.0))
+            .collect();
+        // Fields 14 and 15 of the stat line (utime, stime) are the 12th and 13th after the `)`.
+        (f.get(11).unwrap_or(&0.0) + f.get(12).unwrap_or(&0.0)) / 100.0
+    }
+
+    fn timed<T>(f: impl FnOnce() -> T) -> (T, f64, f64) {
+        let (c, t) = (cpu_seconds(), std::time::Instant::now());
+        let out = f();
+        (out, t.elapsed().as_secs_f64(), cpu_seconds() - c)
+    }
+
     /// Whole-node costs on 120 Fox frames: render, value encoding (digest), folder writing, back-projection.
+    /// Wall and CPU seconds (the CPU time is the meaningful one on a loaded machine).
     /// Run with `cargo test --workspace fox_120_frames_pipeline_bench -- --ignored --nocapture`.
     #[test]
     #[ignore]
     fn fox_120_frames_pipeline_bench() {
         let seq = fox_sequence(120);
-        let t = std::time::Instant::now();
-        let r = render_depth(&seq, &RenderSettings::default()).unwrap();
-        let render = t.elapsed().as_secs_f64();
+        let (r, w1, c1) = timed(|| render_depth(&seq, &RenderSettings::default()).unwrap());
         let mut no_truth = RenderSettings::default();
         no_truth.ground_truth = false;
-        let t = std::time::Instant::now();
-        let r2 = render_depth(&seq, &no_truth).unwrap();
-        let render_nt = t.elapsed().as_secs_f64();
-        let t = std::time::Instant::now();
-        let (_, bytes) = t4d_runtime::Value::encode(r.video.clone()).unwrap();
-        let encode = t.elapsed().as_secs_f64();
+        let (r2, w2, c2) = timed(|| render_depth(&seq, &no_truth).unwrap());
+        let ((_, bytes), w3, c3) = timed(|| t4d_runtime::Value::encode(r.video.clone()).unwrap());
+        let ((_, bytes2), w4, c4) = timed(|| t4d_runtime::Value::encode(r2.video.clone()).unwrap());
         let dir = tempfile::tempdir().unwrap();
-        let t = std::time::Instant::now();
-        write_transfer4d_folder(dir.path(), &r2.video).unwrap();
-        let write = t.elapsed().as_secs_f64();
-        let t = std::time::Instant::now();
-        let (mesh, clouds) =
-            crate::back_project::back_project(&r.video, &Default::default()).unwrap();
-        let bp = t.elapsed().as_secs_f64();
+        let (_, w5, c5) = timed(|| write_transfer4d_folder(dir.path(), &r2.video).unwrap());
+        let ((mesh, clouds), w6, c6) =
+            timed(|| crate::back_project::back_project(&r.video, &Default::default()).unwrap());
         eprintln!(
-            "render {render:.3} s (without truth {render_nt:.3} s), encode {encode:.3} s ({} MB), write folder \
-             {write:.3} s, back-project {bp:.3} s ({} mesh vertices, {} cloud points in frame 0)",
+            "wall/CPU s: render {w1:.3}/{c1:.2} (no truth {w2:.3}/{c2:.2}); encode {w3:.3}/{c3:.2} ({} MB; no \
+             truth {w4:.3}/{c4:.2}, {} MB); write folder {w5:.3}/{c5:.2}; back-project {w6:.3}/{c6:.2} ({} mesh \
+             vertices, {} points in frame 0)",
             bytes.len() / 1_000_000,
+            bytes2.len() / 1_000_000,
             mesh.positions.len(),
             clouds.frames[0].points.len()
         );
