@@ -1,0 +1,632 @@
+//! glTF 2.0 binary (`.glb`) of a rigged, animated mesh, in the bone convention documented on
+//! [`Rig`](crate::types::Rig).
+//!
+//! Layout of the document:
+//! - node 0: the mesh (skinned, untransformed, a scene root as the spec recommends for skinned meshes);
+//! - node 1: `Armature`, an identity-transform parent of the root joint(s) and the skin's `skeleton`; it is also
+//!   the skin's last joint when some vertex has no weights (such vertices stay put, like in
+//!   [`pose_rig`](crate::geom::pose_rig));
+//! - node 2 + j: rig joint `j` (`joint_<j>`), at `head(j)`: translation `head(j) − head(p)` (the root: `head(root)`),
+//!   rest rotation identity, inverse bind matrix `T(−head(j))`.
+//!
+//! One animation `capture`: per joint a LINEAR rotation channel `R_j(t)`, per root a LINEAR translation channel
+//! `head(root) + root_translation[t]`, keyframes at `t / fps`. Evaluated the glTF way
+//! (`Σ_j w_j · G_j(t) · IBM_j · v`), frame t reproduces the convention's LBS exactly (up to f32 rounding):
+//! `G_j(t) = W_j(t)` and `IBM_j = T(−head(j))`.
+
+use std::collections::BTreeMap;
+
+use gltf_json as json;
+use json::validation::{Checked::Valid, USize64};
+use t4d_runtime::NodeError;
+
+use crate::geom::{rig_head, topological_joints, vertex_normals};
+use crate::types::{Animation, Quat, V3};
+
+/// Collects the binary chunk: buffer views (4-byte aligned) and accessors.
+struct Bin {
+    data: Vec<u8>,
+    views: Vec<json::buffer::View>,
+    accessors: Vec<json::Accessor>,
+}
+
+impl Bin {
+    fn view(
+        &mut self,
+        bytes: &[u8],
+        target: Option<json::buffer::Target>,
+    ) -> json::Index<json::buffer::View> {
+        while self.data.len() % 4 != 0 {
+            self.data.push(0);
+        }
+        let offset = self.data.len();
+        self.data.extend_from_slice(bytes);
+        self.views.push(json::buffer::View {
+            buffer: json::Index::new(0),
+            byte_length: USize64::from(bytes.len()),
+            byte_offset: Some(USize64::from(offset)),
+            byte_stride: None,
+            name: None,
+            target: target.map(Valid),
+            extensions: None,
+            extras: Default::default(),
+        });
+        json::Index::new(self.views.len() as u32 - 1)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn accessor(
+        &mut self,
+        bytes: &[u8],
+        target: Option<json::buffer::Target>,
+        count: usize,
+        component: json::accessor::ComponentType,
+        ty: json::accessor::Type,
+        min_max: Option<(Vec<f32>, Vec<f32>)>,
+        name: &str,
+    ) -> json::Index<json::Accessor> {
+        let view = self.view(bytes, target);
+        let (min, max) = match min_max {
+            Some((lo, hi)) => (Some(json::Value::from(lo)), Some(json::Value::from(hi))),
+            None => (None, None),
+        };
+        self.accessors.push(json::Accessor {
+            buffer_view: Some(view),
+            byte_offset: None,
+            count: USize64::from(count),
+            component_type: Valid(json::accessor::GenericComponentType(component)),
+            extensions: None,
+            extras: Default::default(),
+            type_: Valid(ty),
+            min,
+            max,
+            name: Some(name.to_string()),
+            normalized: false,
+            sparse: None,
+        });
+        json::Index::new(self.accessors.len() as u32 - 1)
+    }
+}
+
+fn f32_bytes(v: impl IntoIterator<Item = f32>) -> Vec<u8> {
+    v.into_iter().flat_map(f32::to_le_bytes).collect()
+}
+
+fn v3f(v: &V3) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+fn min_max3(points: impl Iterator<Item = [f32; 3]>) -> (Vec<f32>, Vec<f32>) {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for p in points {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    (lo.to_vec(), hi.to_vec())
+}
+
+/// Check an [`Animation`] for what the exporters need: sizes, finiteness, a joint forest, weights in range.
+pub fn validate_animation(anim: &Animation) -> Result<(), NodeError> {
+    let rig = &anim.rig;
+    let n = rig.joints.len();
+    let nv = rig.mesh.positions.len();
+    let bad = |m: String| Err(NodeError::invalid(format!("Export: animation {m}")));
+    if n == 0 {
+        return bad("has a rig with no joints".into());
+    }
+    if rig.parents.len() != n {
+        return bad(format!(
+            "rig has {} parents for {n} joints",
+            rig.parents.len()
+        ));
+    }
+    if topological_joints(&rig.parents).is_none() {
+        return bad("rig parents do not form a tree (cycle or index out of range)".into());
+    }
+    if rig.joints.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
+        return bad("rig has non-finite joint positions".into());
+    }
+    if rig
+        .mesh
+        .positions
+        .iter()
+        .any(|p| !p.iter().all(|c| c.is_finite()))
+    {
+        return bad("rig mesh has non-finite vertex positions".into());
+    }
+    if let Some(t) = rig
+        .mesh
+        .triangles
+        .iter()
+        .find(|t| t.iter().any(|&i| i as usize >= nv))
+    {
+        return bad(format!(
+            "rig mesh triangle {t:?} indexes past {nv} vertices"
+        ));
+    }
+    if !rig.weights.is_empty() && rig.weights.len() != nv {
+        return bad(format!(
+            "rig has weights for {} vertices, mesh has {nv}",
+            rig.weights.len()
+        ));
+    }
+    for (v, ws) in rig.weights.iter().enumerate() {
+        for &(j, w) in ws {
+            if j as usize >= n || !w.is_finite() || w < 0.0 {
+                return bad(format!("rig weight ({j}, {w}) of vertex {v} is invalid"));
+            }
+        }
+    }
+    let frames = anim.local_rotations.len();
+    if let Some((t, r)) = anim
+        .local_rotations
+        .iter()
+        .enumerate()
+        .find(|(_, r)| r.len() != n)
+    {
+        return bad(format!(
+            "frame {t} has {} rotations for {n} joints",
+            r.len()
+        ));
+    }
+    if anim
+        .local_rotations
+        .iter()
+        .flatten()
+        .any(|q| !q.coords.iter().all(|c| c.is_finite()))
+    {
+        return bad("has non-finite rotations".into());
+    }
+    if !anim.root_translation.is_empty() && anim.root_translation.len() != frames {
+        return bad(format!(
+            "has {} root translations for {frames} frames",
+            anim.root_translation.len()
+        ));
+    }
+    if anim
+        .root_translation
+        .iter()
+        .any(|p| !p.iter().all(|c| c.is_finite()))
+    {
+        return bad("has non-finite root translations".into());
+    }
+    if frames > 0 && !(anim.fps.is_finite() && anim.fps > 0.0) {
+        return bad(format!("has an invalid frame rate {}", anim.fps));
+    }
+    Ok(())
+}
+
+/// Per vertex: up to 4 (joint, weight) pairs, weights normalised in f32 so that they sum to 1 there.
+/// Vertices with no weights get the static joint `static_joint` (returned flag says whether it is used).
+fn vertex_influences(anim: &Animation, static_joint: u32) -> (Vec<[(u32, f32); 4]>, bool) {
+    let nv = anim.rig.mesh.positions.len();
+    let mut used_static = false;
+    let out = (0..nv)
+        .map(|v| {
+            let mut ws: Vec<(u32, f64)> = anim
+                .rig
+                .weights
+                .get(v)
+                .map(|w| w.iter().copied().filter(|&(_, w)| w > 0.0).collect())
+                .unwrap_or_default();
+            ws.sort_by(|a, b| b.1.total_cmp(&a.1));
+            ws.truncate(4);
+            let total: f64 = ws.iter().map(|w| w.1).sum();
+            let mut slots = [(0u32, 0f32); 4];
+            if ws.is_empty() || total <= 0.0 {
+                used_static = true;
+                slots[0] = (static_joint, 1.0);
+                return slots;
+            }
+            for (k, &(j, w)) in ws.iter().enumerate() {
+                slots[k] = (j, (w / total) as f32);
+            }
+            // Put the f32 rounding residue on the largest weight so the sum is 1 in f32.
+            let s: f32 = slots.iter().map(|s| s.1).sum();
+            slots[0].1 += 1.0 - s;
+            slots
+        })
+        .collect();
+    (out, used_static)
+}
+
+/// The glb bytes of an animated rig (see the module doc for the layout).
+pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
+    use json::accessor::{ComponentType as C, Type as Ty};
+    use json::buffer::Target;
+    validate_animation(anim)?;
+    let rig = &anim.rig;
+    let n = rig.joints.len();
+    let nv = rig.mesh.positions.len();
+    let heads: Vec<V3> = (0..n)
+        .map(|j| rig_head(&rig.joints, &rig.parents, j))
+        .collect();
+    let mut bin = Bin {
+        data: Vec::new(),
+        views: Vec::new(),
+        accessors: Vec::new(),
+    };
+
+    // --- mesh ---
+    let static_joint = n as u32; // the armature node, used only when some vertex has no weights
+    let (infl, used_static) = vertex_influences(anim, static_joint);
+    let mut attributes = BTreeMap::new();
+    let mut indices = None;
+    if nv > 0 {
+        let pos: Vec<[f32; 3]> = rig.mesh.positions.iter().map(v3f).collect();
+        let mm = min_max3(pos.iter().copied());
+        let a = bin.accessor(
+            &f32_bytes(pos.iter().flatten().copied()),
+            Some(Target::ArrayBuffer),
+            nv,
+            C::F32,
+            Ty::Vec3,
+            Some(mm),
+            "POSITION",
+        );
+        attributes.insert(Valid(json::mesh::Semantic::Positions), a);
+
+        let normals = if rig.mesh.normals.len() == nv {
+            rig.mesh.normals.clone()
+        } else {
+            vertex_normals(&rig.mesh)
+        };
+        let nrm: Vec<f32> = normals
+            .iter()
+            .flat_map(|v| {
+                let f = [v.x as f32, v.y as f32, v.z as f32];
+                let l = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+                if l.is_finite() && l > 1e-12 {
+                    [f[0] / l, f[1] / l, f[2] / l]
+                } else {
+                    [0.0, 1.0, 0.0]
+                }
+            })
+            .collect();
+        let a = bin.accessor(
+            &f32_bytes(nrm),
+            Some(Target::ArrayBuffer),
+            nv,
+            C::F32,
+            Ty::Vec3,
+            None,
+            "NORMAL",
+        );
+        attributes.insert(Valid(json::mesh::Semantic::Normals), a);
+
+        let skin_joints = n + usize::from(used_static);
+        let (jbytes, jtype): (Vec<u8>, C) = if skin_joints <= 256 {
+            (
+                infl.iter().flat_map(|s| s.map(|(j, _)| j as u8)).collect(),
+                C::U8,
+            )
+        } else if skin_joints <= 65536 {
+            (
+                infl.iter()
+                    .flat_map(|s| s.map(|(j, _)| j as u16))
+                    .flat_map(u16::to_le_bytes)
+                    .collect(),
+                C::U16,
+            )
+        } else {
+            return Err(NodeError::invalid(format!(
+                "Export: {skin_joints} joints exceed glTF's 65536-joint limit"
+            )));
+        };
+        let a = bin.accessor(
+            &jbytes,
+            Some(Target::ArrayBuffer),
+            nv,
+            jtype,
+            Ty::Vec4,
+            None,
+            "JOINTS_0",
+        );
+        attributes.insert(Valid(json::mesh::Semantic::Joints(0)), a);
+        let a = bin.accessor(
+            &f32_bytes(infl.iter().flat_map(|s| s.map(|(_, w)| w))),
+            Some(Target::ArrayBuffer),
+            nv,
+            C::F32,
+            Ty::Vec4,
+            None,
+            "WEIGHTS_0",
+        );
+        attributes.insert(Valid(json::mesh::Semantic::Weights(0)), a);
+
+        if !rig.mesh.triangles.is_empty() {
+            let idx: Vec<u8> = rig
+                .mesh
+                .triangles
+                .iter()
+                .flatten()
+                .flat_map(|i| i.to_le_bytes())
+                .collect();
+            indices = Some(bin.accessor(
+                &idx,
+                Some(Target::ElementArrayBuffer),
+                rig.mesh.triangles.len() * 3,
+                C::U32,
+                Ty::Scalar,
+                None,
+                "indices",
+            ));
+        }
+    }
+
+    // --- skin ---
+    let joint_node = |j: usize| json::Index::<json::Node>::new(2 + j as u32);
+    let armature = json::Index::<json::Node>::new(1);
+    let mut ibm: Vec<f32> = Vec::with_capacity((n + 1) * 16);
+    for h in &heads {
+        ibm.extend_from_slice(&[
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+            0.0,
+            -h.x as f32,
+            -h.y as f32,
+            -h.z as f32,
+            1.0,
+        ]);
+    }
+    let mut skin_joints: Vec<json::Index<json::Node>> = (0..n).map(joint_node).collect();
+    if used_static {
+        ibm.extend_from_slice(&[
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ]);
+        skin_joints.push(armature);
+    }
+    let ibm_acc = bin.accessor(
+        &f32_bytes(ibm),
+        None,
+        skin_joints.len(),
+        C::F32,
+        Ty::Mat4,
+        None,
+        "inverseBindMatrices",
+    );
+
+    // --- nodes ---
+    let mut children: Vec<Vec<json::Index<json::Node>>> = vec![Vec::new(); n];
+    let mut roots = Vec::new();
+    for (j, p) in rig.parents.iter().enumerate() {
+        match p {
+            Some(p) => children[*p as usize].push(joint_node(j)),
+            None => roots.push(joint_node(j)),
+        }
+    }
+    let mut nodes = vec![
+        json::Node {
+            mesh: (nv > 0).then(|| json::Index::new(0)),
+            skin: (nv > 0).then(|| json::Index::new(0)),
+            name: Some("mesh".into()),
+            ..Default::default()
+        },
+        json::Node {
+            children: Some(roots),
+            name: Some("Armature".into()),
+            ..Default::default()
+        },
+    ];
+    for j in 0..n {
+        let t = match rig.parents[j] {
+            Some(p) => heads[j] - heads[p as usize],
+            None => heads[j],
+        };
+        let ch = std::mem::take(&mut children[j]);
+        nodes.push(json::Node {
+            children: (!ch.is_empty()).then_some(ch),
+            name: Some(format!("joint_{j}")),
+            translation: (t != V3::zeros()).then(|| v3f(&t)),
+            ..Default::default()
+        });
+    }
+
+    // --- animation ---
+    let frames = anim.local_rotations.len();
+    let mut animations = Vec::new();
+    if frames > 0 {
+        let times: Vec<f32> = (0..frames).map(|t| (t as f64 / anim.fps) as f32).collect();
+        if times.windows(2).any(|w| w[1] <= w[0]) {
+            return Err(NodeError::invalid(format!(
+                "Export: frame rate {} gives key times that are not increasing in f32",
+                anim.fps
+            )));
+        }
+        let input = bin.accessor(
+            &f32_bytes(times.iter().copied()),
+            None,
+            frames,
+            C::F32,
+            Ty::Scalar,
+            Some((vec![times[0]], vec![times[frames - 1]])),
+            "time",
+        );
+        let mut samplers = Vec::new();
+        let mut channels = Vec::new();
+        let mut add = |samplers: &mut Vec<json::animation::Sampler>,
+                       out: json::Index<json::Accessor>,
+                       node: json::Index<json::Node>,
+                       path: json::animation::Property| {
+            samplers.push(json::animation::Sampler {
+                extensions: None,
+                extras: Default::default(),
+                input,
+                interpolation: Valid(json::animation::Interpolation::Linear),
+                output: out,
+            });
+            channels.push(json::animation::Channel {
+                sampler: json::Index::new(samplers.len() as u32 - 1),
+                target: json::animation::Target {
+                    extensions: None,
+                    extras: Default::default(),
+                    node,
+                    path: Valid(path),
+                },
+                extensions: None,
+                extras: Default::default(),
+            });
+        };
+        for j in 0..n {
+            let mut prev: Option<Quat> = None;
+            let mut q4 = Vec::with_capacity(frames * 4);
+            for t in 0..frames {
+                let mut q = anim.local_rotations[t][j];
+                // Keep consecutive keys in one hemisphere so that slerp between them takes the short way.
+                if let Some(p) = prev {
+                    if p.coords.dot(&q.coords) < 0.0 {
+                        q = Quat::new_unchecked(-q.into_inner());
+                    }
+                }
+                prev = Some(q);
+                let c = q.coords; // (x, y, z, w)
+                let f = [c[0] as f32, c[1] as f32, c[2] as f32, c[3] as f32];
+                let l = f.iter().map(|x| x * x).sum::<f32>().sqrt();
+                q4.extend(f.iter().map(|x| x / l));
+            }
+            let out = bin.accessor(
+                &f32_bytes(q4),
+                None,
+                frames,
+                C::F32,
+                Ty::Vec4,
+                None,
+                &format!("rotation_{j}"),
+            );
+            add(
+                &mut samplers,
+                out,
+                joint_node(j),
+                json::animation::Property::Rotation,
+            );
+        }
+        for j in (0..n).filter(|&j| rig.parents[j].is_none()) {
+            let tr: Vec<f32> = (0..frames)
+                .flat_map(|t| {
+                    let d = anim.root_translation.get(t).copied().unwrap_or_default();
+                    v3f(&(heads[j] + d))
+                })
+                .collect();
+            let out = bin.accessor(
+                &f32_bytes(tr),
+                None,
+                frames,
+                C::F32,
+                Ty::Vec3,
+                None,
+                &format!("translation_{j}"),
+            );
+            add(
+                &mut samplers,
+                out,
+                joint_node(j),
+                json::animation::Property::Translation,
+            );
+        }
+        animations.push(json::Animation {
+            extensions: None,
+            extras: Default::default(),
+            channels,
+            name: Some("capture".into()),
+            samplers,
+        });
+    }
+
+    while bin.data.len() % 4 != 0 {
+        bin.data.push(0);
+    }
+    let root = json::Root {
+        accessors: bin.accessors,
+        animations,
+        asset: json::Asset {
+            generator: Some("t4d Export".into()),
+            ..Default::default()
+        },
+        buffers: vec![json::Buffer {
+            byte_length: USize64::from(bin.data.len()),
+            name: None,
+            uri: None,
+            extensions: None,
+            extras: Default::default(),
+        }],
+        buffer_views: bin.views,
+        meshes: if nv > 0 {
+            vec![json::Mesh {
+                extensions: None,
+                extras: Default::default(),
+                name: Some("mesh".into()),
+                primitives: vec![json::mesh::Primitive {
+                    attributes,
+                    extensions: None,
+                    extras: Default::default(),
+                    indices,
+                    material: None,
+                    mode: Valid(json::mesh::Mode::Triangles),
+                    targets: None,
+                }],
+                weights: None,
+            }]
+        } else {
+            vec![]
+        },
+        nodes,
+        scene: Some(json::Index::new(0)),
+        scenes: vec![json::Scene {
+            extensions: None,
+            extras: Default::default(),
+            name: Some("scene".into()),
+            nodes: vec![json::Index::new(0), armature],
+        }],
+        skins: if nv > 0 {
+            vec![json::Skin {
+                extensions: None,
+                extras: Default::default(),
+                inverse_bind_matrices: Some(ibm_acc),
+                joints: skin_joints,
+                name: Some("rig".into()),
+                skeleton: Some(armature),
+            }]
+        } else {
+            vec![]
+        },
+        ..Default::default()
+    };
+    let json_bytes = json::serialize::to_vec(&root)
+        .map_err(|e| NodeError::Other(format!("Export: glTF JSON serialisation failed: {e}")))?;
+    Ok(glb_container(&json_bytes, &bin.data))
+}
+
+/// Wrap a JSON chunk and a BIN chunk into a GLB container (both chunks padded to 4 bytes).
+pub fn glb_container(json_bytes: &[u8], bin: &[u8]) -> Vec<u8> {
+    let pad = |n: usize| (4 - n % 4) % 4;
+    let jl = json_bytes.len() + pad(json_bytes.len());
+    let bl = bin.len() + pad(bin.len());
+    let total = 12 + 8 + jl + if bl > 0 { 8 + bl } else { 0 };
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(jl as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(json_bytes);
+    out.extend(std::iter::repeat_n(b' ', jl - json_bytes.len()));
+    if bl > 0 {
+        out.extend_from_slice(&(bl as u32).to_le_bytes());
+        out.extend_from_slice(b"BIN\0");
+        out.extend_from_slice(bin);
+        out.extend(std::iter::repeat_n(0u8, bl - bin.len()));
+    }
+    out
+}
