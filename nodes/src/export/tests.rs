@@ -479,12 +479,24 @@ fn write_sample_exports() {
         path: out.join("fox_walk.glb"),
         bvh_path: out.join("fox_walk.bvh"),
         skel_path: out.join("fox_walk.skel"),
+        obj_dir: out.join("fox_walk_obj"),
         ..Default::default()
     };
     for (path, bytes) in export_files(&p, Some(&anim), None, None).unwrap() {
         t4d_runtime::write_atomic(&path, &bytes).unwrap();
         eprintln!("wrote {}", path.display());
     }
+    // Posed joint positions per frame, for comparing with the BVH as posed by Blender.
+    let jp: Vec<Vec<[f64; 3]>> = anim
+        .joint_positions
+        .iter()
+        .map(|f| f.iter().map(|p| [p.x, p.y, p.z]).collect())
+        .collect();
+    t4d_runtime::write_atomic(
+        &out.join("fox_walk_joints.json"),
+        serde_json::to_string(&jp).unwrap().as_bytes(),
+    )
+    .unwrap();
     let chain = chain_animation();
     t4d_runtime::write_atomic(&out.join("chain.glb"), &glb_bytes(&chain).unwrap()).unwrap();
     t4d_runtime::write_atomic(
