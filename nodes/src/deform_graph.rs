@@ -1,4 +1,560 @@
-//! (not yet implemented)
+//! Embedded deformation graph (Sumner, Schmid & Pauly, "Embedded Deformation for Shape Manipulation", 2007) over
+//! the incomplete source mesh, as used by Transfer4D (Maheshwari & Narain) Sec. 3.1 for non-rigid tracking.
+//!
+//! - **Nodes**: greedy sampling as in the paper's code / NeuralTracking (`sample_nodes`): vertices are visited in a
+//!   shuffled order (fixed seed, so the graph is reproducible and cacheable) and a vertex becomes a node when no
+//!   existing node lies within the node coverage σ. A uniform hash grid of cell σ makes this O(|V|).
+//! - **Edges**: each node's `neighbors` (8) nearest nodes *along the mesh* (Dijkstra over mesh edges, as
+//!   NeuralTracking's `compute_edges_geodesic`), weight exp(−d²/2σ²). A node with fewer than 2 geodesic neighbours
+//!   (a small connected component) is linked to its Euclidean nearest nodes instead, so the graph spans meshes with
+//!   several components and every node is constrained by the ARAP term.
+//! - **Vertex weights** (Eq. 3): each vertex is bound to its ≤ `max_weights` (4) geodesically nearest nodes with
+//!   w = exp(−d²/2σ²), normalised to sum 1 (Euclidean nearest nodes for vertices that no node reaches along the mesh).
+
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashMap};
+use std::num::NonZeroUsize;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use rayon::prelude::*;
+use t4d_runtime::prelude::*;
+
+use crate::types::{DeformGraph, Mesh, V3};
+
+/// Build the embedded deformation graph of `mesh` (see the module docs).
+///
+/// `node_coverage` is σ in scene units; `neighbors` the number of graph neighbours per node; `max_weights` the
+/// number of nodes each vertex is bound to.
+pub fn build_deform_graph(
+    mesh: &Mesh,
+    node_coverage: f64,
+    neighbors: usize,
+    max_weights: usize,
+) -> Result<DeformGraph, NodeError> {
+    let n = mesh.positions.len();
+    if n == 0 {
+        return Err(NodeError::invalid(
+            "DeformGraphBuild: the mesh has no vertices",
+        ));
+    }
+    if !(node_coverage.is_finite() && node_coverage > 0.0) {
+        return Err(NodeError::invalid(format!(
+            "DeformGraphBuild: param `node_coverage` must be a positive number, got {node_coverage}"
+        )));
+    }
+    if neighbors == 0 || max_weights == 0 {
+        return Err(NodeError::invalid(
+            "DeformGraphBuild: params `neighbors` and `max_weights` must be at least 1",
+        ));
+    }
+    if let Some(i) = mesh
+        .positions
+        .iter()
+        .position(|p| !p.iter().all(|c| c.is_finite()))
+    {
+        return Err(NodeError::invalid(format!(
+            "DeformGraphBuild: mesh vertex {i} is not finite ({:?})",
+            mesh.positions[i]
+        )));
+    }
+    if let Some(t) = mesh
+        .triangles
+        .iter()
+        .position(|t| t.iter().any(|&i| i as usize >= n))
+    {
+        return Err(NodeError::invalid(format!(
+            "DeformGraphBuild: triangle {t} refers to a vertex beyond the {n} vertices"
+        )));
+    }
+    let sigma = node_coverage;
+    let adj = mesh_adjacency(mesh);
+
+    // 1. Greedy node sampling (no two nodes within σ).
+    let node_vertex = sample_nodes(&mesh.positions, sigma);
+    let nodes: Vec<V3> = node_vertex
+        .iter()
+        .map(|&v| mesh.positions[v as usize])
+        .collect();
+    let n_nodes = nodes.len();
+    let mut vertex_node = vec![u32::MAX; n];
+    for (k, &v) in node_vertex.iter().enumerate() {
+        vertex_node[v as usize] = k as u32;
+    }
+
+    // 2. Per-node Dijkstra over the mesh: geodesic neighbour nodes and node-to-vertex distances.
+    let reach = 2.0 * sigma;
+    let per_node: Vec<(Vec<(u32, f64)>, Vec<(u32, f64)>)> = node_vertex
+        .par_iter()
+        .enumerate()
+        .map_init(
+            || DijkstraScratch::new(n),
+            |scratch, (k, &src)| {
+                scratch.run(
+                    &adj,
+                    src,
+                    |v, d, found| {
+                        let other = vertex_node[v as usize];
+                        let is_neighbor = other != u32::MAX && other as usize != k;
+                        let stop = found >= neighbors && d > reach;
+                        (is_neighbor.then_some(other), stop)
+                    },
+                    neighbors,
+                )
+            },
+        )
+        .collect();
+
+    // Euclidean kd-tree over the nodes for the fallbacks.
+    let node_pts: Vec<[f64; 3]> = nodes.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&node_pts)
+        .map_err(|e| NodeError::Other(format!("DeformGraphBuild: kd-tree over nodes: {e:?}")))?;
+    let knn = |p: &V3, k: usize| -> Vec<(u32, f64)> {
+        let Some(k) = NonZeroUsize::new(k.min(n_nodes)) else {
+            return vec![];
+        };
+        tree.query(&[p.x, p.y, p.z])
+            .nearest_n::<SquaredEuclidean<f64>>(k)
+            .execute()
+            .into_iter()
+            .map(|r| (r.item, r.distance.max(0.0).sqrt()))
+            .collect()
+    };
+    let gauss = |d: f64| (-(d * d) / (2.0 * sigma * sigma)).exp();
+
+    // 3. Edges.
+    let want = neighbors.min(n_nodes.saturating_sub(1));
+    let edges: Vec<Vec<(u32, f64)>> = (0..n_nodes)
+        .into_par_iter()
+        .map(|k| {
+            let geo = &per_node[k].0;
+            let mut e: Vec<(u32, f64)> = geo.iter().map(|&(m, d)| (m, gauss(d))).collect();
+            if geo.len() < 2 && want > geo.len() {
+                // Small component: link to the Euclidean nearest nodes (weight floored so that the ARAP term
+                // still ties the component to the rest of the graph).
+                for (m, d) in knn(&nodes[k], want + 1) {
+                    if e.len() >= want {
+                        break;
+                    }
+                    if m as usize != k && !e.iter().any(|&(o, _)| o == m) {
+                        e.push((m, gauss(d).max(1e-2)));
+                    }
+                }
+            }
+            e
+        })
+        .collect();
+
+    // 4. Vertex weights (Eq. 3): invert the node → vertex distances.
+    let mut per_vertex: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n];
+    for (k, (_, reached)) in per_node.iter().enumerate() {
+        for &(v, d) in reached {
+            per_vertex[v as usize].push((k as u32, d));
+        }
+    }
+    let vertex_weights: Vec<Vec<(u32, f64)>> = per_vertex
+        .into_par_iter()
+        .enumerate()
+        .map(|(v, mut cands)| {
+            if cands.is_empty() {
+                cands = knn(&mesh.positions[v], max_weights);
+            }
+            cands.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+            cands.truncate(max_weights);
+            normalised_weights(&cands, sigma)
+        })
+        .collect();
+
+    Ok(DeformGraph {
+        nodes,
+        node_vertex,
+        edges,
+        vertex_weights,
+        sigma,
+    })
+}
+
+/// exp(−d²/2σ²) weights of candidates sorted by increasing distance, normalised to sum 1 (computed relative to
+/// the nearest one, so that far-away candidates never underflow to an all-zero row).
+fn normalised_weights(cands: &[(u32, f64)], sigma: f64) -> Vec<(u32, f64)> {
+    let Some(&(_, d0)) = cands.first() else {
+        return vec![];
+    };
+    let s2 = 2.0 * sigma * sigma;
+    let raw: Vec<f64> = cands
+        .iter()
+        .map(|&(_, d)| (-(d * d - d0 * d0) / s2).exp())
+        .collect();
+    let sum: f64 = raw.iter().sum();
+    cands
+        .iter()
+        .zip(raw)
+        .map(|(&(k, _), w)| (k, w / sum))
+        .filter(|&(_, w)| w > 0.0)
+        .collect()
+}
+
+/// Mesh edges as a CSR adjacency with Euclidean lengths.
+pub(crate) struct Adjacency {
+    pub offsets: Vec<usize>,
+    pub targets: Vec<(u32, f64)>,
+}
+
+pub(crate) fn mesh_adjacency(mesh: &Mesh) -> Adjacency {
+    let n = mesh.positions.len();
+    let mut pairs: Vec<(u32, u32)> = Vec::with_capacity(mesh.triangles.len() * 6);
+    for t in &mesh.triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            if a != b {
+                pairs.push((a, b));
+                pairs.push((b, a));
+            }
+        }
+    }
+    pairs.par_sort_unstable();
+    pairs.dedup();
+    let mut offsets = vec![0usize; n + 1];
+    for &(a, _) in &pairs {
+        offsets[a as usize + 1] += 1;
+    }
+    for i in 0..n {
+        offsets[i + 1] += offsets[i];
+    }
+    let targets = pairs
+        .iter()
+        .map(|&(a, b)| {
+            (
+                b,
+                (mesh.positions[a as usize] - mesh.positions[b as usize]).norm(),
+            )
+        })
+        .collect();
+    Adjacency { offsets, targets }
+}
+
+/// Greedy sampling: vertices in a fixed pseudo-random order; a vertex becomes a node when no node is within σ.
+pub fn sample_nodes(positions: &[V3], sigma: f64) -> Vec<u32> {
+    let mut order: Vec<u32> = (0..positions.len() as u32).collect();
+    shuffle(&mut order, 0x7472_616e_7366_3464);
+    let cell = |p: &V3| {
+        (
+            (p.x / sigma).floor() as i64,
+            (p.y / sigma).floor() as i64,
+            (p.z / sigma).floor() as i64,
+        )
+    };
+    let s2 = sigma * sigma;
+    let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
+    let mut out = Vec::new();
+    for v in order {
+        let p = positions[v as usize];
+        let (cx, cy, cz) = cell(&p);
+        let mut covered = false;
+        'search: for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(list) = grid.get(&(cx + dx, cy + dy, cz + dz)) {
+                        if list
+                            .iter()
+                            .any(|&o| (positions[o as usize] - p).norm_squared() <= s2)
+                        {
+                            covered = true;
+                            break 'search;
+                        }
+                    }
+                }
+            }
+        }
+        if !covered {
+            grid.entry((cx, cy, cz)).or_default().push(v);
+            out.push(v);
+        }
+    }
+    out
+}
+
+/// Fisher–Yates shuffle driven by SplitMix64 (deterministic for a seed).
+pub(crate) fn shuffle(v: &mut [u32], seed: u64) {
+    let mut s = seed;
+    let mut next = || {
+        s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = s;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    };
+    for i in (1..v.len()).rev() {
+        let j = (next() % (i as u64 + 1)) as usize;
+        v.swap(i, j);
+    }
+}
+
+#[derive(PartialEq)]
+struct HeapItem(f64, u32);
+impl Eq for HeapItem {}
+impl PartialOrd for HeapItem {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for HeapItem {
+    fn cmp(&self, other: &Self) -> Ordering {
+        // Min-heap on distance.
+        other.0.total_cmp(&self.0).then(other.1.cmp(&self.1))
+    }
+}
+
+/// Reusable dense Dijkstra state (reset through the touched list, so a bounded search costs only its region).
+struct DijkstraScratch {
+    dist: Vec<f64>,
+    done: Vec<bool>,
+    touched: Vec<u32>,
+    heap: BinaryHeap<HeapItem>,
+}
+
+impl DijkstraScratch {
+    fn new(n: usize) -> Self {
+        DijkstraScratch {
+            dist: vec![f64::INFINITY; n],
+            done: vec![false; n],
+            touched: Vec::new(),
+            heap: BinaryHeap::new(),
+        }
+    }
+
+    /// Dijkstra from `src`. `visit(v, d, found)` is called once per settled vertex and returns (a neighbour node
+    /// found at v, stop now). Returns (up to `max_found` neighbour nodes with distances, all settled vertices with
+    /// distances).
+    fn run(
+        &mut self,
+        adj: &Adjacency,
+        src: u32,
+        mut visit: impl FnMut(u32, f64, usize) -> (Option<u32>, bool),
+        max_found: usize,
+    ) -> (Vec<(u32, f64)>, Vec<(u32, f64)>) {
+        let mut found = Vec::new();
+        let mut settled = Vec::new();
+        self.dist[src as usize] = 0.0;
+        self.touched.push(src);
+        self.heap.push(HeapItem(0.0, src));
+        while let Some(HeapItem(d, v)) = self.heap.pop() {
+            if self.done[v as usize] {
+                continue;
+            }
+            let (node, stop) = visit(v, d, found.len());
+            if stop {
+                break;
+            }
+            self.done[v as usize] = true;
+            settled.push((v, d));
+            if let Some(m) = node {
+                if found.len() < max_found {
+                    found.push((m, d));
+                }
+            }
+            for &(u, len) in &adj.targets[adj.offsets[v as usize]..adj.offsets[v as usize + 1]] {
+                let nd = d + len;
+                if nd < self.dist[u as usize] {
+                    if self.dist[u as usize].is_infinite() {
+                        self.touched.push(u);
+                    }
+                    self.dist[u as usize] = nd;
+                    self.heap.push(HeapItem(nd, u));
+                }
+            }
+        }
+        for &v in &self.touched {
+            self.dist[v as usize] = f64::INFINITY;
+            self.done[v as usize] = false;
+        }
+        self.touched.clear();
+        self.heap.clear();
+        (found, settled)
+    }
+}
+
+t4d_runtime::params! {
+    /// Parameters of [`DeformGraphBuild`].
+    pub struct DeformGraphBuildParams {
+        node_coverage: f64 = 0.05, "node coverage σ: minimum node spacing and weight falloff", range(1e-6, 1e6), unit("scene units");
+        neighbors: usize = 8, "graph neighbours per node (geodesic, Euclidean fallback for small components)", range(1.0, 64.0);
+        max_weights: usize = 4, "nodes that influence each vertex (Eq. 3)", range(1.0, 16.0);
+    }
+}
+
+/// Builds the embedded deformation graph of a mesh.
+pub struct DeformGraphBuild;
+
+impl Node for DeformGraphBuild {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new(
+            "DeformGraphBuild",
+            1,
+            "Registration",
+            "Embedded deformation graph (Sumner 2007): greedy σ-spaced nodes, 8 geodesic neighbours, \
+             4 node weights per vertex (Eq. 3).",
+        )
+        .input("mesh", PortType::Mesh, "source mesh (may have several components)")
+        .output("graph", PortType::DeformGraph, "the deformation graph")
+        .params::<DeformGraphBuildParams>()
+    }
+    fn cook(&self, ctx: &CookCtx, inputs: &Inputs) -> Result<Outputs, NodeError> {
+        let p: DeformGraphBuildParams = ctx.params()?;
+        let mesh = inputs.get::<Mesh>("mesh")?;
+        let g = build_deform_graph(&mesh, p.node_coverage, p.neighbors, p.max_weights).map_err(
+            |e| match e {
+                NodeError::Invalid(m) => {
+                    NodeError::Invalid(format!("node `{}`: {m}", ctx.node_id()))
+                }
+                e => e,
+            },
+        )?;
+        Outputs::new().with("graph", g)
+    }
+}
 
 /// Register this module's node types.
-pub fn register(_r: &mut t4d_runtime::Registry) {}
+pub fn register(r: &mut Registry) {
+    r.register(DeformGraphBuild);
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A regular grid mesh of `nx × ny` vertices over `[0, w] × [0, h]` (z = 0), plus an offset.
+    pub(crate) fn grid(nx: usize, ny: usize, w: f64, h: f64, off: V3) -> Mesh {
+        let mut m = Mesh::default();
+        for j in 0..ny {
+            for i in 0..nx {
+                m.positions.push(
+                    V3::new(
+                        w * i as f64 / (nx - 1) as f64,
+                        h * j as f64 / (ny - 1) as f64,
+                        0.0,
+                    ) + off,
+                );
+            }
+        }
+        for j in 0..ny - 1 {
+            for i in 0..nx - 1 {
+                let a = (j * nx + i) as u32;
+                let b = a + 1;
+                let c = a + nx as u32;
+                let d = c + 1;
+                m.triangles.push([a, b, d]);
+                m.triangles.push([a, d, c]);
+            }
+        }
+        m
+    }
+
+    fn merge(a: &Mesh, b: &Mesh) -> Mesh {
+        let mut m = a.clone();
+        let o = a.positions.len() as u32;
+        m.positions.extend(b.positions.iter().copied());
+        m.triangles
+            .extend(b.triangles.iter().map(|t| [t[0] + o, t[1] + o, t[2] + o]));
+        m
+    }
+
+    #[test]
+    fn nodes_are_spaced_and_cover_the_mesh() {
+        let m = grid(41, 41, 1.0, 1.0, V3::zeros());
+        let g = build_deform_graph(&m, 0.1, 8, 4).unwrap();
+        assert!(
+            g.nodes.len() > 40 && g.nodes.len() < 200,
+            "{}",
+            g.nodes.len()
+        );
+        for a in 0..g.nodes.len() {
+            for b in 0..a {
+                assert!((g.nodes[a] - g.nodes[b]).norm() > 0.1);
+            }
+        }
+        // Every vertex within σ of a node (greedy covering), every vertex weighted, weights sum to 1.
+        for (v, p) in m.positions.iter().enumerate() {
+            assert!(g.nodes.iter().any(|n| (n - p).norm() <= 0.1 + 1e-12));
+            let w = &g.vertex_weights[v];
+            assert!(!w.is_empty() && w.len() <= 4);
+            assert!((w.iter().map(|x| x.1).sum::<f64>() - 1.0).abs() < 1e-12);
+            assert!(w.windows(2).all(|p| p[0].1 >= p[1].1));
+        }
+        // Every node has 8 neighbours with weights exp(-d²/2σ²) ≤ 1 of a geodesic (≥ Euclidean) distance.
+        for (k, e) in g.edges.iter().enumerate() {
+            assert_eq!(e.len(), 8);
+            for &(o, w) in e {
+                let de = (g.nodes[k] - g.nodes[o as usize]).norm();
+                assert!(w <= (-(de * de) / (2.0 * 0.01)).exp() + 1e-12);
+            }
+        }
+        assert_eq!(g.node_vertex.len(), g.nodes.len());
+    }
+
+    #[test]
+    fn geodesic_edges_do_not_jump_across_a_gap() {
+        // Two parallel strips 0.05 apart (closer than σ) but not connected: geodesic neighbours stay on the strip.
+        let a = grid(60, 4, 1.0, 0.03, V3::zeros());
+        let b = grid(60, 4, 1.0, 0.03, V3::new(0.0, 0.0, 0.05));
+        let m = merge(&a, &b);
+        let g = build_deform_graph(&m, 0.04, 8, 4).unwrap();
+        let side = |k: usize| g.node_vertex[k] as usize >= a.positions.len();
+        for (k, e) in g.edges.iter().enumerate() {
+            assert!(e.len() >= 2);
+            assert!(e.iter().all(|&(o, _)| side(o as usize) == side(k)));
+        }
+        for (v, w) in g.vertex_weights.iter().enumerate() {
+            let vs = v >= a.positions.len();
+            assert!(w.iter().all(|&(k, _)| side(k as usize) == vs));
+        }
+    }
+
+    #[test]
+    fn small_components_fall_back_to_euclidean_neighbours() {
+        let big = grid(30, 30, 1.0, 1.0, V3::zeros());
+        // A lone triangle and a lone vertex far from the big sheet.
+        let mut m = big.clone();
+        let o = m.positions.len() as u32;
+        m.positions.extend([
+            V3::new(2.0, 0.0, 0.0),
+            V3::new(2.01, 0.0, 0.0),
+            V3::new(2.0, 0.01, 0.0),
+            V3::new(0.5, 0.5, 0.5),
+        ]);
+        m.triangles.push([o, o + 1, o + 2]);
+        let g = build_deform_graph(&m, 0.1, 8, 4).unwrap();
+        assert!(g.edges.iter().all(|e| e.len() >= 2));
+        assert!(g.vertex_weights.iter().all(|w| !w.is_empty()));
+        let lone = g
+            .node_vertex
+            .iter()
+            .position(|&v| v == o + 3)
+            .expect("the isolated vertex is a node");
+        assert_eq!(g.edges[lone].len(), 8);
+        assert!(g.edges[lone].iter().all(|&(_, w)| w > 0.0));
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        assert!(build_deform_graph(&Mesh::default(), 0.05, 8, 4).is_err());
+        let mut m = grid(3, 3, 1.0, 1.0, V3::zeros());
+        assert!(build_deform_graph(&m, 0.0, 8, 4).is_err());
+        m.positions[1].x = f64::NAN;
+        assert!(build_deform_graph(&m, 0.05, 8, 4).is_err());
+        let mut m = grid(3, 3, 1.0, 1.0, V3::zeros());
+        m.triangles.push([0, 1, 99]);
+        assert!(build_deform_graph(&m, 0.05, 8, 4).is_err());
+    }
+
+    #[test]
+    fn adapter_cooks() {
+        use std::collections::BTreeMap;
+        let m = grid(10, 10, 1.0, 1.0, V3::zeros());
+        let ctx = CookCtx::standalone("g", Default::default());
+        let mut vals = BTreeMap::new();
+        vals.insert("mesh".to_string(), t4d_runtime::Value::encode(m).unwrap().0);
+        assert!(DeformGraphBuild
+            .cook(&ctx, &Inputs::from_values(vals))
+            .is_ok());
+    }
+}

@@ -1,4 +1,1198 @@
-//! (not yet implemented)
+//! Non-rigid ICP of the incomplete source mesh through every frame (Transfer4D, Maheshwari & Narain, Sec. 3.1).
+//!
+//! The source mesh (frame 0) is deformed by an embedded deformation graph (Sumner et al. 2007): each node k has a
+//! rotation R_k and translation t_k, and a vertex moves by Eq. 2,
+//! `v' = Σ_k w_k (R_k (v − g_k) + g_k + t_k)`, with the weights of Eq. 3 ([`crate::deform_graph`]).
+//! For every frame t the node transforms minimise Eq. 4, a data term to the point cloud P^t plus an ARAP term over
+//! the graph edges:
+//!
+//! `E = (1/S) Σ_i ψ_i (w_point ‖v'_i − q_i‖² + w_plane (m_iᵀ(v'_i − q_i))²)
+//!    + w_arap / Σα Σ_(j,k) α_jk ‖R_j (g_k − g_j) + g_j + t_j − (g_k + t_k)‖²`
+//!
+//! over `S` sampled source vertices, with q_i the closest point of P^t (kiddo kd-tree) and m_i its normal.
+//! Correspondences farther than `max_distance` or whose normals disagree by more than `max_normal_angle_deg` are
+//! dropped; the rest are Huber-weighted (ψ). Unlike the paper's code (Adam on a GPU, 100 iterations per frame, ~30 s
+//! per frame) we solve it like NeuralTracking / DynamicFusion: Levenberg–Marquardt on the sparse normal equations
+//! with 6 unknowns per node (a local axis-angle increment, R ← exp([ω]×) R, and a translation increment),
+//! `(JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr`, factored by faer's sparse Cholesky (symbolic analysis once per sequence, the
+//! sparsity pattern being fixed; numeric factorisation per iteration). Correspondences are refreshed every
+//! iteration; each frame is warm-started from the previous one, and a trimmed rigid ICP (Kabsch) runs first when
+//! the frame moved far.
+//!
+//! Per-frame results are memoised in the node sub-cache, keyed on the previous frame's key, so that appending
+//! frames to a capture registers only the new frames ([`track_memo`]).
+
+use std::num::NonZeroUsize;
+
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholesky};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
+use faer::{Conj, Mat, Par, Side};
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use nalgebra::{Matrix6, Rotation3, SMatrix, SymmetricEigen};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use t4d_runtime::prelude::*;
+use t4d_runtime::{Digest, KeyHasher};
+
+use crate::types::{DeformGraph, FrameStats, Mesh, PointCloud, PointClouds, Trajectory, M3, V3};
+
+type M36 = SMatrix<f64, 3, 6>;
+type M6 = Matrix6<f64>;
+
+t4d_runtime::params! {
+    /// Parameters of [`Nicp`].
+    pub struct NicpParams {
+        iterations: u32 = 8, "Levenberg–Marquardt iterations per frame (correspondences refreshed each)", range(1.0, 200.0);
+        samples: usize = 5000, "source vertices sampled for the data term (all if fewer)", range(1.0, 1e7);
+        w_point: f64 = 0.1, "weight of the point-to-point data term", range(0.0, 1e6);
+        w_plane: f64 = 1.0, "weight of the point-to-plane data term", range(0.0, 1e6);
+        w_arap: f64 = 1.0, "weight of the ARAP term (per mean edge, relative to the mean data term)", range(0.0, 1e6);
+        max_distance: f64 = 0.05, "correspondences farther than this are rejected", range(1e-9, 1e9), unit("scene units");
+        max_normal_angle_deg: f64 = 60.0, "correspondences whose normals differ more are rejected", range(0.0, 180.0), unit("deg");
+        huber: f64 = 0.01, "Huber threshold of the data residual", range(1e-9, 1e9), unit("scene units");
+        rigid_trigger: f64 = 0.5, "run rigid ICP first when the 25th-percentile distance exceeds this × σ", range(0.0, 1e6);
+        rigid_iterations: u32 = 20, "maximum rigid ICP iterations for large motion", range(0.0, 1000.0);
+        lm_lambda: f64 = 1e-4, "initial Levenberg–Marquardt damping (relative to the diagonal)", range(1e-12, 1e6);
+    }
+}
+
+/// Node transforms of one frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NodeTransforms {
+    pub rotations: Vec<M3>,
+    pub translations: Vec<V3>,
+}
+
+impl NodeTransforms {
+    pub fn identity(n: usize) -> Self {
+        NodeTransforms {
+            rotations: vec![M3::identity(); n],
+            translations: vec![V3::zeros(); n],
+        }
+    }
+}
+
+/// One memoised frame: node transforms and stats.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct FrameRecord {
+    transforms: NodeTransforms,
+    stats: FrameStats,
+}
+
+/// Bump when the registration result for the same inputs changes (part of the per-frame keys).
+const NODE_VERSION: u32 = 1;
+
+fn err(msg: impl Into<String>) -> NodeError {
+    NodeError::invalid(format!("NICP: {}", msg.into()))
+}
+
+fn finite(p: &V3) -> bool {
+    p.iter().all(|c| c.is_finite())
+}
+
+/// Check that `graph` was built on `mesh` and is well formed.
+pub fn validate_inputs(mesh: &Mesh, graph: &DeformGraph) -> Result<(), NodeError> {
+    let n = mesh.positions.len();
+    if n == 0 {
+        return Err(err("the mesh has no vertices"));
+    }
+    if let Some(i) = mesh.positions.iter().position(|p| !finite(p)) {
+        return Err(err(format!("mesh vertex {i} is not finite")));
+    }
+    let nn = graph.nodes.len();
+    if nn == 0 {
+        return Err(err("the deformation graph has no nodes"));
+    }
+    if !(graph.sigma.is_finite() && graph.sigma > 0.0) {
+        return Err(err(format!(
+            "the graph's node coverage σ = {} is not positive",
+            graph.sigma
+        )));
+    }
+    if let Some(i) = graph.nodes.iter().position(|p| !finite(p)) {
+        return Err(err(format!("graph node {i} is not finite")));
+    }
+    if graph.vertex_weights.len() != n {
+        return Err(err(format!(
+            "graph/mesh size mismatch: the graph weights {} vertices, the mesh has {n}",
+            graph.vertex_weights.len()
+        )));
+    }
+    if graph.edges.len() != nn {
+        return Err(err(format!(
+            "the graph has {} edge lists for {nn} nodes",
+            graph.edges.len()
+        )));
+    }
+    for (v, w) in graph.vertex_weights.iter().enumerate() {
+        if w.is_empty() {
+            return Err(err(format!("mesh vertex {v} has no node weights")));
+        }
+        if w.iter()
+            .any(|&(k, x)| k as usize >= nn || !x.is_finite() || x < 0.0)
+        {
+            return Err(err(format!(
+                "mesh vertex {v} has an invalid node weight (node ≥ {nn}, or a weight that is negative/NaN)"
+            )));
+        }
+    }
+    for (k, e) in graph.edges.iter().enumerate() {
+        if e.iter()
+            .any(|&(o, x)| o as usize >= nn || o as usize == k || !x.is_finite() || x < 0.0)
+        {
+            return Err(err(format!("graph node {k} has an invalid edge")));
+        }
+    }
+    Ok(())
+}
+
+fn validate_cloud(t: usize, c: &PointCloud) -> Result<(), NodeError> {
+    if c.points.is_empty() {
+        return Err(err(format!("point cloud of frame {t} is empty")));
+    }
+    if let Some(i) = c.points.iter().position(|p| !finite(p)) {
+        return Err(err(format!(
+            "point {i} of frame {t} is not finite ({:?})",
+            c.points[i]
+        )));
+    }
+    if !c.normals.is_empty() && c.normals.len() != c.points.len() {
+        return Err(err(format!(
+            "frame {t} has {} normals for {} points",
+            c.normals.len(),
+            c.points.len()
+        )));
+    }
+    if let Some(i) = c.normals.iter().position(|p| !finite(p)) {
+        return Err(err(format!("normal {i} of frame {t} is not finite")));
+    }
+    Ok(())
+}
+
+/// A frame's point cloud prepared for closest-point queries.
+pub struct Target<'a> {
+    points: &'a [V3],
+    normals: Vec<V3>,
+    /// Whether the normals have a consistent orientation (given, or estimated and turned to the camera).
+    oriented: bool,
+    tree: ImmutableKdTree<f64, 3>,
+}
+
+impl<'a> Target<'a> {
+    pub fn new(
+        cloud: &'a PointCloud,
+        camera_center: Option<V3>,
+        frame: usize,
+    ) -> Result<Self, NodeError> {
+        validate_cloud(frame, cloud)?;
+        let pts: Vec<[f64; 3]> = cloud.points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&pts)
+            .map_err(|e| err(format!("kd-tree of frame {frame}: {e:?}")))?;
+        let (normals, oriented) = if cloud.normals.len() == cloud.points.len() {
+            (cloud.normals.clone(), true)
+        } else {
+            estimate_normals(&cloud.points, &tree, camera_center)
+        };
+        Ok(Target {
+            points: &cloud.points,
+            normals,
+            oriented,
+            tree,
+        })
+    }
+
+    fn nearest(&self, p: &V3) -> (usize, f64) {
+        let r = self
+            .tree
+            .query(&[p.x, p.y, p.z])
+            .nearest_one::<SquaredEuclidean<f64>>()
+            .execute();
+        (r.item as usize, r.distance.max(0.0).sqrt())
+    }
+}
+
+/// PCA normals over the 10 nearest points, turned toward the camera when its centre is known.
+fn estimate_normals(
+    points: &[V3],
+    tree: &ImmutableKdTree<f64, 3>,
+    camera_center: Option<V3>,
+) -> (Vec<V3>, bool) {
+    let k = NonZeroUsize::new(10.min(points.len()).max(1)).unwrap_or(NonZeroUsize::MIN);
+    let normals = points
+        .par_iter()
+        .map(|p| {
+            let nb = tree
+                .query(&[p.x, p.y, p.z])
+                .nearest_n::<SquaredEuclidean<f64>>(k)
+                .execute();
+            if nb.len() < 3 {
+                return V3::zeros();
+            }
+            let c = nb.iter().map(|r| points[r.item as usize]).sum::<V3>() / nb.len() as f64;
+            let mut cov = M3::zeros();
+            for r in &nb {
+                let d = points[r.item as usize] - c;
+                cov += d * d.transpose();
+            }
+            let eig = SymmetricEigen::new(cov);
+            let mut i = 0;
+            for j in 1..3 {
+                if eig.eigenvalues[j] < eig.eigenvalues[i] {
+                    i = j;
+                }
+            }
+            let mut n: V3 = eig.eigenvectors.column(i).into_owned();
+            if let Some(cc) = camera_center {
+                if n.dot(&(cc - p)) < 0.0 {
+                    n = -n;
+                }
+            }
+            n
+        })
+        .collect();
+    (normals, camera_center.is_some())
+}
+
+/// A sampled source vertex.
+struct Sample {
+    rest: V3,
+    normal: V3,
+    /// Range into `Problem::influences`.
+    lo: usize,
+    hi: usize,
+}
+
+/// An ARAP edge j → k with its weight (already divided by Σα and multiplied by w_arap).
+struct Edge {
+    j: u32,
+    k: u32,
+    c: f64,
+    d: V3,
+    jj: u32,
+    kk: u32,
+    jk: u32,
+}
+
+/// Everything fixed over a sequence: samples, block-sparse pattern, symbolic Cholesky.
+pub struct Problem<'a> {
+    graph: &'a DeformGraph,
+    rest: &'a [V3],
+    samples: Vec<Sample>,
+    /// (node, weight, node − rest offsets are recomputed) per sample influence.
+    influences: Vec<(u32, f64)>,
+    /// Block ids per sample, for the pairs (a, b), a ≤ b, of its influence list (row-major upper triangle).
+    sample_blocks: Vec<Vec<u32>>,
+    edges: Vec<Edge>,
+    /// Blocks (row node, column node), row ≤ column, ordered by column then row (the diagonal block last).
+    blocks: Vec<(u32, u32)>,
+    col_block_start: Vec<usize>,
+    symbolic: SymbolicSparseColMat<usize>,
+    llt_symbolic: SymbolicCholesky<usize>,
+    /// Source normal sign relative to the clouds' (None: unknown, compare |cos|).
+    normal_sign: Option<f64>,
+}
+
+/// `blk[r.., c..] += w · m` for a 3×3 sub-block.
+fn add3(blk: &mut M6, r: usize, c: usize, m: &M3, w: f64) {
+    for j in 0..3 {
+        for i in 0..3 {
+            blk[(r + i, c + j)] += w * m[(i, j)];
+        }
+    }
+}
+
+fn skew(a: &V3) -> M3 {
+    M3::new(0.0, -a.z, a.y, a.z, 0.0, -a.x, -a.y, a.x, 0.0)
+}
+
+impl<'a> Problem<'a> {
+    /// Precompute the samples and the sparsity pattern (`graph` must have been validated against `mesh`).
+    pub fn new(
+        mesh: &'a Mesh,
+        graph: &'a DeformGraph,
+        n_samples: usize,
+    ) -> Result<Self, NodeError> {
+        let n = mesh.positions.len();
+        let nn = graph.nodes.len();
+        let rest_normals = if mesh.normals.len() == n && mesh.normals.iter().all(finite) {
+            mesh.normals.clone()
+        } else {
+            crate::geom::vertex_normals(mesh)
+        };
+        let mut ids: Vec<u32> = (0..n as u32).collect();
+        if n > n_samples.max(1) {
+            crate::deform_graph::shuffle(&mut ids, 0x6e69_6370);
+            ids.truncate(n_samples.max(1));
+            ids.sort_unstable();
+        }
+        // Block pattern: node pairs sharing a sample, plus graph edges.
+        let mut pairs: Vec<(u32, u32)> = (0..nn as u32).map(|k| (k, k)).collect();
+        for &v in &ids {
+            let w = &graph.vertex_weights[v as usize];
+            for a in 0..w.len() {
+                for b in a + 1..w.len() {
+                    let (x, y) = (w[a].0.min(w[b].0), w[a].0.max(w[b].0));
+                    pairs.push((x, y));
+                }
+            }
+        }
+        for (j, e) in graph.edges.iter().enumerate() {
+            for &(k, _) in e {
+                let (x, y) = ((j as u32).min(k), (j as u32).max(k));
+                pairs.push((x, y));
+            }
+        }
+        // Order by column, then row.
+        pairs.sort_unstable_by_key(|&(r, c)| (c, r));
+        pairs.dedup();
+        let mut col_block_start = vec![0usize; nn + 1];
+        for &(_, c) in &pairs {
+            col_block_start[c as usize + 1] += 1;
+        }
+        for i in 0..nn {
+            col_block_start[i + 1] += col_block_start[i];
+        }
+        let block_id = |r: u32, c: u32| -> u32 {
+            let (r, c) = (r.min(c), r.max(c));
+            let s = &pairs[col_block_start[c as usize]..col_block_start[c as usize + 1]];
+            let p = s.partition_point(|&(x, _)| x < r);
+            (col_block_start[c as usize] + p) as u32
+        };
+        let mut samples = Vec::with_capacity(ids.len());
+        let mut influences = Vec::new();
+        let mut sample_blocks = Vec::with_capacity(ids.len());
+        for &v in &ids {
+            let w = &graph.vertex_weights[v as usize];
+            let lo = influences.len();
+            influences.extend(w.iter().copied());
+            let mut b = Vec::with_capacity(w.len() * (w.len() + 1) / 2);
+            for x in 0..w.len() {
+                for y in x..w.len() {
+                    b.push(block_id(w[x].0, w[y].0));
+                }
+            }
+            sample_blocks.push(b);
+            samples.push(Sample {
+                rest: mesh.positions[v as usize],
+                normal: rest_normals[v as usize],
+                lo,
+                hi: influences.len(),
+            });
+        }
+        let alpha_sum: f64 = graph.edges.iter().flatten().map(|e| e.1).sum();
+        let mut edges = Vec::new();
+        if alpha_sum > 0.0 {
+            for (j, e) in graph.edges.iter().enumerate() {
+                for &(k, a) in e {
+                    let j = j as u32;
+                    edges.push(Edge {
+                        j,
+                        k,
+                        c: a / alpha_sum,
+                        d: graph.nodes[k as usize] - graph.nodes[j as usize],
+                        jj: block_id(j, j),
+                        kk: block_id(k, k),
+                        jk: block_id(j, k),
+                    });
+                }
+            }
+        }
+        // Scalar CSC pattern of the upper triangle.
+        let dim = 6 * nn;
+        let mut col_ptr = Vec::with_capacity(dim + 1);
+        let mut row_idx = Vec::new();
+        col_ptr.push(0usize);
+        for c in 0..nn {
+            for b in 0..6 {
+                for &(r, _) in &pairs[col_block_start[c]..col_block_start[c + 1]] {
+                    let r = r as usize;
+                    let rows = if r == c { b + 1 } else { 6 };
+                    for a in 0..rows {
+                        row_idx.push(6 * r + a);
+                    }
+                }
+                col_ptr.push(row_idx.len());
+            }
+        }
+        let symbolic = SymbolicSparseColMat::new_checked(dim, dim, col_ptr, None, row_idx);
+        let llt_symbolic = factorize_symbolic_cholesky(
+            symbolic.as_ref(),
+            Side::Upper,
+            Default::default(),
+            Default::default(),
+        )
+        .map_err(|e| NodeError::Other(format!("NICP: symbolic Cholesky: {e:?}")))?;
+        Ok(Problem {
+            graph,
+            rest: &mesh.positions,
+            samples,
+            influences,
+            sample_blocks,
+            edges,
+            blocks: pairs,
+            col_block_start,
+            symbolic,
+            llt_symbolic,
+            normal_sign: None,
+        })
+    }
+
+    fn n_nodes(&self) -> usize {
+        self.graph.nodes.len()
+    }
+
+    /// Eq. 2 for a point with its influences.
+    fn deform(&self, rest: &V3, infl: &[(u32, f64)], x: &NodeTransforms) -> V3 {
+        infl.iter()
+            .map(|&(k, w)| {
+                let g = self.graph.nodes[k as usize];
+                w * (x.rotations[k as usize] * (rest - g) + g + x.translations[k as usize])
+            })
+            .sum()
+    }
+
+    fn deform_normal(&self, n: &V3, infl: &[(u32, f64)], x: &NodeTransforms) -> V3 {
+        let m: V3 = infl
+            .iter()
+            .map(|&(k, w)| w * (x.rotations[k as usize] * n))
+            .sum();
+        m.try_normalize(1e-12).unwrap_or_else(V3::zeros)
+    }
+
+    /// All mesh vertices deformed by `x` (Eq. 2).
+    pub fn deform_all(&self, x: &NodeTransforms) -> Vec<V3> {
+        self.rest
+            .par_iter()
+            .zip(self.graph.vertex_weights.par_iter())
+            .map(|(v, w)| self.deform(v, w, x))
+            .collect()
+    }
+
+    fn deformed_samples(&self, x: &NodeTransforms) -> Vec<(V3, V3)> {
+        self.samples
+            .par_iter()
+            .with_min_len(256)
+            .map(|s| {
+                let infl = &self.influences[s.lo..s.hi];
+                (
+                    self.deform(&s.rest, infl, x),
+                    self.deform_normal(&s.normal, infl, x),
+                )
+            })
+            .collect()
+    }
+
+    /// Decide the sign between the source normals and the (oriented) normals of the source frame's cloud.
+    pub fn orient_normals(&mut self, target: &Target, max_distance: f64) {
+        self.normal_sign = None;
+        if !target.oriented {
+            return;
+        }
+        let (mut agree, mut disagree) = (0usize, 0usize);
+        for s in &self.samples {
+            let (i, d) = target.nearest(&s.rest);
+            if d > max_distance {
+                continue;
+            }
+            let c = s.normal.dot(&target.normals[i]);
+            if c > 0.5 {
+                agree += 1;
+            } else if c < -0.5 {
+                disagree += 1;
+            }
+        }
+        let tot = agree + disagree;
+        if tot >= 10 {
+            let f = agree as f64 / tot as f64;
+            if f > 0.75 {
+                self.normal_sign = Some(1.0);
+            } else if f < 0.25 {
+                self.normal_sign = Some(-1.0);
+            }
+        }
+    }
+
+    /// Closest-point correspondences with distance / normal gating and Huber weights.
+    fn correspond(&self, target: &Target, x: &NodeTransforms, p: &NicpParams) -> Vec<Option<Corr>> {
+        let cos_max = p.max_normal_angle_deg.to_radians().cos();
+        let sign = if target.oriented {
+            self.normal_sign
+        } else {
+            None
+        };
+        let def = self.deformed_samples(x);
+        def.par_iter()
+            .with_min_len(256)
+            .map(|(v, n)| {
+                let (i, d) = target.nearest(v);
+                if d > p.max_distance {
+                    return None;
+                }
+                let m = target.normals[i];
+                if n.norm_squared() > 0.0 && m.norm_squared() > 0.0 {
+                    let c = n.dot(&m) / m.norm();
+                    let c = match sign {
+                        Some(s) => s * c,
+                        None => c.abs(),
+                    };
+                    if c < cos_max {
+                        return None;
+                    }
+                }
+                let m = m.try_normalize(1e-12).unwrap_or_else(V3::zeros);
+                let psi = if d <= p.huber { 1.0 } else { p.huber / d };
+                Some(Corr {
+                    q: target.points[i],
+                    m,
+                    psi,
+                })
+            })
+            .collect()
+    }
+
+    fn data_matrix(&self, c: &Corr, p: &NicpParams) -> M3 {
+        let s = c.psi / self.samples.len() as f64;
+        s * (p.w_point * M3::identity() + p.w_plane * c.m * c.m.transpose())
+    }
+
+    /// Energy of Eq. 4 for fixed correspondences.
+    fn energy(&self, x: &NodeTransforms, corr: &[Option<Corr>], p: &NicpParams) -> f64 {
+        let data: f64 = self
+            .samples
+            .par_iter()
+            .zip(corr.par_iter())
+            .with_min_len(256)
+            .map(|(s, c)| match c {
+                None => 0.0,
+                Some(c) => {
+                    let r = self.deform(&s.rest, &self.influences[s.lo..s.hi], x) - c.q;
+                    r.dot(&(self.data_matrix(c, p) * r))
+                }
+            })
+            .sum();
+        let arap: f64 = self
+            .edges
+            .iter()
+            .map(|e| e.c * self.arap_residual(e, x).norm_squared())
+            .sum();
+        data + p.w_arap * arap
+    }
+
+    fn arap_residual(&self, e: &Edge, x: &NodeTransforms) -> V3 {
+        let (j, k) = (e.j as usize, e.k as usize);
+        x.rotations[j] * e.d + self.graph.nodes[j] + x.translations[j]
+            - self.graph.nodes[k]
+            - x.translations[k]
+    }
+
+    /// Normal equations JᵀWJ (blocks) and JᵀWr, and the energy at `x`.
+    fn assemble(
+        &self,
+        x: &NodeTransforms,
+        corr: &[Option<Corr>],
+        p: &NicpParams,
+    ) -> (Vec<M6>, Vec<f64>) {
+        let nb = self.blocks.len();
+        let nn = self.n_nodes();
+        let ns = self.samples.len();
+        let parts = (rayon::current_num_threads().max(1) * 2).min(ns.div_ceil(512).max(1));
+        let chunk = ns.div_ceil(parts);
+        let accum = |range: std::ops::Range<usize>| {
+            let mut blocks = vec![M6::zeros(); nb];
+            let mut grad = vec![0.0; 6 * nn];
+            let mut sk: Vec<(M3, M3, M3)> = Vec::with_capacity(8);
+            for i in range {
+                let Some(c) = &corr[i] else { continue };
+                let s = &self.samples[i];
+                let infl = &self.influences[s.lo..s.hi];
+                let v = self.deform(&s.rest, infl, x);
+                let r = v - c.q;
+                let m = self.data_matrix(c, p);
+                let mr = m * r;
+                // J_k = w_k [−S_k | I] with S_k = [R_k (v − g_k)]×, so
+                // J_aᵀ M J_b = w_a w_b [−S_a M S_b, S_a M; −M S_b, M] and J_aᵀ M r = w_a [S_a M r; M r].
+                sk.clear();
+                for &(k, _) in infl {
+                    let g = self.graph.nodes[k as usize];
+                    let sa = skew(&(x.rotations[k as usize] * (s.rest - g)));
+                    sk.push((sa, sa * m, m * sa));
+                }
+                let ids = &self.sample_blocks[i];
+                let mut q = 0;
+                for a in 0..infl.len() {
+                    let wa = infl[a].1;
+                    let (sa, sam, _) = &sk[a];
+                    let ga = sa * mr;
+                    let base = 6 * infl[a].0 as usize;
+                    for d in 0..3 {
+                        grad[base + d] += wa * ga[d];
+                        grad[base + 3 + d] += wa * mr[d];
+                    }
+                    for b in a..infl.len() {
+                        let ww = wa * infl[b].1;
+                        let (_, _, msb) = &sk[b];
+                        let tl = -(sa * msb);
+                        let id = ids[q] as usize;
+                        q += 1;
+                        let blk = &mut blocks[id];
+                        if infl[a].0 <= infl[b].0 {
+                            add3(blk, 0, 0, &tl, ww);
+                            add3(blk, 0, 3, sam, ww);
+                            add3(blk, 3, 0, &(-msb), ww);
+                            add3(blk, 3, 3, &m, ww);
+                        } else {
+                            add3(blk, 0, 0, &tl.transpose(), ww);
+                            add3(blk, 3, 0, &sam.transpose(), ww);
+                            add3(blk, 0, 3, &(-msb.transpose()), ww);
+                            add3(blk, 3, 3, &m.transpose(), ww);
+                        }
+                    }
+                }
+            }
+            (blocks, grad)
+        };
+        let ranges: Vec<_> = (0..parts)
+            .map(|t| (t * chunk).min(ns)..((t + 1) * chunk).min(ns))
+            .collect();
+        let mut results: Vec<(Vec<M6>, Vec<f64>)> = ranges.into_par_iter().map(accum).collect();
+        let (mut blocks, mut grad) = results
+            .pop()
+            .unwrap_or_else(|| (vec![M6::zeros(); nb], vec![0.0; 6 * nn]));
+        for (b2, g2) in results {
+            for (a, b) in blocks.iter_mut().zip(b2) {
+                *a += b;
+            }
+            for (a, b) in grad.iter_mut().zip(g2) {
+                *a += b;
+            }
+        }
+        // ARAP edges.
+        if p.w_arap > 0.0 {
+            for e in &self.edges {
+                let c = p.w_arap * e.c;
+                let (j, k) = (e.j as usize, e.k as usize);
+                let r = self.arap_residual(e, x);
+                let bj = x.rotations[j] * e.d;
+                let mut jj = M36::zeros();
+                jj.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&bj)));
+                jj.fixed_view_mut::<3, 3>(0, 3).copy_from(&M3::identity());
+                let mut jk = M36::zeros();
+                jk.fixed_view_mut::<3, 3>(0, 3)
+                    .copy_from(&(-M3::identity()));
+                let gj = c * (jj.transpose() * r);
+                let gk = c * (jk.transpose() * r);
+                for d in 0..6 {
+                    grad[6 * j + d] += gj[d];
+                    grad[6 * k + d] += gk[d];
+                }
+                blocks[e.jj as usize] += c * (jj.transpose() * jj);
+                blocks[e.kk as usize] += c * (jk.transpose() * jk);
+                let cross = c * (jj.transpose() * jk);
+                if j < k {
+                    blocks[e.jk as usize] += cross;
+                } else {
+                    blocks[e.jk as usize] += cross.transpose();
+                }
+            }
+        }
+        (blocks, grad)
+    }
+
+    /// Solve (A + λ D) δ = −g with the sparse Cholesky.
+    fn solve(&self, blocks: &[M6], grad: &[f64], lambda: f64) -> Result<Vec<f64>, String> {
+        let nn = self.n_nodes();
+        let dim = 6 * nn;
+        let mut max_diag: f64 = 0.0;
+        for c in 0..nn {
+            let d = &blocks[self.col_block_start[c + 1] - 1];
+            for a in 0..6 {
+                max_diag = max_diag.max(d[(a, a)]);
+            }
+        }
+        let floor = 1e-9 * max_diag + 1e-15;
+        let mut vals = Vec::with_capacity(self.symbolic.row_idx().len());
+        for c in 0..nn {
+            for b in 0..6 {
+                for (bi, &(r, _)) in self.blocks
+                    [self.col_block_start[c]..self.col_block_start[c + 1]]
+                    .iter()
+                    .enumerate()
+                {
+                    let blk = &blocks[self.col_block_start[c] + bi];
+                    if r as usize == c {
+                        for a in 0..=b {
+                            let mut v = blk[(a, b)];
+                            if a == b {
+                                v += lambda * v.max(floor) + floor;
+                            }
+                            vals.push(v);
+                        }
+                    } else {
+                        for a in 0..6 {
+                            vals.push(blk[(a, b)]);
+                        }
+                    }
+                }
+            }
+        }
+        let mat = SparseColMatRef::new(self.symbolic.as_ref(), &vals);
+        // Sequential: the system is small (6 × nodes) and rayon's fork/join costs more than it saves here.
+        let sym = &self.llt_symbolic;
+        let par = Par::Seq;
+        let req = StackReq::or(
+            sym.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+            sym.solve_in_place_scratch::<f64>(1, par),
+        );
+        let mut mem = MemBuffer::try_new(req).map_err(|e| format!("{e:?}"))?;
+        let mut l_values = vec![0.0f64; sym.len_val()];
+        let llt = sym
+            .factorize_numeric_llt(
+                &mut l_values,
+                mat,
+                Side::Upper,
+                Default::default(),
+                par,
+                MemStack::new(&mut mem),
+                Default::default(),
+            )
+            .map_err(|e| format!("{e:?}"))?;
+        let mut rhs = Mat::from_fn(dim, 1, |i, _| -grad[i]);
+        llt.solve_in_place_with_conj(Conj::No, rhs.as_mut(), par, MemStack::new(&mut mem));
+        let out = rhs.col_as_slice(0).to_vec();
+        if out.iter().all(|v| v.is_finite()) {
+            Ok(out)
+        } else {
+            Err("non-finite step".into())
+        }
+    }
+
+    fn apply(&self, x: &NodeTransforms, delta: &[f64]) -> NodeTransforms {
+        let mut out = x.clone();
+        for k in 0..self.n_nodes() {
+            let w = V3::new(delta[6 * k], delta[6 * k + 1], delta[6 * k + 2]);
+            let t = V3::new(delta[6 * k + 3], delta[6 * k + 4], delta[6 * k + 5]);
+            let r = Rotation3::new(w).into_inner() * x.rotations[k];
+            // Re-orthonormalise against drift.
+            out.rotations[k] = crate::geom::rotation_from_covariance(&r.transpose());
+            out.translations[k] += t;
+        }
+        out
+    }
+
+    /// Compose a rigid motion (Q, s) onto every node: v'' = Q v' + s.
+    fn compose_rigid(&self, x: &mut NodeTransforms, q: &M3, s: &V3) {
+        for k in 0..self.n_nodes() {
+            let g = self.graph.nodes[k];
+            x.rotations[k] = q * x.rotations[k];
+            x.translations[k] = q * (g + x.translations[k]) + s - g;
+        }
+    }
+
+    /// Trimmed rigid ICP (closest half of the samples, Kabsch) when the frame moved far.
+    fn rigid_align(&self, target: &Target, x: &mut NodeTransforms, p: &NicpParams) {
+        let sigma = self.graph.sigma;
+        // A subset of the samples is plenty for 6 unknowns.
+        let stride = (self.samples.len() / 1500).max(1);
+        for it in 0..p.rigid_iterations {
+            let def: Vec<V3> = self
+                .samples
+                .par_iter()
+                .step_by(stride)
+                .map(|s| self.deform(&s.rest, &self.influences[s.lo..s.hi], x))
+                .collect();
+            let near: Vec<(V3, V3, f64)> = def
+                .par_iter()
+                .with_min_len(256)
+                .map(|v| {
+                    let (i, d) = target.nearest(v);
+                    (*v, target.points[i], d)
+                })
+                .collect();
+            let mut ds: Vec<f64> = near.iter().map(|n| n.2).collect();
+            let q25 = quantile(&mut ds, 0.25);
+            if it == 0 && q25 <= p.rigid_trigger * sigma {
+                return;
+            }
+            let med = quantile(&mut ds, 0.5);
+            let (src, dst): (Vec<V3>, Vec<V3>) = near
+                .iter()
+                .filter(|n| n.2 <= med)
+                .map(|n| (n.0, n.1))
+                .unzip();
+            if src.len() < 3 {
+                return;
+            }
+            let t = crate::geom::kabsch(&src, &dst, None);
+            let q = t.rotation.to_rotation_matrix().into_inner();
+            let s = t.translation.vector;
+            self.compose_rigid(x, &q, &s);
+            if t.rotation.angle() < 1e-5 && s.norm() < 1e-4 * sigma {
+                return;
+            }
+        }
+    }
+
+    /// Register one frame starting from `init` (the previous frame's result).
+    pub fn register_frame(
+        &self,
+        target: &Target,
+        init: &NodeTransforms,
+        p: &NicpParams,
+    ) -> (NodeTransforms, FrameStats) {
+        let mut x = init.clone();
+        if p.rigid_iterations > 0 {
+            self.rigid_align(target, &mut x, p);
+        }
+        let mut lambda = p.lm_lambda;
+        let mut iterations = 0;
+        let mut converged = false;
+        let mut last_corr = None;
+        let tol_t = 1e-4 * self.graph.sigma;
+        for _ in 0..p.iterations {
+            let corr = self.correspond(target, &x, p);
+            if corr.iter().all(Option::is_none) {
+                last_corr = Some(corr);
+                break;
+            }
+            iterations += 1;
+            let (blocks, grad) = self.assemble(&x, &corr, p);
+            let e0 = self.energy(&x, &corr, p);
+            let mut accepted = None;
+            for _ in 0..8 {
+                if let Ok(delta) = self.solve(&blocks, &grad, lambda) {
+                    let xn = self.apply(&x, &delta);
+                    let e1 = self.energy(&xn, &corr, p);
+                    if e1 <= e0 {
+                        lambda = (lambda / 3.0).max(1e-12);
+                        let (mut rot, mut tra) = (0.0f64, 0.0f64);
+                        for (i, v) in delta.iter().enumerate() {
+                            if i % 6 < 3 {
+                                rot = rot.max(v.abs());
+                            } else {
+                                tra = tra.max(v.abs());
+                            }
+                        }
+                        accepted = Some((xn, rot < 1e-4 && tra < tol_t));
+                        break;
+                    }
+                }
+                lambda *= 8.0;
+            }
+            last_corr = Some(corr);
+            match accepted {
+                None => {
+                    converged = true;
+                    break;
+                }
+                Some((xn, small)) => {
+                    x = xn;
+                    if small {
+                        converged = true;
+                        break;
+                    }
+                }
+            }
+        }
+        // Stats over the last correspondence set, evaluated at the final transforms (saves a kd-tree pass).
+        let corr = match last_corr {
+            Some(c) => c,
+            None => self.correspond(target, &x, p),
+        };
+        let stats = self.stats_for(&x, &corr, p, iterations, converged);
+        (x, stats)
+    }
+
+    fn frame_stats(
+        &self,
+        target: &Target,
+        x: &NodeTransforms,
+        p: &NicpParams,
+        iterations: u32,
+        converged: bool,
+    ) -> FrameStats {
+        let corr = self.correspond(target, x, p);
+        self.stats_for(x, &corr, p, iterations, converged)
+    }
+
+    fn stats_for(
+        &self,
+        x: &NodeTransforms,
+        corr: &[Option<Corr>],
+        p: &NicpParams,
+        iterations: u32,
+        converged: bool,
+    ) -> FrameStats {
+        let d2: Vec<f64> = self
+            .samples
+            .par_iter()
+            .zip(corr.par_iter())
+            .with_min_len(256)
+            .filter_map(|(s, c)| {
+                c.as_ref().map(|c| {
+                    (self.deform(&s.rest, &self.influences[s.lo..s.hi], x) - c.q).norm_squared()
+                })
+            })
+            .collect();
+        let residual = if d2.is_empty() {
+            0.0
+        } else {
+            (d2.iter().sum::<f64>() / d2.len() as f64).sqrt()
+        };
+        FrameStats {
+            residual,
+            energy: self.energy(x, corr, p),
+            iterations,
+            inlier_fraction: d2.len() as f64 / self.samples.len().max(1) as f64,
+            converged,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Corr {
+    q: V3,
+    m: V3,
+    psi: f64,
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let i = ((v.len() - 1) as f64 * q).round() as usize;
+    let (_, m, _) = v.select_nth_unstable_by(i, |a, b| a.total_cmp(b));
+    *m
+}
+
+fn hash_params(h: &mut KeyHasher, p: &NicpParams) {
+    h.u64(p.iterations as u64)
+        .u64(p.samples as u64)
+        .f64(p.w_point)
+        .f64(p.w_plane)
+        .f64(p.w_arap)
+        .f64(p.max_distance)
+        .f64(p.max_normal_angle_deg)
+        .f64(p.huber)
+        .f64(p.rigid_trigger)
+        .u64(p.rigid_iterations as u64)
+        .f64(p.lm_lambda);
+}
+
+fn digest_of<T: Serialize>(v: &T) -> Result<Digest, NodeError> {
+    bincode::serialize(v)
+        .map(|b| Digest::of(&b))
+        .map_err(|e| NodeError::Other(format!("NICP: encoding for the cache key: {e}")))
+}
+
+/// What [`track_memo`] did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MemoReport {
+    /// Frames registered in this call.
+    pub computed: usize,
+    /// Frames taken from the memo.
+    pub reused: usize,
+}
+
+/// Track `mesh` through `clouds` (no memo).
+pub fn track(
+    mesh: &Mesh,
+    graph: &DeformGraph,
+    clouds: &PointClouds,
+    p: &NicpParams,
+) -> Result<Trajectory, NodeError> {
+    track_memo(
+        mesh,
+        graph,
+        clouds,
+        p,
+        &|_| None,
+        &|_, _| {},
+        &mut |_, _| Ok(()),
+    )
+    .map(|r| r.0)
+}
+
+/// Track `mesh` through `clouds`, memoising each frame through `get`/`put` under a key chained on the previous
+/// frame's key: hash(node version, params, mesh, graph, this frame's cloud, previous key). `on_frame(t, T)` is
+/// called before each frame (progress, cancellation).
+pub fn track_memo(
+    mesh: &Mesh,
+    graph: &DeformGraph,
+    clouds: &PointClouds,
+    p: &NicpParams,
+    get: &dyn Fn(&Digest) -> Option<Vec<u8>>,
+    put: &dyn Fn(&Digest, &[u8]),
+    on_frame: &mut dyn FnMut(usize, usize) -> Result<(), NodeError>,
+) -> Result<(Trajectory, MemoReport), NodeError> {
+    validate_inputs(mesh, graph)?;
+    if clouds.frames.is_empty() {
+        return Err(err("no point-cloud frames"));
+    }
+    for (t, c) in clouds.frames.iter().enumerate() {
+        validate_cloud(t, c)?;
+    }
+    let check = |name: &str, v: f64| {
+        if v.is_finite() {
+            Ok(())
+        } else {
+            Err(err(format!("param `{name}` is not finite")))
+        }
+    };
+    check("w_point", p.w_point)?;
+    check("w_plane", p.w_plane)?;
+    check("w_arap", p.w_arap)?;
+    check("max_distance", p.max_distance)?;
+    check("huber", p.huber)?;
+    let camera_center = clouds.camera.as_ref().map(|c| {
+        V3::new(
+            c.cam_to_world[(0, 3)],
+            c.cam_to_world[(1, 3)],
+            c.cam_to_world[(2, 3)],
+        )
+    });
+    let nn = graph.nodes.len();
+    let mut base = KeyHasher::new();
+    base.str("t4d/NICP").u64(NODE_VERSION as u64);
+    hash_params(&mut base, p);
+    base.digest(&digest_of(mesh)?).digest(&digest_of(graph)?);
+
+    let n_frames = clouds.frames.len();
+    let mut problem: Option<Problem> = None;
+    let mut report = MemoReport::default();
+    let mut prev_key = Digest([0; 32]);
+    let mut prev = NodeTransforms::identity(nn);
+    let mut traj = Trajectory {
+        fps: clouds.fps,
+        ..Default::default()
+    };
+    for (t, cloud) in clouds.frames.iter().enumerate() {
+        on_frame(t, n_frames)?;
+        let mut h = KeyHasher::new();
+        h.digest(&base.finish())
+            .digest(&digest_of(cloud)?)
+            .digest(&prev_key);
+        let key = h.finish();
+        let cached = get(&key)
+            .and_then(|b| bincode::deserialize::<FrameRecord>(&b).ok())
+            .filter(|r| {
+                r.transforms.rotations.len() == nn && r.transforms.translations.len() == nn
+            });
+        let rec = match cached {
+            Some(r) => {
+                report.reused += 1;
+                r
+            }
+            None => {
+                if problem.is_none() {
+                    let mut pr = Problem::new(mesh, graph, p.samples)?;
+                    let t0 = Target::new(&clouds.frames[0], camera_center, 0)?;
+                    pr.orient_normals(&t0, p.max_distance);
+                    problem = Some(pr);
+                }
+                let pr = problem
+                    .as_ref()
+                    .ok_or_else(|| NodeError::Other("NICP: setup failed".into()))?;
+                let target = Target::new(cloud, camera_center, t)?;
+                let rec = if t == 0 {
+                    // Frame 0 is the source frame: identity transforms, stats against its cloud.
+                    let x = NodeTransforms::identity(nn);
+                    let stats = pr.frame_stats(&target, &x, p, 0, true);
+                    FrameRecord {
+                        transforms: x,
+                        stats,
+                    }
+                } else {
+                    let (x, stats) = pr.register_frame(&target, &prev, p);
+                    FrameRecord {
+                        transforms: x,
+                        stats,
+                    }
+                };
+                if let Ok(b) = bincode::serialize(&rec) {
+                    put(&key, &b);
+                }
+                report.computed += 1;
+                rec
+            }
+        };
+        prev = rec.transforms.clone();
+        prev_key = key;
+        traj.stats.push(rec.stats);
+        traj.node_rotations.push(rec.transforms.rotations);
+        traj.node_translations.push(rec.transforms.translations);
+    }
+    // Vertex positions (Eq. 2) for every frame.
+    let weights = &graph.vertex_weights;
+    let deform_all = |t: usize| -> Vec<V3> {
+        let (rs, ts) = (&traj.node_rotations[t], &traj.node_translations[t]);
+        mesh.positions
+            .par_iter()
+            .zip(weights.par_iter())
+            .map(|(v, w)| {
+                w.iter()
+                    .map(|&(k, wt)| {
+                        let g = graph.nodes[k as usize];
+                        wt * (rs[k as usize] * (v - g) + g + ts[k as usize])
+                    })
+                    .sum()
+            })
+            .collect()
+    };
+    traj.positions = (0..n_frames).map(deform_all).collect();
+    Ok((traj, report))
+}
+
+/// Non-rigid ICP node.
+pub struct Nicp;
+
+impl Node for Nicp {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new(
+            "NICP",
+            NODE_VERSION,
+            "Registration",
+            "Tracks the source mesh through every frame: embedded deformation graph, point-to-point + \
+             point-to-plane data term with ARAP (Eq. 4), Levenberg–Marquardt with a sparse Cholesky, warm start; \
+             memoised per frame.",
+        )
+        .input("mesh", PortType::Mesh, "source mesh (frame 0)")
+        .input("graph", PortType::DeformGraph, "deformation graph of the mesh")
+        .input("clouds", PortType::PointClouds, "one point cloud per frame (frame 0 = source frame)")
+        .output("trajectory", PortType::Trajectory, "tracked vertex positions and node transforms")
+        .params::<NicpParams>()
+    }
+    fn cook(&self, ctx: &CookCtx, inputs: &Inputs) -> Result<Outputs, NodeError> {
+        let p: NicpParams = ctx.params()?;
+        let mesh = inputs.get::<Mesh>("mesh")?;
+        let graph = inputs.get::<DeformGraph>("graph")?;
+        let clouds = inputs.get::<PointClouds>("clouds")?;
+        let (traj, _) = track_memo(
+            &mesh,
+            &graph,
+            &clouds,
+            &p,
+            &|k| ctx.sub_get(k),
+            &|k, b| ctx.sub_put(k, b),
+            &mut |t, n| {
+                ctx.check_cancel()?;
+                ctx.progress(t as f64 / n as f64, format!("frame {t}/{n}"));
+                Ok(())
+            },
+        )
+        .map_err(|e| match e {
+            NodeError::Invalid(m) => NodeError::Invalid(format!("node `{}`: {m}", ctx.node_id())),
+            e => e,
+        })?;
+        ctx.progress(1.0, "done");
+        Outputs::new().with("trajectory", traj)
+    }
+}
 
 /// Register this module's node types.
-pub fn register(_r: &mut t4d_runtime::Registry) {}
+pub fn register(r: &mut Registry) {
+    r.register(Nicp);
+}
+
+#[cfg(test)]
+mod tests;

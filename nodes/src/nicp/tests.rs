@@ -1,0 +1,643 @@
+use std::cell::RefCell;
+use std::collections::HashMap;
+
+use super::*;
+use crate::deform_graph::build_deform_graph;
+
+/// The test shape: an open "vase" along +y from `base` (length `len`, mean radius `r`) with an elliptic,
+/// bumpy cross-section whose size varies with height, so that it has no continuous symmetry (a plain cylinder
+/// would let rotations about and sliding along its axis go unobserved).
+fn surf(r: f64, len: f64, base: V3, th: f64, y: f64) -> V3 {
+    let s = y / len;
+    let rad = r
+        * (1.0 + 0.35 * s + 0.15 * (std::f64::consts::TAU * s).sin())
+        * (1.0 + 0.1 * (3.0 * th).cos());
+    base + V3::new(rad * th.cos(), y, 0.65 * rad * th.sin())
+}
+
+/// The shape as a mesh of `nth × ny` vertices, open ends.
+fn tube(r: f64, len: f64, nth: usize, ny: usize, base: V3) -> Mesh {
+    let mut m = Mesh::default();
+    for j in 0..ny {
+        for i in 0..nth {
+            let th = std::f64::consts::TAU * i as f64 / nth as f64;
+            let y = len * j as f64 / (ny - 1) as f64;
+            m.positions.push(surf(r, len, base, th, y));
+        }
+    }
+    for j in 0..ny - 1 {
+        for i in 0..nth {
+            let a = (j * nth + i) as u32;
+            let b = (j * nth + (i + 1) % nth) as u32;
+            let c = a + nth as u32;
+            let d = b + nth as u32;
+            m.triangles.push([a, b, d]);
+            m.triangles.push([a, d, c]);
+        }
+    }
+    m
+}
+
+/// Points and outward normals of the deformed shape, sampled on a grid offset from the mesh's.
+fn tube_cloud(
+    r: f64,
+    len: f64,
+    nth: usize,
+    ny: usize,
+    base: V3,
+    f: &dyn Fn(&V3) -> V3,
+    keep: &dyn Fn(&V3, &V3) -> bool,
+) -> PointCloud {
+    let mut c = PointCloud::default();
+    let e = 1e-5;
+    for j in 0..ny {
+        for i in 0..nth {
+            let th = std::f64::consts::TAU * (i as f64 + 0.37) / nth as f64;
+            let y = len * (j as f64 + 0.41) / ny as f64;
+            let at = |th: f64, y: f64| f(&surf(r, len, base, th, y));
+            let n = (at(th + e, y) - at(th - e, y)).cross(&(at(th, y + e) - at(th, y - e)));
+            let mut n = n.normalize();
+            let p0 = surf(r, len, base, th, y);
+            let out = V3::new(th.cos(), 0.0, th.sin());
+            if n.dot(&(f(&(p0 + e * out)) - f(&p0))) < 0.0 {
+                n = -n;
+            }
+            let p = f(&p0);
+            if keep(&p, &n) {
+                c.points.push(p);
+                c.normals.push(n);
+            }
+        }
+    }
+    c
+}
+
+/// Bend the tube (axis x = z = 0 from y = 0 to `len`) in the x–y plane by a total angle `phi`.
+fn bend(phi: f64, len: f64) -> impl Fn(&V3) -> V3 {
+    move |p: &V3| {
+        if phi.abs() < 1e-12 {
+            return *p;
+        }
+        let k = phi / len;
+        let (s, c) = (k * p.y).sin_cos();
+        V3::new((1.0 - c) / k + p.x * c, s / k - p.x * s, p.z)
+    }
+}
+
+fn rigid(axis: V3, angle: f64, shift: V3) -> impl Fn(&V3) -> V3 {
+    let r = Rotation3::new(axis.normalize() * angle).into_inner();
+    move |p: &V3| r * p + shift
+}
+
+fn mean_err(a: &[V3], b: &[V3]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).norm()).sum::<f64>() / a.len() as f64
+}
+
+const R: f64 = 0.1;
+const L: f64 = 0.6;
+
+fn bend_clouds(frames: usize, total: f64, keep: &dyn Fn(&V3, &V3) -> bool) -> PointClouds {
+    PointClouds {
+        frames: (0..frames)
+            .map(|t| {
+                let phi = total * t as f64 / (frames - 1) as f64;
+                tube_cloud(R, L, 150, 110, V3::zeros(), &bend(phi, L), keep)
+            })
+            .collect(),
+        fps: 30.0,
+        camera: None,
+    }
+}
+
+fn all(_: &V3, _: &V3) -> bool {
+    true
+}
+
+/// Track a bend and return the worst per-frame mean vertex error relative to the bbox diagonal.
+fn bend_error(clouds: &PointClouds, total: f64, p: &NicpParams) -> f64 {
+    let mesh = tube(R, L, 40, 31, V3::zeros());
+    let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+    let traj = track(&mesh, &graph, clouds, p).unwrap();
+    let diag = crate::geom::bbox_diagonal(&mesh.positions);
+    let frames = clouds.frames.len();
+    let mut worst: f64 = 0.0;
+    for t in 0..frames {
+        let f = bend(total * t as f64 / (frames - 1) as f64, L);
+        let truth: Vec<V3> = mesh.positions.iter().map(|v| f(v)).collect();
+        let e = mean_err(&traj.positions[t], &truth) / diag;
+        eprintln!(
+            "frame {t}: mean error {:.3} % of diag, residual {:.5}, inliers {:.2}, iterations {}",
+            100.0 * e,
+            traj.stats[t].residual,
+            traj.stats[t].inlier_fraction,
+            traj.stats[t].iterations
+        );
+        worst = worst.max(e);
+    }
+    worst
+}
+
+#[test]
+fn rigid_motion_is_recovered() {
+    let mesh = tube(R, L, 40, 31, V3::zeros());
+    let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+    let axis = V3::new(0.3, 1.0, 0.2);
+    let (angle, shift) = (0.25, V3::new(0.03, -0.02, 0.04));
+    let f = rigid(axis, angle, shift);
+    let clouds = PointClouds {
+        frames: vec![
+            tube_cloud(R, L, 150, 110, V3::zeros(), &|p| *p, &all),
+            tube_cloud(R, L, 150, 110, V3::zeros(), &f, &all),
+        ],
+        fps: 30.0,
+        camera: None,
+    };
+    let traj = track(&mesh, &graph, &clouds, &NicpParams::default()).unwrap();
+    let truth: Vec<V3> = mesh.positions.iter().map(|v| f(v)).collect();
+    let diag = crate::geom::bbox_diagonal(&mesh.positions);
+    let e = mean_err(&traj.positions[1], &truth);
+    eprintln!(
+        "rigid: mean vertex error {e:.2e} ({:.3} % of diag)",
+        100.0 * e / diag
+    );
+    assert!(e < 1e-3 * diag, "{e}");
+    let rt = Rotation3::new(axis.normalize() * angle).into_inner();
+    for k in 0..graph.nodes.len() {
+        let rk = traj.node_rotations[1][k];
+        let ang = Rotation3::from_matrix_unchecked(rk.transpose() * rt).angle();
+        assert!(ang < 0.02, "node {k}: rotation off by {ang}");
+        let g = graph.nodes[k];
+        let tt = rt * g + shift - g;
+        assert!((traj.node_translations[1][k] - tt).norm() < 2e-3);
+    }
+    // Frame 0 is the source itself.
+    assert_eq!(traj.positions[0], mesh.positions);
+    assert!(traj.stats[1].inlier_fraction > 0.9);
+}
+
+#[test]
+fn smooth_bend_is_tracked() {
+    let total = 50f64.to_radians();
+    let clouds = bend_clouds(6, total, &all);
+    let e = bend_error(&clouds, total, &NicpParams::default());
+    assert!(
+        e < 0.01,
+        "mean vertex error {:.3} % of the bbox diagonal",
+        100.0 * e
+    );
+}
+
+#[test]
+fn partial_visibility_front_half() {
+    let total = 50f64.to_radians();
+    // Camera on +z: only surface facing +z is seen.
+    let clouds = bend_clouds(6, total, &|_, n| n.z > 0.05);
+    assert!(clouds.frames[1].points.len() < 150 * 110 / 2 + 200);
+    let e = bend_error(&clouds, total, &NicpParams::default());
+    assert!(
+        e < 0.015,
+        "mean vertex error {:.3} % of the bbox diagonal",
+        100.0 * e
+    );
+}
+
+#[test]
+fn outliers_are_rejected() {
+    let total = 50f64.to_radians();
+    let mut clouds = bend_clouds(6, total, &all);
+    // 20 % outliers: uniform in an enlarged box, plus a far cluster.
+    let mut s: u64 = 12345;
+    let mut rnd = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for c in &mut clouds.frames {
+        let n = c.points.len() / 5;
+        for i in 0..n {
+            let p = if i % 2 == 0 {
+                V3::new(rnd() * 0.8 - 0.3, rnd() * 0.8 - 0.1, rnd() * 0.5 - 0.25)
+            } else {
+                V3::new(2.0 + rnd(), rnd(), rnd())
+            };
+            let nv = V3::new(rnd() - 0.5, rnd() - 0.5, rnd() - 0.5).normalize();
+            c.points.push(p);
+            c.normals.push(nv);
+        }
+    }
+    let e = bend_error(&clouds, total, &NicpParams::default());
+    assert!(
+        e < 0.01,
+        "mean vertex error {:.3} % of the bbox diagonal",
+        100.0 * e
+    );
+}
+
+#[test]
+fn several_components_move_independently() {
+    let a = tube(R, L, 32, 25, V3::zeros());
+    let b0 = V3::new(0.5, 0.0, 0.0);
+    let b = tube(R, L, 32, 25, b0);
+    let mut mesh = a.clone();
+    let o = a.positions.len() as u32;
+    mesh.positions.extend(b.positions.iter().copied());
+    mesh.triangles
+        .extend(b.triangles.iter().map(|t| [t[0] + o, t[1] + o, t[2] + o]));
+    let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+    let (_, ncomp) = crate::geom::components(mesh.positions.len(), &mesh.triangles);
+    assert_eq!(ncomp, 2);
+    // No edge crosses between the tubes.
+    let on_b = |k: usize| graph.node_vertex[k] >= o;
+    assert!(graph
+        .edges
+        .iter()
+        .enumerate()
+        .all(|(k, e)| e.iter().all(|&(m, _)| on_b(m as usize) == on_b(k))));
+    let fa = rigid(V3::z(), 0.08, V3::new(0.0, 0.02, 0.0));
+    let fb = move |p: &V3| p + V3::new(0.0, -0.03, 0.02);
+    let mut c0 = tube_cloud(R, L, 60, 48, V3::zeros(), &|p| *p, &all);
+    let c0b = tube_cloud(R, L, 60, 48, b0, &|p| *p, &all);
+    c0.points.extend(c0b.points);
+    c0.normals.extend(c0b.normals);
+    let mut c1 = tube_cloud(R, L, 60, 48, V3::zeros(), &fa, &all);
+    let c1b = tube_cloud(R, L, 60, 48, b0, &fb, &all);
+    c1.points.extend(c1b.points);
+    c1.normals.extend(c1b.normals);
+    let clouds = PointClouds {
+        frames: vec![c0, c1],
+        fps: 30.0,
+        camera: None,
+    };
+    let traj = track(&mesh, &graph, &clouds, &NicpParams::default()).unwrap();
+    let truth: Vec<V3> = mesh
+        .positions
+        .iter()
+        .enumerate()
+        .map(|(i, v)| if (i as u32) < o { fa(v) } else { fb(v) })
+        .collect();
+    let diag = crate::geom::bbox_diagonal(&mesh.positions);
+    let e = mean_err(&traj.positions[1], &truth) / diag;
+    eprintln!("two components: mean error {:.3} % of diag", 100.0 * e);
+    assert!(e < 0.005);
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    let mesh = tube(R, L, 16, 9, V3::zeros());
+    let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+    let good = tube_cloud(R, L, 20, 10, V3::zeros(), &|p| *p, &all);
+    let p = NicpParams::default();
+    let mk = |frames: Vec<PointCloud>| PointClouds {
+        frames,
+        fps: 30.0,
+        camera: None,
+    };
+    // An empty frame.
+    let e = track(
+        &mesh,
+        &graph,
+        &mk(vec![good.clone(), PointCloud::default()]),
+        &p,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("frame 1 is empty"), "{e}");
+    // No frames.
+    assert!(track(&mesh, &graph, &mk(vec![]), &p).is_err());
+    // NaN point.
+    let mut bad = good.clone();
+    bad.points[3].y = f64::NAN;
+    let e = track(&mesh, &graph, &mk(vec![good.clone(), bad]), &p).unwrap_err();
+    assert!(e.to_string().contains("not finite"), "{e}");
+    // Graph of another mesh.
+    let other = tube(R, L, 20, 9, V3::zeros());
+    let e = track(&other, &graph, &mk(vec![good.clone()]), &p).unwrap_err();
+    assert!(e.to_string().contains("mismatch"), "{e}");
+    // NaN in the mesh.
+    let mut m2 = mesh.clone();
+    m2.positions[0].x = f64::NAN;
+    assert!(track(&m2, &graph, &mk(vec![good]), &p).is_err());
+}
+
+#[test]
+fn appending_frames_registers_only_the_new_ones() {
+    let mesh = tube(R, L, 24, 16, V3::zeros());
+    let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+    let total = 30f64.to_radians();
+    let all6 = bend_clouds(6, total, &all);
+    let first4 = PointClouds {
+        frames: all6.frames[..4].to_vec(),
+        ..all6.clone()
+    };
+    let store: RefCell<HashMap<Digest, Vec<u8>>> = RefCell::new(HashMap::new());
+    let get = |k: &Digest| store.borrow().get(k).cloned();
+    let put = |k: &Digest, b: &[u8]| {
+        store.borrow_mut().insert(*k, b.to_vec());
+    };
+    let p = NicpParams::default();
+    let mut seen = Vec::new();
+    let (t4, r4) = track_memo(&mesh, &graph, &first4, &p, &get, &put, &mut |t, _| {
+        seen.push(t);
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(
+        r4,
+        MemoReport {
+            computed: 4,
+            reused: 0
+        }
+    );
+    assert_eq!(seen, vec![0, 1, 2, 3]);
+    let (t6, r6) = track_memo(&mesh, &graph, &all6, &p, &get, &put, &mut |_, _| Ok(())).unwrap();
+    assert_eq!(
+        r6,
+        MemoReport {
+            computed: 2,
+            reused: 4
+        }
+    );
+    assert_eq!(&t6.positions[..4], &t4.positions[..]);
+    assert_eq!(t6.positions.len(), 6);
+    // Same as without the memo.
+    let plain = track(&mesh, &graph, &all6, &p).unwrap();
+    assert_eq!(plain.node_rotations, t6.node_rotations);
+    // A changed param invalidates every frame; a changed frame 2 invalidates frames 2.. only.
+    let p2 = NicpParams {
+        w_arap: 2.0,
+        ..p.clone()
+    };
+    let (_, r) = track_memo(&mesh, &graph, &all6, &p2, &get, &put, &mut |_, _| Ok(())).unwrap();
+    assert_eq!(r.computed, 6);
+    let mut edited = all6.clone();
+    edited.frames[2].points[0].x += 1e-3;
+    let (_, r) = track_memo(&mesh, &graph, &edited, &p, &get, &put, &mut |_, _| Ok(())).unwrap();
+    assert_eq!(
+        r,
+        MemoReport {
+            computed: 4,
+            reused: 2
+        }
+    );
+    // Cancellation between frames.
+    let e = track_memo(&mesh, &graph, &edited, &p2, &get, &put, &mut |t, _| {
+        if t == 1 {
+            Err(NodeError::Cancelled)
+        } else {
+            Ok(())
+        }
+    });
+    assert!(matches!(e, Err(NodeError::Cancelled)));
+}
+
+#[test]
+fn adapter_cooks() {
+    use std::collections::BTreeMap;
+    let mesh = tube(R, L, 16, 9, V3::zeros());
+    let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+    let clouds = bend_clouds(2, 0.1, &all);
+    let ctx = CookCtx::standalone("nicp", Default::default());
+    let mut vals = BTreeMap::new();
+    vals.insert(
+        "mesh".to_string(),
+        t4d_runtime::Value::encode(mesh).unwrap().0,
+    );
+    vals.insert(
+        "graph".to_string(),
+        t4d_runtime::Value::encode(graph).unwrap().0,
+    );
+    vals.insert(
+        "clouds".to_string(),
+        t4d_runtime::Value::encode(clouds).unwrap().0,
+    );
+    assert!(Nicp.cook(&ctx, &Inputs::from_values(vals)).is_ok());
+}
+
+/// Frames per second on a deforming tube with ~5k samples and ~300 nodes:
+/// `cargo test --release --workspace bench_fps -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn bench_fps() {
+    let (r, len) = (0.15, 1.2);
+    let mesh = tube(r, len, 100, 121, V3::zeros());
+    let t0 = std::time::Instant::now();
+    let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+    let t_graph = t0.elapsed().as_secs_f64();
+    let frames = 21;
+    let total = 60f64.to_radians();
+    let clouds = PointClouds {
+        frames: (0..frames)
+            .map(|t| {
+                let a = t as f64 / (frames - 1) as f64;
+                let b = bend(total * a, len);
+                let tw = 0.3 * a;
+                let f = move |p: &V3| {
+                    // A twist about the axis growing with height, then the bend.
+                    let th = tw * p.y / len;
+                    let (s, c) = th.sin_cos();
+                    b(&V3::new(c * p.x - s * p.z, p.y, s * p.x + c * p.z))
+                };
+                tube_cloud(r, len, 150, 140, V3::zeros(), &f, &all)
+            })
+            .collect(),
+        fps: 30.0,
+        camera: None,
+    };
+    let p = NicpParams::default();
+    let t1 = std::time::Instant::now();
+    let traj = track(&mesh, &graph, &clouds, &p).unwrap();
+    let dt = t1.elapsed().as_secs_f64();
+    let diag = crate::geom::bbox_diagonal(&mesh.positions);
+    let last = traj.stats.last().cloned().unwrap_or_default();
+    eprintln!(
+        "bench_fps: {} vertices, {} nodes, {} samples, {} points/frame, {} threads; graph {:.3} s; \
+         {} frames in {:.3} s = {:.1} fps (incl. kd-tree builds, frame 0 stats, output positions); \
+         last frame residual {:.2e} ({:.3} % of diag), {} iterations",
+        mesh.positions.len(),
+        graph.nodes.len(),
+        p.samples.min(mesh.positions.len()),
+        clouds.frames[1].points.len(),
+        rayon::current_num_threads(),
+        t_graph,
+        frames - 1,
+        dt,
+        (frames - 1) as f64 / dt,
+        last.residual,
+        100.0 * last.residual / diag,
+        last.iterations
+    );
+}
+
+#[test]
+#[ignore]
+fn tune() {
+    let total = 50f64.to_radians();
+    let clouds = bend_clouds(6, total, &all);
+    let front = bend_clouds(6, total, &|_, n| n.z > 0.05);
+    for (it, wp, wa) in [
+        (8, 0.0, 1.0),
+        (8, 0.01, 1.0),
+        (8, 0.0, 0.3),
+        (8, 0.0, 3.0),
+        (15, 0.0, 1.0),
+        (5, 0.0, 1.0),
+    ] {
+        let p = NicpParams {
+            iterations: it,
+            w_point: wp,
+            w_arap: wa,
+            ..Default::default()
+        };
+        let e = bend_error(&clouds, total, &p);
+        let ef = bend_error(&front, total, &p);
+        eprintln!(
+            "TUNE it {it} w_point {wp} w_arap {wa}: full {:.3} % front {:.3} %",
+            100.0 * e,
+            100.0 * ef
+        );
+    }
+}
+
+#[test]
+#[ignore]
+fn debug_exact() {
+    let mesh = tube(R, L, 40, 31, V3::zeros());
+    let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+    let f = rigid(V3::new(0.3, 1.0, 0.2), 0.1, V3::new(0.01, -0.01, 0.01));
+    let normals = crate::geom::vertex_normals(&mesh);
+    let rt = Rotation3::new(V3::new(0.3, 1.0, 0.2).normalize() * 0.1).into_inner();
+    let c1 = PointCloud {
+        points: mesh.positions.iter().map(|v| f(v)).collect(),
+        normals: normals.iter().map(|n| rt * n).collect(),
+        pixel: vec![],
+    };
+    let c0 = PointCloud {
+        points: mesh.positions.clone(),
+        normals: normals.clone(),
+        pixel: vec![],
+    };
+    let clouds = PointClouds {
+        frames: vec![c0, c1],
+        fps: 30.0,
+        camera: None,
+    };
+    let truth: Vec<V3> = mesh.positions.iter().map(|v| f(v)).collect();
+    for it in [1, 2, 4, 8, 16, 32] {
+        for rigid_it in [0, 20] {
+            let p = NicpParams {
+                iterations: it,
+                rigid_iterations: rigid_it,
+                ..Default::default()
+            };
+            let traj = track(&mesh, &graph, &clouds, &p).unwrap();
+            eprintln!(
+                "DBG it {it} rigid {rigid_it}: err {:.2e} stats {:?}",
+                mean_err(&traj.positions[1], &truth),
+                traj.stats[1]
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn bench_parts() {
+    let (r, len) = (0.15, 1.2);
+    let mesh = tube(r, len, 100, 121, V3::zeros());
+    let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+    let f = bend(0.2, len);
+    let cloud = tube_cloud(r, len, 150, 140, V3::zeros(), &f, &all);
+    let p = NicpParams::default();
+    let tm = |name: &str, n: usize, g: &mut dyn FnMut()| {
+        let t = std::time::Instant::now();
+        for _ in 0..n {
+            g();
+        }
+        eprintln!(
+            "PART {name}: {:.2} ms",
+            1e3 * t.elapsed().as_secs_f64() / n as f64
+        );
+    };
+    let mut pr = None;
+    tm("problem", 1, &mut || {
+        pr = Some(Problem::new(&mesh, &graph, 5000).unwrap())
+    });
+    let pr = pr.unwrap();
+    let mut tg = None;
+    tm("target", 3, &mut || {
+        tg = Some(Target::new(&cloud, None, 1).unwrap())
+    });
+    let tg = tg.unwrap();
+    let x = NodeTransforms::identity(graph.nodes.len());
+    let mut corr = vec![];
+    tm("correspond", 10, &mut || corr = pr.correspond(&tg, &x, &p));
+    let mut ab = None;
+    tm("assemble", 10, &mut || {
+        ab = Some(pr.assemble(&x, &corr, &p))
+    });
+    let (a, b) = ab.unwrap();
+    tm("energy", 10, &mut || {
+        pr.energy(&x, &corr, &p);
+    });
+    tm("solve", 10, &mut || {
+        pr.solve(&a, &b, 1e-4).unwrap();
+    });
+    tm("apply", 10, &mut || {
+        pr.apply(&x, &vec![0.0; 6 * graph.nodes.len()]);
+    });
+    let mut xx = x.clone();
+    tm("rigid", 1, &mut || pr.rigid_align(&tg, &mut xx, &p));
+    tm("deform_all", 10, &mut || {
+        pr.deform_all(&x);
+    });
+    eprintln!(
+        "PART blocks {} nnz {} L {} supernodal {}",
+        pr.blocks.len(),
+        pr.symbolic.row_idx().len(),
+        pr.llt_symbolic.len_val(),
+        matches!(
+            pr.llt_symbolic.raw(),
+            faer::sparse::linalg::cholesky::SymbolicCholeskyRaw::Supernodal(_)
+        )
+    );
+}
+
+#[test]
+#[ignore]
+fn debug_rigid() {
+    let mesh = tube(R, L, 40, 31, V3::zeros());
+    let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+    for (angle, shift) in [
+        (0.0, V3::zeros()),
+        (0.05, V3::new(0.01, 0.0, 0.0)),
+        (0.25, V3::new(0.03, -0.02, 0.04)),
+    ] {
+        let f = rigid(V3::new(0.3, 1.0, 0.2), angle, shift);
+        let clouds = PointClouds {
+            frames: vec![
+                tube_cloud(R, L, 150, 110, V3::zeros(), &|p| *p, &all),
+                tube_cloud(R, L, 150, 110, V3::zeros(), &f, &all),
+            ],
+            fps: 30.0,
+            camera: None,
+        };
+        let truth: Vec<V3> = mesh.positions.iter().map(|v| f(v)).collect();
+        for (it, rit, wp) in [
+            (8, 20, 0.1),
+            (30, 20, 0.1),
+            (8, 0, 0.1),
+            (30, 0, 0.1),
+            (30, 20, 1.0),
+            (30, 20, 0.0),
+        ] {
+            let p = NicpParams {
+                iterations: it,
+                rigid_iterations: rit,
+                w_point: wp,
+                ..Default::default()
+            };
+            let traj = track(&mesh, &graph, &clouds, &p).unwrap();
+            eprintln!("DBG angle {angle} it {it} rigid {rit} wp {wp}: err {:.2e} stats0 {:.2e} stats {:?}", mean_err(&traj.positions[1], &truth), traj.stats[0].residual, traj.stats[1]);
+        }
+    }
+}
