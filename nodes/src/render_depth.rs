@@ -268,7 +268,7 @@ pub fn rasterize(cam_points: &[V3], triangles: &[[u32; 3]], cam: &Camera) -> Fra
             continue;
         }
         let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-        if !(area.abs() > 1e-12) {
+        if area.is_nan() || area.abs() <= 1e-12 {
             continue;
         }
         let inv = 1.0 / area;
@@ -513,7 +513,7 @@ pub fn render_depth(seq: &MeshSequence, s: &RenderSettings) -> Result<Render, No
             let frame = sensor_frame(
                 &raster, &camera, f, s.noise_mm, s.dropout, s.seed, edge_jump,
             );
-            let truth = s.ground_truth.then(|| PixelTruth {
+            let truth = s.ground_truth.then_some(PixelTruth {
                 triangle: raster.triangle,
                 bary: raster.bary,
             });
