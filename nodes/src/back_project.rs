@@ -718,9 +718,9 @@ mod tests {
         let mut worst = 0.0f64;
         for (k, p) in wmesh.positions.iter().enumerate() {
             let px = wmesh.pixel[k] as usize;
-            let pt = &truth.pixels[0];
-            let tri = truth.triangles[pt.triangle[px] as usize];
-            let [b1, b2] = pt.bary[px].map(f64::from);
+            let (t, b) = truth.pixels[0].at(px).unwrap();
+            let tri = truth.triangles[t as usize];
+            let [b1, b2] = b.map(f64::from);
             let model = seq.frames[0][tri[0] as usize] * (1.0 - b1 - b2)
                 + seq.frames[0][tri[1] as usize] * b1
                 + seq.frames[0][tri[2] as usize] * b2;

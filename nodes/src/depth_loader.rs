@@ -309,19 +309,20 @@ pub fn read_numbers(path: &Path) -> Result<Vec<f64>, NodeError> {
 /// Returns (fx, fy, cx, cy).
 pub fn parse_intrinsics(path: &Path) -> Result<(f64, f64, f64, f64), NodeError> {
     let v = read_numbers(path)?;
-    let (fx, fy, cx, cy) =
-        match v.len() {
-            4 => (v[0], v[1], v[2], v[3]),
-            9 => (v[0], v[4], v[2], v[5]),
-            12 => (v[0], v[5], v[2], v[6]),
-            16 => (v[0], v[5], v[2], v[6]),
-            n => return Err(NodeError::io(
+    let (fx, fy, cx, cy) = match v.len() {
+        4 => (v[0], v[1], v[2], v[3]),
+        9 => (v[0], v[4], v[2], v[5]),
+        12 => (v[0], v[5], v[2], v[6]),
+        16 => (v[0], v[5], v[2], v[6]),
+        n => {
+            return Err(NodeError::io(
                 path,
                 format!(
                     "intrinsics: expected a 3×3 or 4×4 matrix (or fx fy cx cy), found {n} numbers"
                 ),
-            )),
-        };
+            ))
+        }
+    };
     if !(fx.is_finite()
         && fy.is_finite()
         && cx.is_finite()

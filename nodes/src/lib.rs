@@ -32,6 +32,7 @@ pub mod bone_heat;
 pub mod embed;
 pub mod evaluate;
 pub mod retarget;
+pub mod tracking_error;
 
 /// A registry with every node type and value type of t4d.
 pub fn registry() -> t4d_runtime::Registry {
@@ -55,5 +56,6 @@ pub fn registry() -> t4d_runtime::Registry {
     bone_heat::register(&mut r);
     retarget::register(&mut r);
     evaluate::register(&mut r);
+    tracking_error::register(&mut r);
     r
 }

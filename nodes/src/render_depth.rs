@@ -513,10 +513,9 @@ pub fn render_depth(seq: &MeshSequence, s: &RenderSettings) -> Result<Render, No
             let frame = sensor_frame(
                 &raster, &camera, f, s.noise_mm, s.dropout, s.seed, edge_jump,
             );
-            let truth = s.ground_truth.then_some(PixelTruth {
-                triangle: raster.triangle,
-                bary: raster.bary,
-            });
+            let truth = s
+                .ground_truth
+                .then(|| PixelTruth::from_dense(&raster.triangle, &raster.bary));
             (frame, truth)
         })
         .collect();
@@ -555,13 +554,9 @@ pub fn truth_point(
     frame: usize,
     pixel: usize,
 ) -> Option<V3> {
-    let px = truth.pixels.get(frame)?;
-    let t = *px.triangle.get(pixel)?;
-    if t == NO_TRIANGLE {
-        return None;
-    }
+    let (t, bary) = truth.pixels.get(frame)?.at(pixel)?;
     let tri = truth.triangles.get(t as usize)?;
-    let [b1, b2] = px.bary.get(pixel)?.map(f64::from);
+    let [b1, b2] = bary.map(f64::from);
     let b0 = 1.0 - b1 - b2;
     let p = |k: usize| seq_frame_positions.get(tri[k] as usize).copied();
     let model = p(0)? * b0 + p(1)? * b1 + p(2)? * b2;
@@ -1039,8 +1034,7 @@ pub(crate) mod tests {
             let r = render_depth(&seq, &settings(az, el, 4.0, size)).unwrap();
             let cam = &r.camera;
             let i = cam.cy.round() as usize * cam.width as usize + cam.cx.round() as usize;
-            let t = r.video.truth.as_ref().unwrap().pixels[0].triangle[i];
-            assert_ne!(t, NO_TRIANGLE);
+            let t = r.video.truth.as_ref().unwrap().pixels[0].at(i).unwrap().0;
             // The centre pixel sees the face 0.5 m in front of the centre.
             assert!((r.video.frames[0].depth[i] - 3.5).abs() < 1e-6);
             (normals[t as usize], r.camera)

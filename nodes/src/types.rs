@@ -69,12 +69,35 @@ pub struct DepthFrame {
     pub mask: Option<Vec<u8>>,
 }
 
-/// Per-pixel ground truth of a synthetic render: which triangle of the rendered mesh each pixel sees, with
-/// barycentric coordinates (w1, w2; w0 = 1 − w1 − w2). `u32::MAX` = background.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// Per-pixel ground truth of one frame of a synthetic render, stored sparsely for object pixels only: pixel
+/// `pixel[i]` (row-major, increasing) sees triangle `triangle[i]` of the rendered mesh at barycentric
+/// coordinates `bary[i]` = (w1, w2), w0 = 1 − w1 − w2.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PixelTruth {
+    pub pixel: Vec<u32>,
     pub triangle: Vec<u32>,
     pub bary: Vec<[f32; 2]>,
+}
+
+impl PixelTruth {
+    /// Sparse truth from dense per-pixel arrays (`u32::MAX` = background).
+    pub fn from_dense(triangle: &[u32], bary: &[[f32; 2]]) -> Self {
+        let mut t = PixelTruth::default();
+        for (i, (&tri, &b)) in triangle.iter().zip(bary).enumerate() {
+            if tri != u32::MAX {
+                t.pixel.push(i as u32);
+                t.triangle.push(tri);
+                t.bary.push(b);
+            }
+        }
+        t
+    }
+
+    /// (triangle, barycentrics) seen at a pixel, `None` for background.
+    pub fn at(&self, pixel: usize) -> Option<(u32, [f32; 2])> {
+        let i = self.pixel.binary_search(&(pixel as u32)).ok()?;
+        Some((self.triangle[i], self.bary[i]))
+    }
 }
 
 /// Ground truth that `RenderDepth` attaches to its video.

@@ -1,0 +1,189 @@
+//! Registration accuracy against a synthetic render's ground truth.
+//!
+//! Every vertex of the source mesh was back-projected from a pixel of the source frame; the render's per-pixel
+//! truth (triangle + barycentrics of the model surface seen there) gives that surface point, and evaluating the
+//! same triangle and barycentrics on frame t of the rendered MeshSequence gives where the point truly is at frame
+//! t. The error of a frame is the mean distance between tracked ([`Trajectory`]) and true positions, reported
+//! in scene units and as a percentage of the object's bounding-box diagonal (issue 4's acceptance measure).
+
+use t4d_runtime::prelude::*;
+
+use crate::geom::bbox_diagonal;
+use crate::render_depth::{transform_point, truth_point};
+use crate::types::{DepthVideo, Mesh, MeshSequence, Metrics, Trajectory, V3};
+
+/// Per-frame mean and max tracking error (scene units) and the object's bbox diagonal.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrackingErrors {
+    pub mean: Vec<f64>,
+    pub max: Vec<f64>,
+    pub diagonal: f64,
+    /// Vertices with a ground-truth surface point (the others are skipped).
+    pub vertices_measured: usize,
+}
+
+/// Compare a trajectory of a back-projected source mesh with the render's ground truth. `source_frame` is the
+/// frame the mesh was back-projected from; positions are compared in the frame the mesh lives in (world when
+/// `world_frame`, i.e. through `video.camera.cam_to_world`, else camera).
+pub fn tracking_errors(
+    traj: &Trajectory,
+    mesh: &Mesh,
+    video: &DepthVideo,
+    seq: &MeshSequence,
+    source_frame: usize,
+    world_frame: bool,
+) -> Result<TrackingErrors, NodeError> {
+    let truth = video.truth.as_ref().ok_or_else(|| {
+        NodeError::invalid(
+            "the depth video has no render ground truth (connect a RenderDepth video)",
+        )
+    })?;
+    if mesh.pixel.len() != mesh.positions.len() {
+        return Err(NodeError::invalid(
+            "the source mesh has no pixel indices (it must come from BackProject)",
+        ));
+    }
+    let n_frames = traj
+        .positions
+        .len()
+        .min(seq.frames.len().saturating_sub(source_frame));
+    if n_frames == 0 {
+        return Err(NodeError::invalid("no frames to compare"));
+    }
+    let to_scene = |p: V3| {
+        if world_frame {
+            transform_point(&video.camera.cam_to_world, &p)
+        } else {
+            p
+        }
+    };
+    let verts: Vec<usize> = (0..mesh.positions.len())
+        .filter(|&v| {
+            truth_point(
+                &seq.frames[source_frame],
+                truth,
+                source_frame,
+                mesh.pixel[v] as usize,
+            )
+            .is_some()
+        })
+        .collect();
+    if verts.is_empty() {
+        return Err(NodeError::invalid(
+            "no source vertex has a ground-truth surface point",
+        ));
+    }
+    let frame0: Vec<V3> = seq.frames[source_frame]
+        .iter()
+        .map(|p| to_scene(transform_point(&truth.model_to_camera, p)))
+        .collect();
+    let diagonal = bbox_diagonal(&frame0);
+    let mut mean = Vec::with_capacity(n_frames);
+    let mut max = Vec::with_capacity(n_frames);
+    for t in 0..n_frames {
+        let tracked = &traj.positions[t];
+        if tracked.len() != mesh.positions.len() {
+            return Err(NodeError::invalid(format!(
+                "trajectory frame {t} has {} vertices, the mesh {}",
+                tracked.len(),
+                mesh.positions.len()
+            )));
+        }
+        let (mut sum, mut worst) = (0.0, 0.0f64);
+        for &v in &verts {
+            let Some(p) = truth_point(
+                &seq.frames[source_frame + t],
+                truth,
+                source_frame,
+                mesh.pixel[v] as usize,
+            ) else {
+                continue;
+            };
+            let d = (tracked[v] - to_scene(p)).norm();
+            sum += d;
+            worst = worst.max(d);
+        }
+        mean.push(sum / verts.len() as f64);
+        max.push(worst);
+    }
+    Ok(TrackingErrors {
+        mean,
+        max,
+        diagonal,
+        vertices_measured: verts.len(),
+    })
+}
+
+t4d_runtime::params! {
+    /// Parameters of [`TrackingError`].
+    pub struct TrackingErrorParams {
+        source_frame: u32 = 0, "frame the source mesh was back-projected from (BackProject's source_frame)", range(0.0, 1e6);
+        world_frame: bool = true, "the mesh is in world coordinates (BackProject's world_frame)";
+    }
+}
+
+/// Mean distance between tracked and true source-vertex positions per frame (needs a RenderDepth video).
+pub struct TrackingError;
+
+impl Node for TrackingError {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new(
+            "TrackingError",
+            1,
+            "Evaluation",
+            "Registration accuracy: per-frame mean distance between tracked and true source-vertex positions, from a render's ground truth.",
+        )
+        .input("trajectory", PortType::Trajectory, "tracked source vertices (NICP)")
+        .input("mesh", PortType::Mesh, "the source mesh (BackProject)")
+        .input("video", PortType::DepthVideo, "the rendered depth video with ground truth (RenderDepth)")
+        .input("truth", PortType::MeshSequence, "the rendered MeshSequence")
+        .output("metrics", PortType::Metrics, "mean_error, worst_frame_error, *_pct of the bbox diagonal; per-frame series")
+        .params::<TrackingErrorParams>()
+    }
+
+    fn cook(&self, ctx: &CookCtx, inputs: &Inputs) -> Result<Outputs, NodeError> {
+        let p: TrackingErrorParams = ctx.params()?;
+        let traj = inputs.get::<Trajectory>("trajectory")?;
+        let mesh = inputs.get::<Mesh>("mesh")?;
+        let video = inputs.get::<DepthVideo>("video")?;
+        let seq = inputs.get::<MeshSequence>("truth")?;
+        let e = tracking_errors(
+            &traj,
+            &mesh,
+            &video,
+            &seq,
+            p.source_frame as usize,
+            p.world_frame,
+        )?;
+        let pct: Vec<f64> = e
+            .mean
+            .iter()
+            .map(|m| 100.0 * m / e.diagonal.max(f64::MIN_POSITIVE))
+            .collect();
+        let mut m = Metrics::default();
+        let mean_all = e.mean.iter().sum::<f64>() / e.mean.len() as f64;
+        let worst = e.mean.iter().copied().fold(0.0, f64::max);
+        m.values.insert("mean_error".into(), mean_all);
+        m.values.insert("worst_frame_error".into(), worst);
+        m.values.insert(
+            "mean_error_pct".into(),
+            100.0 * mean_all / e.diagonal.max(f64::MIN_POSITIVE),
+        );
+        m.values.insert(
+            "worst_frame_error_pct".into(),
+            100.0 * worst / e.diagonal.max(f64::MIN_POSITIVE),
+        );
+        m.values.insert("diagonal".into(), e.diagonal);
+        m.values
+            .insert("vertices_measured".into(), e.vertices_measured as f64);
+        m.series.insert("error".into(), e.mean);
+        m.series.insert("max_error".into(), e.max);
+        m.series.insert("error_pct".into(), pct);
+        Outputs::new().with("metrics", m)
+    }
+}
+
+/// Register this module's node types.
+pub fn register(r: &mut Registry) {
+    r.register(TrackingError);
+}

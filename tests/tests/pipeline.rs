@@ -1,0 +1,205 @@
+//! End-to-end tests on the bundled data, through the runtime exactly as `t4d-graph eval` runs graphs.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use t4d_nodes::types::{DepthVideo, Mesh, Metrics};
+use t4d_runtime::{Cache, EvalResult, Evaluator, Graph};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn fox() -> String {
+    repo().join("data/fox/Fox.glb").display().to_string()
+}
+
+fn eval_text(text: &str, dir: &Path) -> EvalResult {
+    let reg = Arc::new(t4d_nodes::registry());
+    let g = Graph::parse(text, Some(&dir.join("test.ron")), dir.to_path_buf())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let ev = Evaluator::new(reg, Arc::new(Cache::memory_only()));
+    let r = ev.evaluate(&g, &[]).unwrap_or_else(|e| panic!("{e}"));
+    for (id, n) in &r.nodes {
+        assert!(n.status.ok(), "node {id} ({}): {:?}", n.type_name, n.status);
+    }
+    r
+}
+
+fn metrics(r: &EvalResult, node: &str) -> Metrics {
+    r.output(node, "metrics")
+        .and_then(|v| v.get::<Metrics>())
+        .cloned()
+        .expect("metrics output")
+}
+
+#[test]
+fn every_example_graph_validates() {
+    let reg = t4d_nodes::registry();
+    let mut n = 0;
+    for e in std::fs::read_dir(repo().join("graphs")).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "ron") {
+            Graph::load_valid(&p, &reg).unwrap_or_else(|e| panic!("{e}"));
+            n += 1;
+        }
+    }
+    assert!(n >= 5, "expected the example graphs, found {n}");
+}
+
+/// Issue 3: render → write folder → DepthLoader → BackProject reproduces the visible surface of the source
+/// mesh within the 16-bit quantisation.
+#[test]
+fn render_folder_roundtrip_reproduces_the_visible_surface() {
+    let dir = tempfile::tempdir().unwrap();
+    let cap = dir.path().join("capture");
+    let r1 = eval_text(
+        &format!(
+            r#"(version: 1, nodes: {{
+                "source": (type: "LoadAnimatedMesh", params: {{ "path": "{}", "clip": "Walk", "frames": 3 }}),
+                "render": (type: "RenderDepth", params: {{ "out_dir": "{}" }}),
+                "bp": (type: "BackProject", params: {{ "world_frame": false }}),
+            }}, wires: [("source.sequence", "render.sequence"), ("render.video", "bp.video")])"#,
+            fox(),
+            cap.display()
+        ),
+        dir.path(),
+    );
+    let r2 = eval_text(
+        &format!(
+            r#"(version: 1, nodes: {{
+                "depth": (type: "DepthLoader", params: {{ "path": "{}" }}),
+                "bp": (type: "BackProject", params: {{ "world_frame": false }}),
+            }}, wires: [("depth.video", "bp.video")])"#,
+            cap.display()
+        ),
+        dir.path(),
+    );
+    let rendered = r1
+        .output("render", "video")
+        .and_then(|v| v.get::<DepthVideo>())
+        .unwrap();
+    let loaded = r2
+        .output("depth", "video")
+        .and_then(|v| v.get::<DepthVideo>())
+        .unwrap();
+    assert_eq!(loaded.frames.len(), 3);
+    assert_eq!(loaded.camera.width, rendered.camera.width);
+    assert!((loaded.camera.fx - rendered.camera.fx).abs() < 1e-6);
+    for (a, b) in rendered.frames.iter().zip(&loaded.frames) {
+        let worst = a
+            .depth
+            .iter()
+            .zip(&b.depth)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            worst < 1e-6,
+            "depth differs after the folder round trip by {worst} m"
+        );
+    }
+    let mesh = r2
+        .output("bp", "mesh")
+        .and_then(|v| v.get::<Mesh>())
+        .unwrap();
+    assert!(
+        mesh.positions.len() > 1000,
+        "{} vertices",
+        mesh.positions.len()
+    );
+    let seq = r1
+        .output("source", "sequence")
+        .and_then(|v| v.get::<t4d_nodes::types::MeshSequence>())
+        .unwrap();
+    let truth = rendered.truth.as_ref().unwrap();
+    let mut worst = 0.0f64;
+    for (v, p) in mesh.positions.iter().enumerate() {
+        let t =
+            t4d_nodes::render_depth::truth_point(&seq.frames[0], truth, 0, mesh.pixel[v] as usize)
+                .expect("vertex on the object");
+        // Depth is quantised to 1 mm; back-projection scales the error along the ray.
+        worst = worst.max((t - p).norm());
+    }
+    assert!(
+        worst < 1.5e-3,
+        "worst distance to the true surface {worst} m"
+    );
+}
+
+/// Issue 4: NICP tracks a rendered Fox walk (side view) to within 1 % of the bounding-box diagonal at every frame.
+#[test]
+fn nicp_tracks_the_fox_walk_within_one_percent() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = eval_text(
+        &format!(
+            r#"(version: 1, nodes: {{
+                "source": (type: "LoadAnimatedMesh", params: {{ "path": "{}", "clip": "Walk", "frames": 30 }}),
+                "render": (type: "RenderDepth"),
+                "bp": (type: "BackProject"),
+                "graph": (type: "DeformGraphBuild"),
+                "nicp": (type: "NICP"),
+                "err": (type: "TrackingError"),
+            }}, wires: [
+                ("source.sequence", "render.sequence"), ("render.video", "bp.video"),
+                ("bp.mesh", "graph.mesh"), ("bp.mesh", "nicp.mesh"), ("graph.graph", "nicp.graph"), ("bp.clouds", "nicp.clouds"),
+                ("nicp.trajectory", "err.trajectory"), ("bp.mesh", "err.mesh"), ("render.video", "err.video"), ("source.sequence", "err.truth"),
+            ])"#,
+            fox()
+        ),
+        dir.path(),
+    );
+    let m = metrics(&r, "err");
+    let pct = &m.series["error_pct"];
+    eprintln!("per-frame tracking error (% of bbox diagonal): {pct:.3?}");
+    assert_eq!(pct.len(), 30);
+    assert!(
+        pct.iter().all(|p| *p <= 1.0),
+        "worst frame {:.3} %",
+        m.values["worst_frame_error_pct"]
+    );
+}
+
+/// The self-transfer evaluation graph runs end to end on a short clip and gives sane metrics.
+#[test]
+fn eval_graph_runs_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(repo().join("graphs/eval.ron")).unwrap();
+    let reg = Arc::new(t4d_nodes::registry());
+    let mut g = Graph::parse(
+        &text,
+        Some(&repo().join("graphs/eval.ron")),
+        repo().join("graphs"),
+    )
+    .unwrap();
+    let cwd = std::env::current_dir().unwrap();
+    g.set_param_cli(&reg, "source.frames=12", &cwd).unwrap();
+    g.set_param_cli(
+        &reg,
+        &format!("evaluate.out={}", dir.path().join("eval.json").display()),
+        &cwd,
+    )
+    .unwrap();
+    g.set_param_cli(
+        &reg,
+        &format!("export.path={}", dir.path().join("eval.glb").display()),
+        &cwd,
+    )
+    .unwrap();
+    let ev = Evaluator::new(reg, Arc::new(Cache::memory_only()));
+    let r = ev.evaluate(&g, &[]).unwrap();
+    for (id, n) in &r.nodes {
+        assert!(n.status.ok(), "node {id} ({}): {:?}", n.type_name, n.status);
+    }
+    let m = metrics(&r, "evaluate");
+    for k in ["pje", "re", "lpe"] {
+        assert!(m.values[k].is_finite(), "{k} = {}", m.values[k]);
+    }
+    assert!(m.values["pje"] > 0.0 && m.values["pje"] <= 1.0);
+    assert!(m.values["lpe"] <= m.values["re"] + 1e-9);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("eval.json")).unwrap())
+            .unwrap();
+    assert_eq!(json["frames"], 12);
+    assert!(dir.path().join("eval.png").is_file());
+    assert!(dir.path().join("eval.glb").is_file());
+}
