@@ -309,19 +309,20 @@ pub fn read_numbers(path: &Path) -> Result<Vec<f64>, NodeError> {
 /// Returns (fx, fy, cx, cy).
 pub fn parse_intrinsics(path: &Path) -> Result<(f64, f64, f64, f64), NodeError> {
     let v = read_numbers(path)?;
-    let (fx, fy, cx, cy) =
-        match v.len() {
-            4 => (v[0], v[1], v[2], v[3]),
-            9 => (v[0], v[4], v[2], v[5]),
-            12 => (v[0], v[5], v[2], v[6]),
-            16 => (v[0], v[5], v[2], v[6]),
-            n => return Err(NodeError::io(
+    let (fx, fy, cx, cy) = match v.len() {
+        4 => (v[0], v[1], v[2], v[3]),
+        9 => (v[0], v[4], v[2], v[5]),
+        12 => (v[0], v[5], v[2], v[6]),
+        16 => (v[0], v[5], v[2], v[6]),
+        n => {
+            return Err(NodeError::io(
                 path,
                 format!(
                     "intrinsics: expected a 3×3 or 4×4 matrix (or fx fy cx cy), found {n} numbers"
                 ),
-            )),
-        };
+            ))
+        }
+    };
     if !(fx.is_finite()
         && fy.is_finite()
         && cx.is_finite()
@@ -651,7 +652,7 @@ pub fn load_depth_folder(
             p.depth_scale
         )));
     }
-    if !(p.far > p.near) {
+    if p.far.is_nan() || p.near.is_nan() || p.far <= p.near {
         return Err(NodeError::invalid(format!(
             "param `far` {} must exceed `near` {}",
             p.far, p.near
@@ -735,6 +736,7 @@ pub fn register(r: &mut Registry) {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use crate::types::V3;
@@ -1045,7 +1047,7 @@ mod tests {
     fn cloud_stats(cam: &Camera, f: &DepthFrame, use_mask: bool) -> (usize, f64, f64) {
         let mut pts = Vec::new();
         for (i, &d) in f.depth.iter().enumerate() {
-            let inside = !use_mask || f.mask.as_ref().map_or(true, |m| m[i] != 0);
+            let inside = !use_mask || f.mask.as_ref().is_none_or(|m| m[i] != 0);
             if d > 0.0 && inside {
                 let (u, v) = ((i as u32 % cam.width) as f64, (i as u32 / cam.width) as f64);
                 pts.push(cam.back_project(u, v, d as f64));

@@ -366,6 +366,7 @@ pub fn open_edge_count(triangles: &[[u32; 3]]) -> usize {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::gltf_scene::*;
     use super::*;
@@ -536,7 +537,7 @@ mod tests {
     fn anime_round_trip() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("tet.anime");
-        let base = vec![V3::zeros(), V3::x(), V3::y(), V3::z()];
+        let base = [V3::zeros(), V3::x(), V3::y(), V3::z()];
         let tris = vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
         let frames: Vec<Vec<V3>> = (0..4)
             .map(|k| {

@@ -275,8 +275,8 @@ pub fn clips(asset: &GltfAsset) -> Result<Vec<Clip>, NodeError> {
             // Group the flat output elements into one Vec per key.
             let elems_per_key = flat.len() / times.len();
             if elems_per_key == 0
-                || flat.len() % times.len() != 0
-                || elems_per_key % per_key_elems != 0
+                || !flat.len().is_multiple_of(times.len())
+                || !elems_per_key.is_multiple_of(per_key_elems)
             {
                 return Err(asset.err(format!(
                     "animation `{name}`: {} output values for {} keys",
