@@ -652,7 +652,7 @@ pub fn load_depth_folder(
             p.depth_scale
         )));
     }
-    if !(p.far > p.near) {
+    if p.far.is_nan() || p.near.is_nan() || p.far <= p.near {
         return Err(NodeError::invalid(format!(
             "param `far` {} must exceed `near` {}",
             p.far, p.near
@@ -736,6 +736,7 @@ pub fn register(r: &mut Registry) {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use crate::types::V3;
@@ -1046,7 +1047,7 @@ mod tests {
     fn cloud_stats(cam: &Camera, f: &DepthFrame, use_mask: bool) -> (usize, f64, f64) {
         let mut pts = Vec::new();
         for (i, &d) in f.depth.iter().enumerate() {
-            let inside = !use_mask || f.mask.as_ref().map_or(true, |m| m[i] != 0);
+            let inside = !use_mask || f.mask.as_ref().is_none_or(|m| m[i] != 0);
             if d > 0.0 && inside {
                 let (u, v) = ((i as u32 % cam.width) as f64, (i as u32 / cam.width) as f64);
                 pts.push(cam.back_project(u, v, d as f64));
