@@ -5,7 +5,9 @@
 //! `b_p = IBM_p⁻¹·0` of the skin's joints (mesh space, so the mesh keeps its raw POSITIONs); parents come from the
 //! node hierarchy (nearest ancestor that is a skin joint). Every glTF joint `p` with children `c` becomes the head
 //! of rig bones `p→c` (rig joint at `b_c` whose parent is the rig joint ending at `p`); the top glTF joint becomes
-//! the rig root at its own position; a glTF leaf gets a virtual rig leaf at `b_p + ½(b_p − b_parent)`. Weights to
+//! the rig root at its own position, after dropping a leading chain of unweighted single-child joints (Fox's
+//! `_rootJoint → b_Root_00`, above a hip whose translation is animated: the hip becomes the root, so its moving
+//! offset is the root translation instead of an unrepresentable bone stretch); a glTF leaf gets a virtual rig leaf at `b_p + ½(b_p − b_parent)`. Weights to
 //! glTF joint `p` go to one rig joint whose head is `b_p` (the first bone leaving `p`, the virtual leaf, or the
 //! root). Motion: `M_p(t) = G_p(t)·IBM_p`; the world rotation of every rig joint with head `b_p` is the nearest
 //! rotation to the linear part of `M_p(t)` ("`p`'s world rotation at t relative to bind"), `R_j(t)` is it made local

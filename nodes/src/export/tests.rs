@@ -301,6 +301,23 @@ fn bvh_of_skeleton_is_swing_only_and_follows_bone_directions() {
             }
         }
     }
+    // .skel + attachment from the skeleton: weights name bones, which map to their child joints.
+    let sk_w = MotionSkeleton {
+        weights: vec![vec![(1, 0.5), (0, 0.5)], vec![(0, 1.0)]],
+        ..sk.clone()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let p = ExportParams {
+        path: "".into(),
+        skel_path: dir.path().join("s.skel"),
+        ..Default::default()
+    };
+    let files = export_files(&p, None, Some(&sk_w), None).unwrap();
+    assert_eq!(files.len(), 2);
+    assert_eq!(
+        String::from_utf8(files[1].1.clone()).unwrap(),
+        "0.5 0.5 \n1 0 \n"
+    );
     let text = bvh_from_skeleton(&sk, EulerOrder::Zxy).unwrap();
     let tips = bvh_joint_tips(&text, EulerOrder::Zxy);
     // Tip of joint 1's bone: rest length 1, so exact here; the root position channel is the frame's root.
