@@ -202,10 +202,8 @@ pub fn bvh_text(m: &BvhMotion, order: EulerOrder) -> Result<String, NodeError> {
         line.extend([p.x, p.y, p.z]);
         for &j in &order_out {
             let r = m.rotations[t][j].to_rotation_matrix().into_inner();
-            let mut a = euler_angles(&r, order);
-            for k in 0..3 {
-                a[k] = unwrap(a[k], prev[j][k]);
-            }
+            let raw = euler_angles(&r, order);
+            let a: [f64; 3] = std::array::from_fn(|k| unwrap(raw[k], prev[j][k]));
             prev[j] = a;
             line.extend(a.map(f64::to_degrees));
         }

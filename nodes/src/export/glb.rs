@@ -100,10 +100,8 @@ fn min_max3(points: impl Iterator<Item = [f32; 3]>) -> (Vec<f32>, Vec<f32>) {
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
     for p in points {
-        for k in 0..3 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
-        }
+        lo = std::array::from_fn(|k| lo[k].min(p[k]));
+        hi = std::array::from_fn(|k| hi[k].max(p[k]));
     }
     (lo.to_vec(), hi.to_vec())
 }

@@ -250,14 +250,14 @@ pub fn node_world_matrices(doc: &gltf::Document, clip: Option<&Clip>, t: f64) ->
         i: usize,
         local: &[Matrix4<f64>],
         parents: &[Option<usize>],
-        world: &mut Vec<Option<Matrix4<f64>>>,
+        world: &mut [Option<Matrix4<f64>>],
         depth: usize,
     ) -> Matrix4<f64> {
         if let Some(w) = world[i] {
             return w;
         }
         let w = match parents[i] {
-            Some(p) if depth < 10_000 => resolve(p, local, parents, world, depth + 1) * local[i],
+            Some(p) if depth < 1_000 => resolve(p, local, parents, world, depth + 1) * local[i],
             _ => local[i],
         };
         world[i] = Some(w);
