@@ -36,7 +36,7 @@ impl Bin {
         bytes: &[u8],
         target: Option<json::buffer::Target>,
     ) -> json::Index<json::buffer::View> {
-        while self.data.len() % 4 != 0 {
+        while self.data.len() & 3 != 0 {
             self.data.push(0);
         }
         let offset = self.data.len();
@@ -542,7 +542,7 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
         });
     }
 
-    while bin.data.len() % 4 != 0 {
+    while bin.data.len() & 3 != 0 {
         bin.data.push(0);
     }
     let root = json::Root {

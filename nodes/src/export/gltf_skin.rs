@@ -287,12 +287,15 @@ fn inverse_binds(data: &GltfData, skin: &gltf::Skin) -> Vec<Matrix4<f64>> {
     out
 }
 
+/// Per vertex: (skin joint, weight) pairs with positive weight.
+type Influences = Vec<Vec<(u16, f32)>>;
+
 /// Skinned mesh of a node: (mesh, per-vertex skin-joint influences).
 fn skinned_mesh(
     data: &GltfData,
     node: &gltf::Node,
     what: &str,
-) -> Result<(Mesh, Vec<Vec<(u16, f32)>>), NodeError> {
+) -> Result<(Mesh, Influences), NodeError> {
     let mut mesh = Mesh::default();
     let mut infl = Vec::new();
     let Some(m) = node.mesh() else {
