@@ -5,7 +5,9 @@
 //! `b_p = IBM_p⁻¹·0` of the skin's joints (mesh space, so the mesh keeps its raw POSITIONs); parents come from the
 //! node hierarchy (nearest ancestor that is a skin joint). Every glTF joint `p` with children `c` becomes the head
 //! of rig bones `p→c` (rig joint at `b_c` whose parent is the rig joint ending at `p`); the top glTF joint becomes
-//! the rig root at its own position; a glTF leaf gets a virtual rig leaf at `b_p + ½(b_p − b_parent)`. Weights to
+//! the rig root at its own position, after dropping a leading chain of unweighted single-child joints (Fox's
+//! `_rootJoint → b_Root_00`, above a hip whose translation is animated: the hip becomes the root, so its moving
+//! offset is the root translation instead of an unrepresentable bone stretch); a glTF leaf gets a virtual rig leaf at `b_p + ½(b_p − b_parent)`. Weights to
 //! glTF joint `p` go to one rig joint whose head is `b_p` (the first bone leaving `p`, the virtual leaf, or the
 //! root). Motion: `M_p(t) = G_p(t)·IBM_p`; the world rotation of every rig joint with head `b_p` is the nearest
 //! rotation to the linear part of `M_p(t)` ("`p`'s world rotation at t relative to bind"), `R_j(t)` is it made local
@@ -248,14 +250,14 @@ pub fn node_world_matrices(doc: &gltf::Document, clip: Option<&Clip>, t: f64) ->
         i: usize,
         local: &[Matrix4<f64>],
         parents: &[Option<usize>],
-        world: &mut Vec<Option<Matrix4<f64>>>,
+        world: &mut [Option<Matrix4<f64>>],
         depth: usize,
     ) -> Matrix4<f64> {
         if let Some(w) = world[i] {
             return w;
         }
         let w = match parents[i] {
-            Some(p) if depth < 10_000 => resolve(p, local, parents, world, depth + 1) * local[i],
+            Some(p) if depth < 1_000 => resolve(p, local, parents, world, depth + 1) * local[i],
             _ => local[i],
         };
         world[i] = Some(w);
@@ -285,12 +287,15 @@ fn inverse_binds(data: &GltfData, skin: &gltf::Skin) -> Vec<Matrix4<f64>> {
     out
 }
 
+/// Per vertex: (skin joint, weight) pairs with positive weight.
+type Influences = Vec<Vec<(u16, f32)>>;
+
 /// Skinned mesh of a node: (mesh, per-vertex skin-joint influences).
 fn skinned_mesh(
     data: &GltfData,
     node: &gltf::Node,
     what: &str,
-) -> Result<(Mesh, Vec<Vec<(u16, f32)>>), NodeError> {
+) -> Result<(Mesh, Influences), NodeError> {
     let mut mesh = Mesh::default();
     let mut infl = Vec::new();
     let Some(m) = node.mesh() else {
