@@ -10,8 +10,8 @@
 //!    + w_arap / Σα Σ_(j,k) α_jk ‖R_j (g_k − g_j) + g_j + t_j − (g_k + t_k)‖²`
 //!
 //! over `S` sampled source vertices, with q_i the closest point of P^t (kiddo kd-tree) and m_i its normal.
-//! Correspondences farther than `max_distance` or whose normals disagree by more than `max_normal_angle_deg` are
-//! dropped; the rest are Huber-weighted (ψ). Unlike the paper's code (Adam on a GPU, 100 iterations per frame, ~30 s
+//! Correspondences farther than `max_distance` (3× in the first iteration, 2× in the second: coarse to fine) or
+//! whose normals disagree by more than `max_normal_angle_deg` are dropped; the rest are Huber-weighted (ψ). Unlike the paper's code (Adam on a GPU, 100 iterations per frame, ~30 s
 //! per frame) we solve it like NeuralTracking / DynamicFusion: Levenberg–Marquardt on the sparse normal equations
 //! with 6 unknowns per node (a local axis-angle increment, R ← exp([ω]×) R, and a translation increment),
 //! `(JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr`, factored by faer's sparse Cholesky (symbolic analysis once per sequence, the
@@ -47,7 +47,7 @@ t4d_runtime::params! {
         samples: usize = 5000, "source vertices sampled for the data term (all if fewer)", range(1.0, 1e7);
         w_point: f64 = 0.1, "weight of the point-to-point data term", range(0.0, 1e6);
         w_plane: f64 = 1.0, "weight of the point-to-plane data term", range(0.0, 1e6);
-        w_arap: f64 = 1.0, "weight of the ARAP term (per mean edge, relative to the mean data term)", range(0.0, 1e6);
+        w_arap: f64 = 0.3, "weight of the ARAP term (per mean edge, relative to the mean data term)", range(0.0, 1e6);
         max_distance: f64 = 0.05, "correspondences farther than this are rejected", range(1e-9, 1e9), unit("scene units");
         max_normal_angle_deg: f64 = 60.0, "correspondences whose normals differ more are rejected", range(0.0, 180.0), unit("deg");
         huber: f64 = 0.01, "Huber threshold of the data residual", range(1e-9, 1e9), unit("scene units");
@@ -849,8 +849,14 @@ impl<'a> Problem<'a> {
         let mut converged = false;
         let mut last_corr = None;
         let tol_t = 1e-4 * self.graph.sigma;
-        for _ in 0..p.iterations {
-            let corr = self.correspond(target, &x, p);
+        for it in 0..p.iterations {
+            // Coarse to fine: the correspondence gate starts at 3 × max_distance and shrinks to it by the third
+            // iteration, so that parts that moved farther than the gate are still caught.
+            let gate = NicpParams {
+                max_distance: p.max_distance * (3.0 - it as f64).max(1.0),
+                ..p.clone()
+            };
+            let corr = self.correspond(target, &x, &gate);
             if corr.iter().all(Option::is_none) {
                 last_corr = Some(corr);
                 break;
