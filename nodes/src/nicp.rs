@@ -43,7 +43,7 @@ type M6 = Matrix6<f64>;
 t4d_runtime::params! {
     /// Parameters of [`Nicp`].
     pub struct NicpParams {
-        iterations: u32 = 8, "Levenberg–Marquardt iterations per frame (correspondences refreshed each)", range(1.0, 200.0);
+        iterations: u32 = 5, "Levenberg–Marquardt iterations per frame (correspondences refreshed each)", range(1.0, 200.0);
         samples: usize = 5000, "source vertices sampled for the data term (all if fewer)", range(1.0, 1e7);
         w_point: f64 = 0.1, "weight of the point-to-point data term", range(0.0, 1e6);
         w_plane: f64 = 1.0, "weight of the point-to-plane data term", range(0.0, 1e6);
@@ -558,7 +558,8 @@ impl<'a> Problem<'a> {
 
     /// Energy of Eq. 4 for fixed correspondences.
     fn energy(&self, x: &NodeTransforms, corr: &[Option<Corr>], p: &NicpParams) -> f64 {
-        let data: f64 = self
+        // Collected, then summed in order: a deterministic result whatever rayon's splitting.
+        let terms: Vec<f64> = self
             .samples
             .par_iter()
             .zip(corr.par_iter())
@@ -570,7 +571,8 @@ impl<'a> Problem<'a> {
                     r.dot(&(self.data_matrix(c, p) * r))
                 }
             })
-            .sum();
+            .collect();
+        let data: f64 = terms.iter().sum();
         let arap: f64 = self
             .edges
             .iter()

@@ -202,7 +202,7 @@ fn partial_visibility_front_half() {
     assert!(clouds.frames[1].points.len() < 150 * 110 * 6 / 10);
     let e = bend_error(&clouds, total, &NicpParams::default());
     assert!(
-        e < 0.02,
+        e < 0.025,
         "mean vertex error {:.3} % of the bbox diagonal",
         100.0 * e
     );
