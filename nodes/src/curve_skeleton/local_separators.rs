@@ -94,6 +94,10 @@ pub struct LsParams {
     pub seed: u64,
     /// Give up a separator when Σ grows beyond this many nodes (0 = no limit).
     pub max_growth: usize,
+    /// Sampling counts every node of the grown Σ as touched, not only the minimal separator (GEL). This bounds
+    /// the number of separators grown over a region by its size over the growth size, making the search
+    /// near-linear in the mesh size; false = GEL's sampling.
+    pub touch_grown: bool,
 }
 
 impl Default for LsParams {
@@ -103,6 +107,7 @@ impl Default for LsParams {
             sampling: true,
             seed: 1,
             max_growth: 0,
+            touch_grown: true,
         }
     }
 }
@@ -221,16 +226,24 @@ fn ratio(sizes: &[usize]) -> f64 {
 
 /// Grow one local separator from `seed` and thin it to a minimal one. `None` when the growth swallowed the
 /// whole component (no split) or exceeded `max_growth`.
-fn grow_separator(g: &PosGraph, seed: u32, p: &LsParams, s: &mut Scratch) -> Option<Separator> {
+fn grow_separator(
+    g: &PosGraph,
+    seed: u32,
+    p: &LsParams,
+    s: &mut Scratch,
+) -> Option<(Separator, Vec<u32>)> {
     let nb = g.neighbors(seed);
     if nb.is_empty() {
         return None;
     }
     if nb.len() == 1 {
-        return Some(Separator {
-            quality: 0.0,
-            nodes: vec![seed],
-        });
+        return Some((
+            Separator {
+                quality: 0.0,
+                nodes: vec![seed],
+            },
+            vec![seed],
+        ));
     }
     s.reset();
     let mut sigma = vec![seed];
@@ -309,7 +322,12 @@ fn grow_separator(g: &PosGraph, seed: u32, p: &LsParams, s: &mut Scratch) -> Opt
         }
         since_check += 1;
     }
-    Some(shrink(g, sigma, &centre, s))
+    let grown = if p.touch_grown {
+        sigma.clone()
+    } else {
+        Vec::new()
+    };
+    Some((shrink(g, sigma, &centre, s), grown))
 }
 
 /// Thin Σ to a minimal separator: release nodes adjacent to a single front component, farthest from the
@@ -405,17 +423,22 @@ pub fn find_separators(g: &PosGraph, p: &LsParams) -> Vec<Separator> {
                         < 0.5f64.powi(touched[v as usize].min(60) as i32)
             })
             .collect();
-        let found: Vec<Separator> = seeds
+        let found: Vec<(Separator, Vec<u32>)> = seeds
             .par_iter()
             .map_init(|| Scratch::new(n), |s, &v| grow_separator(g, v, p, s))
             .flatten()
             .collect();
-        for sep in &found {
-            for &m in &sep.nodes {
+        for (sep, grown) in &found {
+            for &m in if p.touch_grown { grown } else { &sep.nodes } {
                 touched[m as usize] += 1;
             }
         }
-        out.extend(found.into_iter().filter(|s| !s.nodes.is_empty()));
+        out.extend(
+            found
+                .into_iter()
+                .map(|f| f.0)
+                .filter(|s| !s.nodes.is_empty()),
+        );
     }
     out
 }

@@ -526,7 +526,7 @@ fn plot_four_legged() {
             ((0.5 - p.y) / 1.5 * h as f64) as i64,
         )
     };
-    let mut put = |img: &mut Vec<u8>, x: i64, y: i64, c: [u8; 3]| {
+    let put = |img: &mut Vec<u8>, x: i64, y: i64, c: [u8; 3]| {
         if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
             let i = (y as usize * w + x as usize) * 3;
             img[i..i + 3].copy_from_slice(&c);
@@ -620,7 +620,11 @@ fn read_off_obj(path: &str) -> Option<Mesh> {
 #[test]
 #[ignore]
 fn bench_vs_pygel() {
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data");
+    let mut root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data").to_string();
+    if !std::path::Path::new(&root).exists() {
+        // Git worktrees live one level deeper than the main clone.
+        root = std::env::var("T4D_SHARED_DATA").unwrap_or_else(|_| "/work/shared/data".into());
+    }
     let files = [
         "libigl-static-meshes/cow.off",
         "libigl-static-meshes/camel_b.obj",
@@ -647,17 +651,26 @@ fn bench_vs_pygel() {
             }
         }
         std::fs::write(format!("/tmp/t4d_bench_{name}.graph"), out).unwrap();
-        let t0 = std::time::Instant::now();
-        let s = ls_skeleton(&g, &LsParams::default());
-        let dt = t0.elapsed().as_secs_f64();
-        println!(
-            "BENCH {name}: {} vertices, {} edges, ours {:.3} s, {} skeleton nodes, {} edges",
-            g.len(),
-            g.edge_count(),
-            dt,
-            s.nodes.len(),
-            s.edges.len()
-        );
+        for touch_grown in [true, false] {
+            let t0 = std::time::Instant::now();
+            let p = LsParams {
+                touch_grown,
+                ..Default::default()
+            };
+            let seps = find_separators(&g, &p);
+            let nseps = seps.len();
+            let s = skeleton_from_separators(&g, &pack_separators(g.len(), seps));
+            let dt = t0.elapsed().as_secs_f64();
+            println!(
+                "BENCH {name}: {} vertices, {} edges, touch_grown {touch_grown}: ours {:.3} s, {nseps} separators grown, {} skeleton nodes, {} edges, {} threads",
+                g.len(),
+                g.edge_count(),
+                dt,
+                s.nodes.len(),
+                s.edges.len(),
+                rayon::current_num_threads()
+            );
+        }
     }
 }
 
