@@ -542,4 +542,43 @@ mod tests {
         };
         assert!(le_skeleton(Some(&mesh), &trajectory(c.frames.clone()), &opt, &ok).is_err());
     }
+
+    /// Timings on ~3000 vertices × 60 frames (run with `--ignored --nocapture`).
+    #[test]
+    #[ignore]
+    fn timing_3000_vertices_60_frames() {
+        use std::time::Instant;
+        let mut c = chain(3, 1000, 60, 0.8);
+        let truth = chain_weights(&c, 0.2);
+        c.frames = skin(&c.rest, &truth, &c.transforms);
+        let traj = trajectory(c.frames.clone());
+        let curve = chain_curve(&c, 0.05);
+        let t = Instant::now();
+        let (sb, rep) =
+            crate::split_bones::split_bones(&curve, &traj, &Default::default()).unwrap();
+        eprintln!(
+            "SplitBones: {:?}, {} bones, {rep:?} joints {:?}",
+            t.elapsed(),
+            sb.bones.len(),
+            sb.joints.iter().map(|j| j.x).collect::<Vec<_>>()
+        );
+        let t = Instant::now();
+        let (ss, hist) = crate::ssdr::refine_skeleton(
+            &sb,
+            &traj,
+            Some(&curve),
+            &SsdrOptions::default(),
+            16,
+            &ok,
+        )
+        .unwrap();
+        eprintln!("SSDR: {:?}, rmse {hist:?}", t.elapsed());
+        validate_skeleton(&ss).unwrap();
+        let t = Instant::now();
+        let z = crate::zhang::zhang_skeleton(None, &traj, &Default::default()).unwrap();
+        eprintln!("Zhang: {:?}, {} joints", t.elapsed(), z.joints.len());
+        let t = Instant::now();
+        let l = le_skeleton(None, &traj, &LeOptions::default(), &ok).unwrap();
+        eprintln!("Le: {:?}, {} joints", t.elapsed(), l.joints.len());
+    }
 }

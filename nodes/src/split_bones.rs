@@ -403,8 +403,8 @@ pub fn split_bones(
         report.splits += 1;
         report.drops.push((old, new));
     }
-    // Merge pass: undo a split whose two sides the same criterion would not split again (greedy splitting of a
-    // curve with several hinges can first cut a rigid part in the middle).
+    // Merge pass: undo a split when the same criterion would not split the merged piece at all (greedy splitting
+    // of a curve with several hinges can first cut a rigid part in the middle).
     loop {
         let mut best_merge: Option<(usize, usize, f64)> = None;
         for a in 0..pieces.len() {
@@ -413,19 +413,12 @@ pub fn split_bones(
                 if a == b || pa.curve != pb.curve || pa.e != pb.s || pa.hi + 1 != pb.lo {
                     continue;
                 }
-                let merged = rc(
-                    energy(pa.curve, pa.lo, pb.hi),
-                    count(pa.curve, pa.lo, pb.hi),
-                );
-                let sep = rc(
-                    energy(pa.curve, pa.lo, pa.hi) + energy(pb.curve, pb.lo, pb.hi),
-                    count(pa.curve, pa.lo, pb.hi),
-                );
-                let drop = if merged <= floor {
-                    0.0
-                } else {
-                    1.0 - sep / merged
+                let merged = Piece {
+                    e: pb.e,
+                    hi: pb.hi,
+                    ..pa
                 };
+                let drop = best(&merged).map_or(0.0, |c| c.1);
                 if drop < opt.epsilon_split && best_merge.is_none_or(|m| drop < m.2) {
                     best_merge = Some((a, b, drop));
                 }

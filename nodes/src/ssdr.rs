@@ -587,44 +587,49 @@ pub fn smoothness_weights(
 }
 
 /// Implicit Laplacian smoothing (I + step·(I − P))⁻¹ of dense per-vertex weights (`w[i][j]`), by Jacobi iterations
-/// (contraction factor step/(1+step)), then clipped and renormalised per vertex.
+/// (contraction factor step/(1+step), run to 1e-4), then clipped and renormalised per vertex.
 pub fn smooth_dense(w: &[Vec<f64>], lap: &[Vec<(u32, f64)>], step: f64) -> Vec<Vec<f64>> {
     let nb = w.first().map_or(0, Vec::len);
-    let mut x = w.to_vec();
+    let n = w.len();
+    let flat: Vec<f64> = w.iter().flat_map(|r| r.iter().copied()).collect();
+    let mut x = flat.clone();
+    let mut next = vec![0.0; n * nb];
     let rate = step / (1.0 + step);
-    let iters = if rate <= 0.0 {
+    let iters = if rate <= 0.0 || nb == 0 {
         0
     } else {
-        ((1e-10f64).ln() / rate.ln()).ceil().clamp(1.0, 200.0) as usize
+        ((1e-4f64).ln() / rate.ln()).ceil().clamp(1.0, 100.0) as usize
     };
     for _ in 0..iters {
-        x = (0..w.len())
-            .into_par_iter()
-            .map(|i| {
-                let mut acc = w[i].clone();
-                for &(j, p) in &lap[i] {
-                    for b in 0..nb {
-                        acc[b] += step * p * x[j as usize][b];
-                    }
+        next.par_chunks_mut(nb).enumerate().for_each(|(i, acc)| {
+            acc.copy_from_slice(&flat[i * nb..(i + 1) * nb]);
+            for &(j, p) in &lap[i] {
+                let xj = &x[j as usize * nb..(j as usize + 1) * nb];
+                for (a, v) in acc.iter_mut().zip(xj) {
+                    *a += step * p * v;
                 }
-                acc.iter().map(|a| a / (1.0 + step)).collect()
-            })
-            .collect();
-    }
-    for (xi, wi) in x.iter_mut().zip(w) {
-        for v in xi.iter_mut() {
-            *v = v.max(0.0);
-        }
-        let s: f64 = xi.iter().sum();
-        if s < 0.1 {
-            xi.clone_from(wi);
-        } else {
-            for v in xi.iter_mut() {
-                *v /= s;
             }
-        }
+            for a in acc.iter_mut() {
+                *a /= 1.0 + step;
+            }
+        });
+        std::mem::swap(&mut x, &mut next);
     }
-    x
+    x.chunks(nb.max(1))
+        .zip(w)
+        .map(|(xi, wi)| {
+            let mut xi: Vec<f64> = xi.iter().map(|v| v.max(0.0)).collect();
+            let s: f64 = xi.iter().sum();
+            if s < 0.1 {
+                xi.clone_from(wi);
+            } else {
+                for v in xi.iter_mut() {
+                    *v /= s;
+                }
+            }
+            xi
+        })
+        .collect()
 }
 
 /// Minimise ½ xᵀQx − cᵀx subject to x ≥ 0, Σ x = 1 (primal active-set method, exact for small dense problems).
