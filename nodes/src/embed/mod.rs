@@ -1,0 +1,979 @@
+//! # Embed: Pinocchio skeleton embedding (Baran & Popović 2007, "Automatic Rigging and Animation of 3D
+//! Characters"), as used by Transfer4D §3.5 to put the source motion skeleton into the target character.
+//!
+//! 1. Weld the target by position, keep its largest connected component for the medial structure, normalise it
+//!    so its largest side is 0.9 (undone at the end).
+//! 2. A signed distance field ([`distance_field`]), medial samples where its gradients disagree, greedy sphere
+//!    packing (≤ `max_spheres`), the sphere graph and all-pairs shortest paths ([`spheres`], paper §3.1).
+//! 3. The source skeleton is oriented (`source_up` → `target_up`; with `yaw_search` also rotated by
+//!    0/90/180/270° about up and mirrored: 8 variants), scaled to the medial structure's extent, compressed
+//!    (degree-2 joints removed) and embedded by A* with Pinocchio's penalties ([`astar`], §3.2). Partial
+//!    embedding (Transfer4D's fix): when no full match exists, the first compressed joint never matched is
+//!    dropped with its subtree and the search repeats until it succeeds. The variant with the most embedded
+//!    joints, then the lowest penalty, wins.
+//! 4. Degree-2 joints are reinserted by arc length and the joints refined continuously ([`refine`], §3.3).
+//! 5. Skinning weights by bone heat ([`crate::bone_heat`], §4).
+//!
+//! Penalty budget: Pinocchio keeps a branch while its total penalty is < 1, tuned for its ~13-joint
+//! compressed human skeleton. Transfer4D skeletons have up to ~30 bones, so by default (`budget` = 0) the budget
+//! is max(1, (compressed joints − 1) / 12); a single term above 1 still rejects a placement.
+
+pub mod astar;
+pub mod distance_field;
+pub mod refine;
+pub mod spheres;
+
+use nalgebra::Unit;
+use rayon::prelude::*;
+use t4d_runtime::prelude::*;
+
+use crate::types::{Mesh, MotionSkeleton, Rig, M3, V3};
+use astar::{CompressedSkeleton, Problem};
+use distance_field::DistanceField;
+use spheres::{ShortestPaths, Sphere};
+
+const AXES: &[&str] = &["+x", "-x", "+y", "-y", "+z", "-z"];
+
+t4d_runtime::params! {
+    /// Parameters of [`Embed`].
+    pub struct EmbedParams {
+        source_up: String = "+y".to_string(), "up axis of the source skeleton", choices(AXES);
+        target_up: String = "+y".to_string(), "up axis of the target mesh", choices(AXES);
+        yaw_search: bool = true, "also try the skeleton rotated 0/90/180/270° about up and mirrored; keep the best";
+        grid_res: usize = 128, "distance-field cells along the target's longest side", range(16.0, 512.0);
+        max_spheres: usize = 1000, "maximum number of packed medial spheres", range(10.0, 4000.0);
+        max_queue: usize = 100000, "A* priority-queue cap (worst entries are dropped beyond it)", range(100.0, 10000000.0);
+        max_expansions: usize = 2000, "A* expansions per search before giving up on a full match", range(10.0, 10000000.0);
+        depth_bonus: f64 = 0.01, "A* priority bonus per matched joint (0 = plain A*; > 0 goes deeper first)", range(0.0, 1.0);
+        keep_orientations: usize = 2, "orientations kept for partial matching after the full-skeleton search", range(1.0, 8.0);
+        budget: f64 = 0.0, "total penalty budget of a branch (0 = auto: max(1, (compressed joints − 1)/12))", range(0.0, 100.0);
+        fat_root: bool = true, "restrict the root to the 50 largest spheres (Pinocchio's fat joints)";
+        refine_iterations: usize = 10, "outer iterations of the continuous refinement", range(0.0, 100.0);
+        skeleton_fill: f64 = 1.0, "skeleton extent relative to the medial structure's extent", range(0.1, 2.0);
+    }
+}
+
+/// Statistics of one embedding.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EmbedReport {
+    pub joints_embedded: usize,
+    pub joints_total: usize,
+    pub penalty: f64,
+    /// Winning orientation: yaw quarter turns + 4 × mirrored.
+    pub orientation: usize,
+    pub spheres: usize,
+    pub expansions: usize,
+}
+
+fn parse_axis(s: &str) -> Result<V3, String> {
+    Ok(match s {
+        "+x" => V3::x(),
+        "-x" => -V3::x(),
+        "+y" => V3::y(),
+        "-y" => -V3::y(),
+        "+z" => V3::z(),
+        "-z" => -V3::z(),
+        _ => return Err(format!("axis {s:?} is not one of {AXES:?}")),
+    })
+}
+
+fn any_perpendicular(v: &V3) -> V3 {
+    let c = if v.x.abs() < 0.9 { V3::x() } else { V3::y() };
+    v.cross(&c).normalize()
+}
+
+/// Rotation taking `from` to `to` (unit vectors), handling opposite vectors.
+fn align(from: &V3, to: &V3) -> M3 {
+    match nalgebra::Rotation3::rotation_between(from, to) {
+        Some(r) => *r.matrix(),
+        None => *nalgebra::Rotation3::from_axis_angle(
+            &Unit::new_normalize(any_perpendicular(from)),
+            std::f64::consts::PI,
+        )
+        .matrix(),
+    }
+}
+
+/// The largest connected component of a welded mesh: (positions, triangles, welded index → component index).
+pub fn largest_component(welded: &Mesh) -> (Vec<V3>, Vec<[u32; 3]>, Vec<Option<u32>>) {
+    let n = welded.positions.len();
+    let (comp, count) = crate::geom::components(n, &welded.triangles);
+    let mut tri_count = vec![0usize; count];
+    for t in &welded.triangles {
+        tri_count[comp[t[0] as usize] as usize] += 1;
+    }
+    let best = (0..count).max_by_key(|&c| tri_count[c]).unwrap_or(0) as u32;
+    let mut map = vec![None; n];
+    let mut pos = Vec::new();
+    for v in 0..n {
+        if comp[v] == best && count > 0 {
+            map[v] = Some(pos.len() as u32);
+            pos.push(welded.positions[v]);
+        }
+    }
+    let tris = welded
+        .triangles
+        .iter()
+        .filter(|t| comp[t[0] as usize] == best)
+        .filter_map(|t| {
+            Some([
+                map[t[0] as usize]?,
+                map[t[1] as usize]?,
+                map[t[2] as usize]?,
+            ])
+        })
+        .collect();
+    (pos, tris, map)
+}
+
+/// Check a target mesh: non-empty, finite, valid indices.
+pub fn validate_mesh(m: &Mesh, what: &str) -> Result<(), String> {
+    if m.positions.is_empty() || m.triangles.is_empty() {
+        return Err(format!("{what}: mesh is empty"));
+    }
+    if m.positions.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(format!("{what}: mesh has non-finite vertex positions"));
+    }
+    let n = m.positions.len();
+    if m.triangles
+        .iter()
+        .any(|t| t.iter().any(|&i| i as usize >= n))
+    {
+        return Err(format!("{what}: a triangle refers to a missing vertex"));
+    }
+    Ok(())
+}
+
+struct Oriented {
+    active: Vec<bool>,
+    embedded: Vec<V3>,
+    given: Vec<V3>,
+    penalty: f64,
+    count: usize,
+    expansions: usize,
+    finished: bool,
+    /// Compressed index where the first (full-skeleton) search stopped.
+    first_depth: usize,
+}
+
+fn mark_subtree(parents: &[Option<u32>], active: &mut [bool], root: usize) {
+    let n = parents.len();
+    let mut children = vec![Vec::new(); n];
+    for (j, p) in parents.iter().enumerate() {
+        if let Some(p) = p {
+            children[*p as usize].push(j);
+        }
+    }
+    let mut stack = vec![root];
+    while let Some(j) = stack.pop() {
+        active[j] = false;
+        stack.extend(children[j].iter().copied());
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn embed_oriented(
+    given: Vec<V3>,
+    parents: &[Option<u32>],
+    spheres: &[Sphere],
+    adj: &[Vec<u32>],
+    paths: &ShortestPaths,
+    p: &EmbedParams,
+    start: Option<Oriented>,
+    max_rounds: usize,
+) -> Result<Oriented, String> {
+    let n = given.len();
+    let (mut active, mut expansions) = match start {
+        Some(o) => (o.active, o.expansions),
+        None => (vec![true; n], 0),
+    };
+    let mut round = 0;
+    loop {
+        round += 1;
+        let cs = CompressedSkeleton::new(&given, parents, &active, p.fat_root)?;
+        let prob = Problem::new(spheres, adj, paths, &cs, &given);
+        if cs.len() == 1 {
+            let embedded = prob.expand(&[0]);
+            return Ok(Oriented {
+                active,
+                embedded,
+                given,
+                penalty: 0.0,
+                count: 1,
+                expansions,
+                finished: true,
+                first_depth: 1,
+            });
+        }
+        let budget = if p.budget > 0.0 {
+            p.budget
+        } else {
+            ((cs.len() - 1) as f64 / 12.0).max(1.0)
+        };
+        let res = prob.search(budget, p.max_queue, p.max_expansions, p.depth_bonus);
+        expansions += res.expansions;
+        if let Some((m, pen)) = res.matched {
+            let embedded = prob.expand(&m);
+            let count = active.iter().filter(|a| **a).count();
+            return Ok(Oriented {
+                active,
+                embedded,
+                given,
+                penalty: pen,
+                count,
+                expansions,
+                finished: true,
+                first_depth: usize::MAX,
+            });
+        }
+        if res.deepest == 0 || res.deepest >= cs.len() {
+            return Err("the root joint could not be placed".into());
+        }
+        let first = cs.chain[res.deepest][0];
+        if std::env::var_os("T4D_EMBED_TRACE").is_some() {
+            eprintln!(
+                "embed: round {round}: {} compressed joints {:?}, reached {}, dropping compressed {} (joint {first}), {} expansions",
+                cs.len(),
+                cs.full,
+                res.reached,
+                res.deepest,
+                res.expansions
+            );
+        }
+        mark_subtree(parents, &mut active, first);
+        if round >= max_rounds {
+            // Not finished: report the progress so far.
+            let count = active.iter().filter(|a| **a).count();
+            return Ok(Oriented {
+                active,
+                embedded: Vec::new(),
+                given,
+                penalty: f64::INFINITY,
+                count,
+                expansions,
+                finished: false,
+                first_depth: res.reached,
+            });
+        }
+    }
+}
+
+/// Embed a motion skeleton (rest pose = `joints`) into a target mesh; weights by bone heat.
+pub fn embed(
+    skel: &MotionSkeleton,
+    target: &Mesh,
+    p: &EmbedParams,
+) -> Result<(Rig, EmbedReport), String> {
+    let nj = skel.joints.len();
+    if nj == 0 {
+        return Err("skeleton has no joints".into());
+    }
+    if skel.parents.len() != nj {
+        return Err(format!(
+            "skeleton has {nj} joints but {} parents",
+            skel.parents.len()
+        ));
+    }
+    if skel.joints.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err("skeleton has non-finite joint positions".into());
+    }
+    if crate::geom::topological_joints(&skel.parents).is_none()
+        || skel.parents.iter().filter(|p| p.is_none()).count() != 1
+    {
+        return Err("skeleton parents do not form a single rooted tree".into());
+    }
+    validate_mesh(target, "target")?;
+    let src_up = parse_axis(&p.source_up)?;
+    let tgt_up = parse_axis(&p.target_up)?;
+
+    let trace = std::env::var_os("T4D_EMBED_TRACE").is_some();
+    let t0 = std::time::Instant::now();
+    let tick = |what: &str| {
+        if trace {
+            eprintln!("embed: {what} at {:.3} s", t0.elapsed().as_secs_f64());
+        }
+    };
+    // 1. Weld, largest component, normalise.
+    let (welded, _) = crate::geom::weld(target, 1e-7);
+    let (pos, tris, _) = largest_component(&welded);
+    let (lo, hi) = crate::geom::bbox(&pos).ok_or("target has no finite vertices")?;
+    let side = (hi - lo).max();
+    if side <= 0.0 || tris.is_empty() {
+        return Err("target's largest component is degenerate".into());
+    }
+    let s = 0.9 / side;
+    let npos: Vec<V3> = pos.iter().map(|v| (v - lo) * s).collect();
+
+    // 2. Distance field, medial spheres, graph.
+    let df = DistanceField::build(&npos, &tris, p.grid_res)?;
+    tick("distance field");
+    let samples = spheres::medial_samples(&df, 0.75 * df.h);
+    if samples.is_empty() {
+        return Err(
+            "no medial samples: the target's largest component is not closed or too thin for grid_res"
+                .into(),
+        );
+    }
+    tick("medial samples");
+    let sph = spheres::pack_spheres(&samples, p.max_spheres.clamp(1, 65000));
+    tick("packing");
+    let adj = spheres::connect_spheres(&df, &sph)?;
+    tick("sphere graph");
+    let centers: Vec<V3> = sph.iter().map(|s| s.center).collect();
+    let paths = ShortestPaths::new(&centers, &adj);
+    tick("shortest paths");
+    let (clo, chi) = crate::geom::bbox(&centers).ok_or("no sphere centres")?;
+    let cside = (chi - clo).max().max(1e-9);
+    let cmid = (clo + chi) * 0.5;
+
+    // 3. Orientations of the skeleton.
+    let base = align(&src_up, &tgt_up);
+    let perp = any_perpendicular(&tgt_up);
+    let mirror = M3::identity() - 2.0 * perp * perp.transpose();
+    let variants: Vec<usize> = if p.yaw_search {
+        (0..8).collect()
+    } else {
+        vec![0]
+    };
+    let centroid = skel.joints.iter().sum::<V3>() / nj as f64;
+    let results: Vec<(usize, Result<Oriented, String>)> = variants
+        .par_iter()
+        .map(|&v| {
+            let yaw = *nalgebra::Rotation3::from_axis_angle(
+                &Unit::new_normalize(tgt_up),
+                (v % 4) as f64 * std::f64::consts::FRAC_PI_2,
+            )
+            .matrix();
+            let m = if v >= 4 {
+                yaw * mirror * base
+            } else {
+                yaw * base
+            };
+            let q: Vec<V3> = skel.joints.iter().map(|j| m * (j - centroid)).collect();
+            let (qlo, qhi) = match crate::geom::bbox(&q) {
+                Some(b) => b,
+                None => return (v, Err("skeleton has no finite joints".to_string())),
+            };
+            let qside = (qhi - qlo).max();
+            let sc = if qside > 0.0 {
+                p.skeleton_fill * cside / qside
+            } else {
+                1.0
+            };
+            let qmid = (qlo + qhi) * 0.5;
+            let given: Vec<V3> = q.iter().map(|x| (x - qmid) * sc + cmid).collect();
+            (
+                v,
+                embed_oriented(given, &skel.parents, &sph, &adj, &paths, p, None, 1),
+            )
+        })
+        .collect();
+    // Stage 2: when no orientation matched the whole skeleton, continue partial matching on the
+    // `keep_orientations` that got furthest.
+    let any_full = results
+        .iter()
+        .any(|(_, r)| r.as_ref().is_ok_and(|o| o.finished));
+    let results: Vec<(usize, Result<Oriented, String>)> = if any_full {
+        results
+    } else {
+        let mut ok: Vec<(usize, Oriented)> = results
+            .into_iter()
+            .filter_map(|(v, r)| r.ok().map(|o| (v, o)))
+            .collect();
+        ok.sort_by(|a, b| b.1.first_depth.cmp(&a.1.first_depth));
+        ok.truncate(p.keep_orientations.max(1));
+        ok.into_par_iter()
+            .map(|(v, o)| {
+                let given = o.given.clone();
+                (
+                    v,
+                    embed_oriented(
+                        given,
+                        &skel.parents,
+                        &sph,
+                        &adj,
+                        &paths,
+                        p,
+                        Some(o),
+                        usize::MAX,
+                    ),
+                )
+            })
+            .collect()
+    };
+    let mut best: Option<(usize, Oriented)> = None;
+    let mut last_err = String::new();
+    let mut expansions = 0;
+    for (v, r) in results {
+        match r {
+            Ok(o) if o.finished => {
+                expansions += o.expansions;
+                let better = match &best {
+                    None => true,
+                    Some((_, b)) => {
+                        o.count > b.count || (o.count == b.count && o.penalty < b.penalty)
+                    }
+                };
+                if better {
+                    best = Some((v, o));
+                }
+            }
+            Ok(_) => {}
+            Err(e) => last_err = e,
+        }
+    }
+    let (orientation, mut o) =
+        best.ok_or_else(|| format!("no joint could be embedded: {last_err}"))?;
+
+    tick("discrete embedding");
+    // 4. Refinement over the embedded joints.
+    let act: Vec<usize> = (0..nj).filter(|&j| o.active[j]).collect();
+    let bones: Vec<(usize, usize)> = act
+        .iter()
+        .filter_map(|&j| skel.parents[j].map(|pp| (j, pp as usize)))
+        .collect();
+    let medial_pts: Vec<V3> = samples.iter().map(|s| s.center).collect();
+    let refiner = refine::Refiner::new(&df, medial_pts, bones, &o.given)?;
+    let mut x = o.embedded.clone();
+    for j in 0..nj {
+        if !o.active[j] {
+            x[j] = V3::zeros();
+        }
+    }
+    refiner.refine(&mut x, &act, p.refine_iterations);
+    if act.iter().all(|&j| x[j].iter().all(|c| c.is_finite())) {
+        o.embedded = x;
+    }
+
+    tick("refinement");
+    // 5. Back to the target's frame, weights.
+    let mut rig_index = vec![u32::MAX; nj];
+    for (r, &j) in act.iter().enumerate() {
+        rig_index[j] = r as u32;
+    }
+    let joints: Vec<V3> = act.iter().map(|&j| o.embedded[j] / s + lo).collect();
+    let parents: Vec<Option<u32>> = act
+        .iter()
+        .map(|&j| skel.parents[j].map(|pp| rig_index[pp as usize]))
+        .collect();
+    let weights =
+        crate::bone_heat::bone_heat_weights(target, &joints, &parents, p.grid_res.min(160))?;
+    tick("bone heat");
+    let rig = Rig {
+        mesh: target.clone(),
+        joints,
+        parents,
+        source_joint: act.iter().map(|&j| j as u32).collect(),
+        embedded: o.active.clone(),
+        weights,
+    };
+    let report = EmbedReport {
+        joints_embedded: act.len(),
+        joints_total: nj,
+        penalty: o.penalty,
+        orientation,
+        spheres: sph.len(),
+        expansions,
+    };
+    Ok((rig, report))
+}
+
+/// Embeds a source motion skeleton into a target mesh (Pinocchio) and skins it with bone heat.
+pub struct Embed;
+
+impl Node for Embed {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new(
+            "Embed",
+            1,
+            "Embedding",
+            "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
+        )
+        .input("skeleton", PortType::MotionSkeleton, "source motion skeleton (rest = frame 0)")
+        .input("target", PortType::Mesh, "target character mesh")
+        .output("rig", PortType::Rig, "embedded rig with skinning weights")
+        .params::<EmbedParams>()
+    }
+    fn cook(&self, ctx: &CookCtx, inputs: &Inputs) -> Result<Outputs, NodeError> {
+        let p: EmbedParams = ctx.params()?;
+        let skel = inputs.get::<MotionSkeleton>("skeleton")?;
+        let target = inputs.get::<Mesh>("target")?;
+        ctx.progress(0.0, "embedding");
+        let (rig, rep) = embed(&skel, &target, &p)
+            .map_err(|e| NodeError::invalid(format!("node `{}` (Embed): {e}", ctx.node_id())))?;
+        ctx.progress(
+            1.0,
+            format!(
+                "joints_embedded {} of {}, penalty {:.3}, {} spheres",
+                rep.joints_embedded, rep.joints_total, rep.penalty, rep.spheres
+            ),
+        );
+        Outputs::new().with("rig", rig)
+    }
+}
+
+/// Register this module's node types.
+pub fn register(r: &mut Registry) {
+    r.register(Embed);
+}
+
+#[cfg(test)]
+pub(crate) mod test_meshes {
+    use crate::types::{Mesh, V3};
+    use std::collections::HashMap;
+
+    /// A closed mesh of the boundary faces of the voxels (cell size `h`, over [lo, hi]) where `inside` holds.
+    pub fn voxel_mesh(lo: V3, hi: V3, h: f64, inside: impl Fn(&V3) -> bool) -> Mesh {
+        let dims = [0, 1, 2].map(|a| ((hi[a] - lo[a]) / h).ceil() as i64);
+        let filled = |i: i64, j: i64, k: i64| {
+            i >= 0
+                && j >= 0
+                && k >= 0
+                && i < dims[0]
+                && j < dims[1]
+                && k < dims[2]
+                && inside(&(lo + V3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * h))
+        };
+        let mut verts: HashMap<(i64, i64, i64), u32> = HashMap::new();
+        let mut m = Mesh::default();
+        let mut vid = |p: (i64, i64, i64), m: &mut Mesh| {
+            *verts.entry(p).or_insert_with(|| {
+                m.positions
+                    .push(lo + V3::new(p.0 as f64, p.1 as f64, p.2 as f64) * h);
+                (m.positions.len() - 1) as u32
+            })
+        };
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    if !filled(i, j, k) {
+                        continue;
+                    }
+                    for a in 0..3 {
+                        for sgn in [-1i64, 1] {
+                            let mut n = [i, j, k];
+                            n[a] += sgn;
+                            if filled(n[0], n[1], n[2]) {
+                                continue;
+                            }
+                            let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+                            let corner = |db: i64, dc: i64| {
+                                let mut q = [i, j, k];
+                                if sgn == 1 {
+                                    q[a] += 1;
+                                }
+                                q[b] += db;
+                                q[c] += dc;
+                                (q[0], q[1], q[2])
+                            };
+                            let qs = [corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1)];
+                            let ids = qs.map(|q| vid(q, &mut m));
+                            if sgn == 1 {
+                                m.triangles.push([ids[0], ids[1], ids[2]]);
+                                m.triangles.push([ids[0], ids[2], ids[3]]);
+                            } else {
+                                m.triangles.push([ids[0], ids[2], ids[1]]);
+                                m.triangles.push([ids[0], ids[3], ids[2]]);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        m
+    }
+
+    /// A capsule-like cylinder along x from 0 to `len`, radius `r`.
+    pub fn cylinder(len: f64, r: f64, h: f64) -> Mesh {
+        voxel_mesh(
+            V3::new(-0.01, -r - h, -r - h),
+            V3::new(len + 0.01, r + h, r + h),
+            h,
+            |p| p.x > 0.0 && p.x < len && p.y * p.y + p.z * p.z < r * r,
+        )
+    }
+
+    pub fn in_box(p: &V3, lo: [f64; 3], hi: [f64; 3]) -> bool {
+        (0..3).all(|a| p[a] > lo[a] && p[a] < hi[a])
+    }
+
+    /// A four-legged toy: body, four legs, neck and head, optionally without the head.
+    pub fn quadruped(with_head: bool) -> Mesh {
+        voxel_mesh(
+            V3::new(-0.7, -0.05, -0.3),
+            V3::new(0.9, 1.0, 0.3),
+            0.02,
+            |p| {
+                in_box(p, [-0.5, 0.4, -0.15], [0.5, 0.6, 0.15])
+                    || [(-0.4, -0.1), (-0.4, 0.1), (0.4, -0.1), (0.4, 0.1)]
+                        .iter()
+                        .any(|&(x, z)| {
+                            in_box(p, [x - 0.05, 0.0, z - 0.05], [x + 0.05, 0.45, z + 0.05])
+                        })
+                    || (with_head && in_box(p, [0.45, 0.45, -0.06], [0.75, 0.85, 0.06]))
+            },
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_meshes::*;
+    use super::*;
+
+    fn skeleton(joints: Vec<V3>, parents: Vec<Option<u32>>) -> MotionSkeleton {
+        let bones = parents
+            .iter()
+            .enumerate()
+            .filter_map(|(j, p)| p.map(|p| [p, j as u32]))
+            .collect();
+        MotionSkeleton {
+            joints,
+            parents,
+            bones,
+            ..Default::default()
+        }
+    }
+
+    fn check_weights(rig: &Rig) {
+        assert_eq!(rig.weights.len(), rig.mesh.positions.len());
+        for w in &rig.weights {
+            assert!(!w.is_empty() && w.len() <= 4);
+            assert!(w
+                .iter()
+                .all(|&(j, x)| x >= 0.0 && (j as usize) < rig.joints.len()));
+            assert!((w.iter().map(|x| x.1).sum::<f64>() - 1.0).abs() < 1e-9);
+        }
+    }
+
+    /// Quadruped skeleton: 0 root (body), 1 front spine, 2 back spine, legs 3-5 (front left hip, knee, foot),
+    /// 6-8 front right, 9-11 back left, 12-14 back right; 15 neck, 16 head.
+    fn quadruped_skeleton(with_head: bool) -> MotionSkeleton {
+        let mut j = vec![
+            V3::new(0.0, 0.5, 0.0),
+            V3::new(0.4, 0.5, 0.0),
+            V3::new(-0.4, 0.5, 0.0),
+        ];
+        let mut par = vec![None, Some(0), Some(0)];
+        for (x, z, spine) in [
+            (0.4, -0.1, 1),
+            (0.4, 0.1, 1),
+            (-0.4, -0.1, 2),
+            (-0.4, 0.1, 2),
+        ] {
+            let b = j.len() as u32;
+            j.push(V3::new(x, 0.45, z));
+            j.push(V3::new(x, 0.25, z));
+            j.push(V3::new(x, 0.05, z));
+            par.extend([Some(spine), Some(b), Some(b + 1)]);
+        }
+        if with_head {
+            j.push(V3::new(0.6, 0.6, 0.0));
+            j.push(V3::new(0.6, 0.8, 0.0));
+            par.extend([Some(1), Some(15)]);
+        }
+        skeleton(j, par)
+    }
+
+    #[test]
+    fn chain_lands_on_cylinder_axis() {
+        let mesh = cylinder(1.0, 0.1, 0.02);
+        // A 3-joint chain in other units (×3) and offset, along the axis.
+        let sk = skeleton(
+            vec![
+                V3::new(10.3, 2.0, 1.0),
+                V3::new(11.5, 2.0, 1.0),
+                V3::new(12.7, 2.0, 1.0),
+            ],
+            vec![None, Some(0), Some(1)],
+        );
+        let (rig, rep) = embed(&sk, &mesh, &EmbedParams::default()).unwrap();
+        assert_eq!(rep.joints_embedded, 3);
+        for j in &rig.joints {
+            let off = (j.y * j.y + j.z * j.z).sqrt();
+            assert!(off < 0.05, "joint {j} is {off} off the axis");
+            assert!(j.x > -0.02 && j.x < 1.02);
+        }
+        assert!(
+            (rig.joints[0].x - rig.joints[2].x).abs() > 0.5,
+            "{:?}",
+            rig.joints
+        );
+        check_weights(&rig);
+    }
+
+    #[test]
+    fn quadruped_leaves_end_in_their_limbs() {
+        let mesh = quadruped(true);
+        let sk = quadruped_skeleton(true);
+        let p = EmbedParams {
+            yaw_search: false,
+            ..Default::default()
+        };
+        let t = std::time::Instant::now();
+        let (rig, rep) = embed(&sk, &mesh, &p).unwrap();
+        eprintln!("quadruped: {:?} in {:?}", rep, t.elapsed());
+        assert_eq!(rep.joints_embedded, 17);
+        for (foot, x, z) in [
+            (5, 0.4, -0.1),
+            (8, 0.4, 0.1),
+            (11, -0.4, -0.1),
+            (14, -0.4, 0.1),
+        ] {
+            let q = rig.joints[foot];
+            assert!(
+                in_box(&q, [x - 0.07, -0.01, z - 0.07], [x + 0.07, 0.3, z + 0.07]),
+                "foot {foot} at {q}"
+            );
+        }
+        assert!(
+            rig.joints[16].y > 0.6 && rig.joints[16].x > 0.4,
+            "head at {}",
+            rig.joints[16]
+        );
+        check_weights(&rig);
+    }
+
+    #[test]
+    fn quadruped_yaw_search_recovers_rotated_skeleton() {
+        let mesh = quadruped(true);
+        let mut sk = quadruped_skeleton(true);
+        // Skeleton facing −z instead of +x.
+        let r = nalgebra::Rotation3::from_axis_angle(&V3::y_axis(), std::f64::consts::FRAC_PI_2);
+        for j in &mut sk.joints {
+            *j = r * *j;
+        }
+        let (rig, rep) = embed(&sk, &mesh, &EmbedParams::default()).unwrap();
+        assert_eq!(rep.joints_embedded, 17);
+        assert!(
+            rig.joints[16].y > 0.6 && rig.joints[16].x > 0.4,
+            "head at {}",
+            rig.joints[16]
+        );
+        let mut legs: Vec<(i32, i32)> = [5, 8, 11, 14]
+            .iter()
+            .map(|&f| {
+                let q = rig.joints[f];
+                assert!(q.y < 0.3, "foot {f} at {q}");
+                (q.x.signum() as i32, q.z.signum() as i32)
+            })
+            .collect();
+        legs.sort();
+        legs.dedup();
+        assert_eq!(legs.len(), 4, "feet share a leg: {:?}", rig.joints);
+    }
+
+    #[test]
+    fn extra_limb_is_dropped() {
+        let mesh = quadruped(false);
+        let mut sk = quadruped_skeleton(false);
+        // A long limb straight up from the back: the target has nothing there.
+        sk.joints.push(V3::new(-0.4, 0.9, 0.0));
+        sk.joints.push(V3::new(-0.4, 1.3, 0.0));
+        sk.parents.extend([Some(2), Some(15)]);
+        let p = EmbedParams {
+            yaw_search: false,
+            ..Default::default()
+        };
+        let (rig, rep) = embed(&sk, &mesh, &p).unwrap();
+        assert!(!rig.embedded[15] && !rig.embedded[16], "{:?}", rig.embedded);
+        assert!(rig.embedded[..15].iter().all(|e| *e), "{:?}", rig.embedded);
+        assert_eq!(rep.joints_embedded, 15);
+        assert_eq!(rig.joints.len(), 15);
+        check_weights(&rig);
+    }
+
+    #[test]
+    fn two_component_target_embeds() {
+        let mut mesh = cylinder(1.0, 0.1, 0.02);
+        let (bp, bt) = (
+            voxel_mesh(V3::new(2.0, 0.0, 0.0), V3::new(2.1, 0.1, 0.1), 0.05, |_| {
+                true
+            }),
+            (),
+        );
+        let _ = bt;
+        let off = mesh.positions.len() as u32;
+        mesh.positions.extend(bp.positions);
+        mesh.triangles
+            .extend(bp.triangles.iter().map(|t| t.map(|i| i + off)));
+        let sk = skeleton(
+            vec![V3::zeros(), V3::x(), V3::new(2.0, 0.0, 0.0)],
+            vec![None, Some(0), Some(1)],
+        );
+        let (rig, rep) = embed(&sk, &mesh, &EmbedParams::default()).unwrap();
+        assert_eq!(rep.joints_embedded, 3);
+        assert!(rig.joints.iter().all(|j| j.x < 1.05));
+        check_weights(&rig);
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        let mesh = cylinder(1.0, 0.1, 0.05);
+        let empty = skeleton(vec![], vec![]);
+        assert!(embed(&empty, &mesh, &EmbedParams::default()).is_err());
+        let sk = skeleton(vec![V3::zeros(), V3::x()], vec![None, Some(0)]);
+        assert!(embed(&sk, &Mesh::default(), &EmbedParams::default()).is_err());
+        let mut nan = mesh.clone();
+        nan.positions[0].x = f64::NAN;
+        assert!(embed(&sk, &nan, &EmbedParams::default()).is_err());
+        let cyc = skeleton(vec![V3::zeros(), V3::x()], vec![Some(1), Some(0)]);
+        assert!(embed(&cyc, &mesh, &EmbedParams::default()).is_err());
+    }
+
+    #[test]
+    fn node_cooks() {
+        use std::collections::BTreeMap;
+        use t4d_runtime::Value;
+        let mesh = cylinder(1.0, 0.1, 0.04);
+        let sk = skeleton(vec![V3::zeros(), V3::x()], vec![None, Some(0)]);
+        let mut m = BTreeMap::new();
+        m.insert("skeleton".to_string(), Value::encode(sk).unwrap().0);
+        m.insert("target".to_string(), Value::encode(mesh).unwrap().0);
+        let inputs = Inputs::from_values(m);
+        let mut params = t4d_runtime::params::ParamMap::new();
+        for s in EmbedParams::specs() {
+            params.insert(s.name.to_string(), s.default.clone());
+        }
+        let ctx = CookCtx::standalone("embed", params);
+        assert!(Embed.cook(&ctx, &inputs).is_ok());
+    }
+
+    fn read_off(path: &str) -> Option<Mesh> {
+        let s = std::fs::read_to_string(path).ok()?;
+        let mut it = s
+            .lines()
+            .map(|l| l.split('#').next().unwrap_or("").trim())
+            .filter(|l| !l.is_empty());
+        let head = it.next()?;
+        let counts = if head == "OFF" {
+            it.next()?
+        } else {
+            head.trim_start_matches("OFF")
+        };
+        let c: Vec<usize> = counts
+            .split_whitespace()
+            .filter_map(|x| x.parse().ok())
+            .collect();
+        let mut m = Mesh::default();
+        for _ in 0..c[0] {
+            let v: Vec<f64> = it
+                .next()?
+                .split_whitespace()
+                .filter_map(|x| x.parse().ok())
+                .collect();
+            m.positions.push(V3::new(v[0], v[1], v[2]));
+        }
+        for _ in 0..c[1] {
+            let f: Vec<u32> = it
+                .next()?
+                .split_whitespace()
+                .filter_map(|x| x.parse().ok())
+                .collect();
+            for k in 2..f[0] as usize {
+                m.triangles.push([f[1], f[k], f[k + 1]]);
+            }
+        }
+        Some(m)
+    }
+
+    /// A hand-made quadruped skeleton fitted to a bounding box: `fwd` = head direction axis (0 x, 2 z) and
+    /// sign, `up` = 1 (y).
+    fn box_quadruped(lo: V3, hi: V3, fwd: usize, sign: f64) -> MotionSkeleton {
+        let side = 2 - fwd; // the remaining horizontal axis (x↔z)
+        let c = (lo + hi) * 0.5;
+        let e = hi - lo;
+        let at = |f: f64, u: f64, s: f64| {
+            let mut p = c;
+            p[fwd] = c[fwd] + sign * f * e[fwd];
+            p[1] = lo.y + u * e.y;
+            p[side] = c[side] + s * e[side];
+            p
+        };
+        let mut j = vec![at(0.0, 0.6, 0.0), at(0.3, 0.6, 0.0), at(-0.3, 0.6, 0.0)];
+        let mut par = vec![None, Some(0), Some(0)];
+        for (f, s, spine) in [
+            (0.3, -0.2, 1),
+            (0.3, 0.2, 1),
+            (-0.3, -0.2, 2),
+            (-0.3, 0.2, 2),
+        ] {
+            let b = j.len() as u32;
+            j.push(at(f, 0.5, s));
+            j.push(at(f, 0.28, s));
+            j.push(at(f, 0.06, s));
+            par.extend([Some(spine), Some(b), Some(b + 1)]);
+        }
+        j.push(at(0.42, 0.75, 0.0));
+        j.push(at(0.48, 0.88, 0.0));
+        par.extend([Some(1), Some(15)]);
+        skeleton(j, par)
+    }
+
+    #[test]
+    fn real_cow_embeds() {
+        // T4D_SHARED_DATA overrides the location (e.g. from a worktree that has no shared/ beside it).
+        let dir = std::env::var("T4D_SHARED_DATA")
+            .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data").into());
+        let path = &format!("{dir}/libigl-static-meshes/cow.off");
+        let Some(mesh) = read_off(path) else {
+            eprintln!("skipping: {path} absent");
+            return;
+        };
+        let (lo, hi) = crate::geom::bbox(&mesh.positions).unwrap();
+        eprintln!("cow bbox {lo} {hi}, {} v", mesh.positions.len());
+        let fwd = if (hi - lo).x > (hi - lo).z { 0 } else { 2 };
+        let sk = box_quadruped(lo, hi, fwd, 1.0);
+        let t = std::time::Instant::now();
+        let (rig, rep) = embed(&sk, &mesh, &EmbedParams::default()).unwrap();
+        eprintln!(
+            "cow: {:?} in {:?}, embedded {:?}",
+            rep,
+            t.elapsed(),
+            rig.embedded
+        );
+        assert!(rep.joints_embedded >= 9);
+        check_weights(&rig);
+    }
+
+    #[test]
+    fn real_horse_embeds() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/horse/Horse.glb");
+        let Ok((doc, buffers, _)) = gltf::import(path) else {
+            eprintln!("skipping: {path} absent");
+            return;
+        };
+        let mut mesh = Mesh::default();
+        for m in doc.meshes() {
+            for prim in m.primitives() {
+                let r = prim.reader(|b| Some(&buffers[b.index()]));
+                let off = mesh.positions.len() as u32;
+                let Some(ps) = r.read_positions() else {
+                    continue;
+                };
+                mesh.positions
+                    .extend(ps.map(|p| V3::new(p[0] as f64, p[1] as f64, p[2] as f64)));
+                let n = mesh.positions.len() as u32 - off;
+                let idx: Vec<u32> = match r.read_indices() {
+                    Some(i) => i.into_u32().collect(),
+                    None => (0..n).collect(),
+                };
+                for t in idx.chunks_exact(3) {
+                    mesh.triangles.push([t[0] + off, t[1] + off, t[2] + off]);
+                }
+            }
+        }
+        let (lo, hi) = crate::geom::bbox(&mesh.positions).unwrap();
+        let sk = box_quadruped(lo, hi, 2, 1.0);
+        let t = std::time::Instant::now();
+        let (rig, rep) = embed(&sk, &mesh, &EmbedParams::default()).unwrap();
+        eprintln!(
+            "horse: {:?} in {:?}, embedded {:?}",
+            rep,
+            t.elapsed(),
+            rig.embedded
+        );
+        assert!(rep.joints_embedded >= 9);
+        check_weights(&rig);
+    }
+}

@@ -1,0 +1,222 @@
+//! Discretisation of the interior (Baran & Popović 2007 §3.1; Pinocchio `discretization.cpp`): medial samples
+//! where the distance-field gradients disagree, greedy sphere packing by radius, a graph over the sphere
+//! centres (intersecting spheres, or Gabriel pairs whose segment stays inside by half the smaller radius), and
+//! all-pairs shortest paths on it.
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use rayon::prelude::*;
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+use std::num::NonZeroUsize;
+
+use super::distance_field::DistanceField;
+use crate::types::V3;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sphere {
+    pub center: V3,
+    pub radius: f64,
+}
+
+/// Medial samples: interior grid points where the 8 one-sided gradients (forward/backward differences per
+/// axis, i.e. the gradients of the 8 cells meeting at the point) contain a pair with a non-positive dot
+/// product. Sorted by decreasing radius.
+pub fn medial_samples(df: &DistanceField, min_depth: f64) -> Vec<Sphere> {
+    let [nx, ny, nz] = df.dims;
+    let mut out: Vec<Sphere> = (1..nz.saturating_sub(1))
+        .into_par_iter()
+        .flat_map_iter(|k| {
+            let mut v = Vec::new();
+            for j in 1..ny - 1 {
+                for i in 1..nx - 1 {
+                    let d = df.depth[df.index(i, j, k)];
+                    if d <= min_depth {
+                        continue;
+                    }
+                    let f = [
+                        df.depth[df.index(i + 1, j, k)] - d,
+                        df.depth[df.index(i, j + 1, k)] - d,
+                        df.depth[df.index(i, j, k + 1)] - d,
+                    ];
+                    let b = [
+                        d - df.depth[df.index(i - 1, j, k)],
+                        d - df.depth[df.index(i, j - 1, k)],
+                        d - df.depth[df.index(i, j, k - 1)],
+                    ];
+                    let mut g = [V3::zeros(); 8];
+                    for (c, gc) in g.iter_mut().enumerate() {
+                        let pick = |a: usize| if (c >> a) & 1 == 1 { f[a] } else { b[a] };
+                        let x = V3::new(pick(0), pick(1), pick(2));
+                        let n = x.norm();
+                        *gc = if n > 0.0 { x / n } else { x };
+                    }
+                    let mut min_dot: f64 = 1.0;
+                    for a in 1..8 {
+                        for c in 0..a {
+                            min_dot = min_dot.min(g[a].dot(&g[c]));
+                        }
+                    }
+                    if min_dot <= 0.0 {
+                        v.push(Sphere {
+                            center: df.point(i, j, k),
+                            radius: d,
+                        });
+                    }
+                }
+            }
+            v
+        })
+        .collect();
+    out.sort_by(|a, b| b.radius.total_cmp(&a.radius));
+    out
+}
+
+/// Greedy packing: take samples by decreasing radius, skipping those inside an already taken sphere.
+pub fn pack_spheres(samples: &[Sphere], max_spheres: usize) -> Vec<Sphere> {
+    let mut out: Vec<Sphere> = Vec::new();
+    for s in samples {
+        if out
+            .iter()
+            .all(|o| (o.center - s.center).norm_squared() >= o.radius * o.radius)
+        {
+            out.push(*s);
+            if out.len() >= max_spheres {
+                break;
+            }
+        }
+    }
+    out
+}
+
+/// Edges of the sphere graph (adjacency lists).
+pub fn connect_spheres(df: &DistanceField, spheres: &[Sphere]) -> Result<Vec<Vec<u32>>, String> {
+    let n = spheres.len();
+    if n == 0 {
+        return Err("no medial spheres".into());
+    }
+    let pts: Vec<[f64; 3]> = spheres
+        .iter()
+        .map(|s| [s.center.x, s.center.y, s.center.z])
+        .collect();
+    let tree: ImmutableKdTree<f64, 3> =
+        ImmutableKdTree::new_from_slice(&pts).map_err(|e| format!("kd-tree: {e:?}"))?;
+    let k3 = NonZeroUsize::new(3.min(n)).ok_or("k")?;
+    let pairs: Vec<(u32, u32)> = (1..n)
+        .into_par_iter()
+        .flat_map_iter(|i| {
+            let mut v = Vec::new();
+            for j in 0..i {
+                let (a, b) = (&spheres[i], &spheres[j]);
+                let d2 = (a.center - b.center).norm_squared();
+                if d2 < (a.radius + b.radius).powi(2) {
+                    v.push((i as u32, j as u32));
+                    continue;
+                }
+                let ctr = (a.center + b.center) * 0.5;
+                let radsq = d2 * 0.25;
+                let near = tree
+                    .query(&[ctr.x, ctr.y, ctr.z])
+                    .nearest_n::<SquaredEuclidean<f64>>(k3)
+                    .execute();
+                if near.iter().any(|r| {
+                    let k = r.item as usize;
+                    k != i && k != j && r.distance < radsq * (1.0 - 1e-9)
+                }) {
+                    continue; // Gabriel condition violated
+                }
+                let min_depth = 0.5 * a.radius.min(b.radius);
+                if df.segment_inside(&a.center, &b.center, min_depth) {
+                    v.push((i as u32, j as u32));
+                }
+            }
+            v
+        })
+        .collect();
+    let mut adj = vec![Vec::new(); n];
+    for (i, j) in pairs {
+        adj[i as usize].push(j);
+        adj[j as usize].push(i);
+    }
+    Ok(adj)
+}
+
+/// All-pairs shortest paths on the sphere graph (Dijkstra from every vertex, Euclidean edge lengths).
+pub struct ShortestPaths {
+    pub n: usize,
+    /// `dist[s * n + v]`; infinite when unreachable.
+    pub dist: Vec<f64>,
+    /// `next[s * n + v]`: the vertex after `v` on the path from `v` to `s` (u32::MAX at `s` or unreachable).
+    pub next: Vec<u32>,
+}
+
+#[derive(PartialEq)]
+struct Item(f64, u32);
+impl Eq for Item {}
+impl PartialOrd for Item {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Item {
+    fn cmp(&self, o: &Self) -> Ordering {
+        o.0.total_cmp(&self.0)
+    }
+}
+
+impl ShortestPaths {
+    pub fn new(centers: &[V3], adj: &[Vec<u32>]) -> Self {
+        let n = centers.len();
+        let rows: Vec<(Vec<f64>, Vec<u32>)> = (0..n)
+            .into_par_iter()
+            .map(|s| {
+                let mut dist = vec![f64::INFINITY; n];
+                let mut next = vec![u32::MAX; n];
+                let mut heap = BinaryHeap::new();
+                dist[s] = 0.0;
+                heap.push(Item(0.0, s as u32));
+                while let Some(Item(d, v)) = heap.pop() {
+                    let v = v as usize;
+                    if d > dist[v] {
+                        continue;
+                    }
+                    for &w in &adj[v] {
+                        let nd = d + (centers[v] - centers[w as usize]).norm();
+                        if nd < dist[w as usize] {
+                            dist[w as usize] = nd;
+                            next[w as usize] = v as u32;
+                            heap.push(Item(nd, w));
+                        }
+                    }
+                }
+                (dist, next)
+            })
+            .collect();
+        let mut dist = Vec::with_capacity(n * n);
+        let mut next = Vec::with_capacity(n * n);
+        for (d, p) in rows {
+            dist.extend(d);
+            next.extend(p);
+        }
+        ShortestPaths { n, dist, next }
+    }
+
+    #[inline]
+    pub fn dist(&self, a: usize, b: usize) -> f64 {
+        self.dist[b * self.n + a]
+    }
+
+    /// Vertices of the shortest path from `a` to `b` (inclusive); just `[a]` when a == b or unreachable.
+    pub fn path(&self, a: usize, b: usize) -> Vec<usize> {
+        let mut out = vec![a];
+        let mut v = a;
+        while v != b {
+            let nx = self.next[b * self.n + v];
+            if nx == u32::MAX || out.len() > self.n {
+                break;
+            }
+            v = nx as usize;
+            out.push(v);
+        }
+        out
+    }
+}
