@@ -487,6 +487,46 @@ impl<'a> Problem<'a> {
         v
     }
 
+    /// Diagnostics: for compressed joint `j`, over the parent spheres tried, the smallest weighted value of each
+    /// local term (dist, dup, extrem, dot) and of their sum.
+    pub fn explain(&self, j: usize) -> String {
+        let pms: Vec<usize> = self
+            .memo
+            .borrow()
+            .keys()
+            .filter(|k| k.0 == j)
+            .map(|k| k.1)
+            .collect();
+        let mut mins = [f64::INFINITY; 5];
+        let mut m = vec![0u16; self.skel.len()];
+        for &pm in &pms {
+            m[self.skel.prev[j]] = pm as u16;
+            for &c in &self.possibilities[j] {
+                let t = [
+                    W_DIST * self.dist_pf(&m, c, j),
+                    W_DUP * self.dup_pf(&m, c, j),
+                    W_EXTREM * self.extrem_pf(&m, c, j),
+                    W_DOT * self.dot_pf(&m, c, j),
+                ];
+                for k in 0..4 {
+                    mins[k] = mins[k].min(t[k]);
+                }
+                mins[4] = mins[4].min(t.iter().sum());
+            }
+        }
+        format!(
+            "joint {j}: {} parent spheres, {} candidates, min dist {:.3} dup {:.3} extrem {:.3} dot {:.3} sum {:.3}; length {:.3}",
+            pms.len(),
+            self.possibilities[j].len(),
+            mins[0],
+            mins[1],
+            mins[2],
+            mins[3],
+            mins[4],
+            self.skel.length[j]
+        )
+    }
+
     /// A* over joint placements.
     ///
     /// `depth_bonus` is subtracted per matched joint from the queue priority: 0 is plain A* (optimal, but it
@@ -509,7 +549,6 @@ impl<'a> Problem<'a> {
             heuristic: 0.0,
         });
         let mut deepest = 0;
-        let mut blocked = 0;
         let mut expansions = 0;
         while let Some(cur) = heap.pop() {
             let idx = cur.m.len();
@@ -547,12 +586,7 @@ impl<'a> Problem<'a> {
                     if self.skel.prev[j] > idx {
                         continue;
                     }
-                    let ml = self.min_local(&next.m, j);
-                    if !ml.is_finite() {
-                        // Joint j fits nowhere from here: it is the one the search cannot get past.
-                        blocked = blocked.max(j);
-                    }
-                    h += ml;
+                    h += self.min_local(&next.m, j);
                     if h >= budget {
                         break;
                     }
@@ -581,7 +615,6 @@ impl<'a> Problem<'a> {
         let culprit = (0..n)
             .filter(|&j| seen[j] && best_local[j] >= budget)
             .min_by(|&a, &b| best_local[b].total_cmp(&best_local[a]).then(a.cmp(&b)));
-        let _ = blocked;
         SearchResult {
             matched: None,
             deepest: culprit.unwrap_or(deepest),

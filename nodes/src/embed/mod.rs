@@ -44,7 +44,7 @@ t4d_runtime::params! {
         max_spheres: usize = 1000, "maximum number of packed medial spheres", range(10.0, 4000.0);
         max_queue: usize = 100000, "A* priority-queue cap (worst entries are dropped beyond it)", range(100.0, 10000000.0);
         max_expansions: usize = 2000, "A* expansions per search before giving up on a full match", range(10.0, 10000000.0);
-        depth_bonus: f64 = 0.01, "A* priority bonus per matched joint (0 = plain A*; > 0 goes deeper first)", range(0.0, 1.0);
+        depth_bonus: f64 = 0.05, "A* priority bonus per matched joint (0 = plain A*; > 0 goes deeper first)", range(0.0, 1.0);
         keep_orientations: usize = 2, "orientations kept for partial matching after the full-skeleton search", range(1.0, 8.0);
         budget: f64 = 0.0, "total penalty budget of a branch (0 = auto: max(1, (compressed joints − 1)/12))", range(0.0, 100.0);
         fat_root: bool = true, "restrict the root to the 50 largest spheres (Pinocchio's fat joints)";
@@ -239,6 +239,7 @@ fn embed_oriented(
                 res.deepest,
                 res.expansions
             );
+            eprintln!("embed:   {}", prob.explain(res.deepest));
         }
         mark_subtree(parents, &mut active, first);
         if round >= max_rounds {
@@ -773,6 +774,10 @@ mod tests {
         sk.parents.extend([Some(2), Some(15)]);
         let p = EmbedParams {
             yaw_search: false,
+            max_expansions: 20000,
+            // The vertical limb can only lie along the body (GlobalDot and Dot penalties ≈ 0.4): with a tighter
+            // budget than the rest needs (≈ 0.13) it does not fit anywhere.
+            budget: 0.35,
             ..Default::default()
         };
         let (rig, rep) = embed(&sk, &mesh, &p).unwrap();
@@ -910,6 +915,35 @@ mod tests {
         skeleton(j, par)
     }
 
+    /// Feet (joints 5, 8, 11, 14 of [`box_quadruped`]) in the lower part of the mesh, head in the upper half,
+    /// and the four feet in four distinct legs (quadrants around the root).
+    fn check_quadruped(rig: &Rig, what: &str) {
+        let (lo, hi) = crate::geom::bbox(&rig.mesh.positions).unwrap();
+        let rel = |p: &V3| (p.y - lo.y) / (hi.y - lo.y);
+        let src: Vec<usize> = rig.source_joint.iter().map(|&j| j as usize).collect();
+        let at = |j: usize| src.iter().position(|&s| s == j).map(|r| rig.joints[r]);
+        let root = rig.joints[0];
+        let mut quads = Vec::new();
+        for f in [5, 8, 11, 14] {
+            if let Some(q) = at(f) {
+                eprintln!("{what}: foot {f} at height {:.2}", rel(&q));
+                assert!(rel(&q) < 0.4, "{what}: foot {f} at height {:.2}", rel(&q));
+                quads.push((
+                    (q.x - root.x).signum() as i32,
+                    (q.z - root.z).signum() as i32,
+                ));
+            }
+        }
+        if let Some(h) = at(16) {
+            eprintln!("{what}: head at height {:.2}", rel(&h));
+            assert!(rel(&h) > 0.5, "{what}: head at height {:.2}", rel(&h));
+        }
+        let n = quads.len();
+        quads.sort();
+        quads.dedup();
+        assert_eq!(quads.len(), n, "{what}: two feet in one leg");
+    }
+
     #[test]
     fn real_cow_embeds() {
         // T4D_SHARED_DATA overrides the location (e.g. from a worktree that has no shared/ beside it).
@@ -934,6 +968,7 @@ mod tests {
         );
         assert!(rep.joints_embedded >= 9);
         check_weights(&rig);
+        check_quadruped(&rig, "cow");
     }
 
     #[test]
@@ -975,5 +1010,6 @@ mod tests {
         );
         assert!(rep.joints_embedded >= 9);
         check_weights(&rig);
+        check_quadruped(&rig, "horse");
     }
 }
