@@ -337,8 +337,8 @@ pub fn embed(
         vec![0]
     };
     let centroid = skel.joints.iter().sum::<V3>() / nj as f64;
-    let results: Vec<(usize, Result<Oriented, String>)> = variants
-        .par_iter()
+    let givens: Vec<(usize, Vec<V3>)> = variants
+        .iter()
         .map(|&v| {
             let yaw = *nalgebra::Rotation3::from_axis_angle(
                 &Unit::new_normalize(tgt_up),
@@ -351,10 +351,7 @@ pub fn embed(
                 yaw * base
             };
             let q: Vec<V3> = skel.joints.iter().map(|j| m * (j - centroid)).collect();
-            let (qlo, qhi) = match crate::geom::bbox(&q) {
-                Some(b) => b,
-                None => return (v, Err("skeleton has no finite joints".to_string())),
-            };
+            let (qlo, qhi) = crate::geom::bbox(&q).unwrap_or((V3::zeros(), V3::zeros()));
             let qside = (qhi - qlo).max();
             let sc = if qside > 0.0 {
                 p.skeleton_fill * cside / qside
@@ -362,19 +359,36 @@ pub fn embed(
                 1.0
             };
             let qmid = (qlo + qhi) * 0.5;
-            let given: Vec<V3> = q.iter().map(|x| (x - qmid) * sc + cmid).collect();
-            (
-                v,
-                embed_oriented(given, &skel.parents, &sph, &adj, &paths, p, None, 1),
-            )
+            (v, q.iter().map(|x| (x - qmid) * sc + cmid).collect())
         })
         .collect();
+    // Stage 1: the full skeleton in every orientation, first with an eighth of the expansion cap (a good
+    // orientation usually matches quickly), then with the whole cap if none matched.
+    let run = |cap: usize| -> Vec<(usize, Result<Oriented, String>)> {
+        let q = EmbedParams {
+            max_expansions: cap,
+            ..p.clone()
+        };
+        givens
+            .par_iter()
+            .map(|(v, g)| {
+                (
+                    *v,
+                    embed_oriented(g.clone(), &skel.parents, &sph, &adj, &paths, &q, None, 1),
+                )
+            })
+            .collect()
+    };
+    let full_found = |r: &[(usize, Result<Oriented, String>)]| {
+        r.iter().any(|(_, r)| r.as_ref().is_ok_and(|o| o.finished))
+    };
+    let mut results = run((p.max_expansions / 8).max(100).min(p.max_expansions));
+    if !full_found(&results) {
+        results = run(p.max_expansions);
+    }
     // Stage 2: when no orientation matched the whole skeleton, continue partial matching on the
     // `keep_orientations` that got furthest.
-    let any_full = results
-        .iter()
-        .any(|(_, r)| r.as_ref().is_ok_and(|o| o.finished));
-    let results: Vec<(usize, Result<Oriented, String>)> = if any_full {
+    let results: Vec<(usize, Result<Oriented, String>)> = if full_found(&results) {
         results
     } else {
         let mut ok: Vec<(usize, Oriented)> = results
