@@ -535,6 +535,7 @@ pub fn register(r: &mut Registry) {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use crate::types::{Mesh, Quat, Rig};
@@ -755,6 +756,104 @@ mod tests {
             .map(|c| [c[0], c[1], c[2]])
             .collect();
         assert!(px.contains(&RE_COLOR) && px.contains(&LPE_COLOR));
+    }
+
+    /// Self-transfer end to end: a skinned cylinder (3 bones) moved by known bone rotations with twist is the
+    /// truth; its skeleton is embedded as itself; `Retarget` then `evaluate` recover it (RE ≈ 0), and dropping
+    /// the twist (swing only) is measurably worse.
+    #[test]
+    fn self_transfer_of_a_skinned_cylinder() {
+        use crate::retarget::{retarget, RetargetOptions};
+        use crate::types::{Iso3, MotionSkeleton};
+        let joints = vec![
+            V3::zeros(),
+            V3::y(),
+            V3::new(0.0, 2.0, 0.0),
+            V3::new(0.0, 3.0, 0.0),
+        ];
+        let parents = vec![None, Some(0), Some(1), Some(2)];
+        let (mut positions, mut weights) = (Vec::new(), Vec::new());
+        for i in 0..=30 {
+            let y = 0.1 * i as f64;
+            for k in 0..8 {
+                let a = k as f64 * std::f64::consts::FRAC_PI_4;
+                positions.push(V3::new(0.3 * a.cos(), y, 0.3 * a.sin()));
+                let b = ((y.floor() as u32) + 1).min(3);
+                let f = y - y.floor();
+                weights.push(if f < 0.2 && b > 1 {
+                    vec![(b, 0.5 + 2.5 * f), (b - 1, 0.5 - 2.5 * f)]
+                } else {
+                    vec![(b, 1.0)]
+                });
+            }
+        }
+        let rig = Rig {
+            mesh: Mesh {
+                positions,
+                ..Default::default()
+            },
+            joints: joints.clone(),
+            parents: parents.clone(),
+            source_joint: vec![0, 1, 2, 3],
+            embedded: vec![true; 4],
+            weights,
+        };
+        let n = 12;
+        let (mut frames, mut jp, mut bt) = (Vec::new(), Vec::new(), Vec::new());
+        for t in 0..n {
+            let a = 0.07 * t as f64;
+            let local = vec![
+                Quat::identity(),
+                Quat::from_axis_angle(&V3::z_axis(), a),
+                Quat::from_axis_angle(&V3::y_axis(), 2.0 * a)
+                    * Quat::from_axis_angle(&V3::x_axis(), a),
+                Quat::from_axis_angle(&V3::y_axis(), -3.0 * a),
+            ];
+            let rt = V3::new(0.05 * t as f64, 0.0, 0.0);
+            let w = geom::rig_world_transforms(&joints, &parents, &local, &rt);
+            let (j, v) = geom::pose_rig(&rig, &local, &rt);
+            // Bone b = joint b+1's bone: x ↦ W_j · (x − head(j)).
+            bt.push(
+                (1..4)
+                    .map(|j| {
+                        w[j] * Iso3::translation(
+                            -joints[j - 1].x,
+                            -joints[j - 1].y,
+                            -joints[j - 1].z,
+                        )
+                    })
+                    .collect::<Vec<_>>(),
+            );
+            jp.push(j);
+            frames.push(v);
+        }
+        let truth = MeshSequence {
+            mesh: rig.mesh.clone(),
+            frames,
+            fps: 24.0,
+        };
+        let skel = MotionSkeleton {
+            joints: joints.clone(),
+            parents: parents.clone(),
+            bones: vec![[0, 1], [1, 2], [2, 3]],
+            joint_positions: jp,
+            bone_transforms: bt,
+            fps: 24.0,
+            ..Default::default()
+        };
+        let anim = retarget(&rig, &skel, &RetargetOptions::default()).unwrap();
+        let r = evaluate(&anim, &truth, &skel, true).unwrap();
+        assert!(r.re < 1e-9 && r.lpe < 1e-9 && r.pje == 1.0, "{r:?}");
+        let opts = RetargetOptions {
+            bone_twist: false,
+            ..Default::default()
+        };
+        let swing = evaluate(&retarget(&rig, &skel, &opts).unwrap(), &truth, &skel, true).unwrap();
+        assert!(swing.re > 1e-3 && swing.lpe > 1e-3, "{swing:?}");
+        eprintln!(
+            "self-transfer: RE {:.2e} LPE {:.2e}; swing only: RE {:.4} LPE {:.4}",
+            r.re, r.lpe, swing.re, swing.lpe
+        );
     }
 
     #[test]

@@ -296,8 +296,8 @@ fn bone_globals(
     }
     let mut out = Vec::with_capacity(nf);
     let mut prev = Quat::identity();
-    for t in 0..nf {
-        let d = pos[t][c] - pos[t][a];
+    for (t, frame) in pos.iter().enumerate() {
+        let d = frame[c] - frame[a];
         let g = match bone {
             Some(b) => {
                 let q = bone_rotation(skel, t, b);
@@ -548,6 +548,7 @@ pub fn register(r: &mut Registry) {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use crate::types::{Iso3, Mesh};
