@@ -18,8 +18,11 @@
 //!     −d0), so there the rotation is transported from the previous frame, `G(t) = S(G(t−1)·d0 → d(t))·G(t−1)`,
 //!     which keeps the twist continuous; back below that angle, the twist left over from transport relaxes
 //!     to the minimal swing by at most [`TWIST_RELAX`] per frame.
+//! - The source rest pose is frame 0 of the motion (`joint_positions[0]`, `bone_transforms[0]`).
 //! - The root's rotation is the (sign-aligned, normalised) mean of the rigid rotations of the source bones that
 //!   start at the source root, or, without bone transforms, the Kabsch rotation of the root and its child joints.
+//!   It positions the root's children and moves the (few) target vertices weighted to the root joint itself,
+//!   which stands for no source bone.
 //! - Rig joints standing for dropped (not embedded) source joints, and bones of zero rest length without a rigid
 //!   transform, follow their parent: `G_j = G_p`.
 //! - Local rotations of the bone convention on [`Rig`]: `R_root = G_root`, `R_j = G_p⁻¹ G_j`. Quaternion signs
