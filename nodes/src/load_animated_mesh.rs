@@ -96,7 +96,13 @@ pub fn load_gltf(
     let out: Vec<Vec<V3>> = (0..n)
         .into_par_iter()
         .map(|i| {
-            let t = c.start + i as f64 / fps;
+            // Frames beyond the clip's end loop it (a walk cycle becomes a longer capture).
+            let mut local = i as f64 / fps;
+            let d = c.duration();
+            if d > 0.0 && local > d + 1e-9 {
+                local %= d;
+            }
+            let t = c.start + local;
             gltf_scene::evaluate(&scene, &gltf_scene::sample_clip(c, &scene.rest, t))
         })
         .collect();
@@ -312,7 +318,7 @@ t4d_runtime::params! {
         path: std::path::PathBuf = "data/fox/Fox.glb".into(), "animated glTF/glb or DeformingThings4D .anime file", input_file();
         clip: String = "0".to_string(), "glTF animation: its name, or its index";
         fps: f64 = 30.0, "sampling rate of the sequence", range(0.1, 1000.0), unit("Hz");
-        frames: u32 = 0, "frames to sample (0 = the clip's whole length)", range(0.0, 100000.0);
+        frames: u32 = 0, "frames to sample (0 = the clip's whole length; more frames loop the clip)", range(0.0, 100000.0);
         scale: f64 = 1.0, "multiplies all positions (RobotExpressive: 100)", range(1e-6, 1e6);
         weld: bool = true, "weld split glTF vertices by position so the topology is a proper mesh graph";
     }

@@ -54,6 +54,7 @@ t4d_runtime::params! {
         rigid_trigger: f64 = 0.5, "run rigid ICP first when the 25th-percentile distance exceeds this × σ", range(0.0, 1e6);
         rigid_iterations: u32 = 20, "maximum rigid ICP iterations for large motion", range(0.0, 1000.0);
         lm_lambda: f64 = 1e-4, "initial Levenberg–Marquardt damping (relative to the diagonal)", range(1e-12, 1e6);
+        predict: bool = true, "warm start by constant-velocity extrapolation of the two previous frames (else the previous frame)";
     }
 }
 
@@ -70,6 +71,31 @@ impl NodeTransforms {
             rotations: vec![M3::identity(); n],
             translations: vec![V3::zeros(); n],
         }
+    }
+}
+
+/// Constant-velocity prediction of the next frame's node transforms from the last two:
+/// R = (R₁ R₀ᵀ) R₁, t = 2 t₁ − t₀.
+pub fn extrapolate(t0: &NodeTransforms, t1: &NodeTransforms) -> NodeTransforms {
+    let rotations = t0
+        .rotations
+        .iter()
+        .zip(&t1.rotations)
+        .map(|(r0, r1)| {
+            let r = r1 * r0.transpose() * r1;
+            // Re-orthonormalise (products drift slightly).
+            nalgebra::Rotation3::from_matrix(&r).into_inner()
+        })
+        .collect();
+    let translations = t0
+        .translations
+        .iter()
+        .zip(&t1.translations)
+        .map(|(a, b)| 2.0 * b - a)
+        .collect();
+    NodeTransforms {
+        rotations,
+        translations,
     }
 }
 
@@ -984,7 +1010,8 @@ fn hash_params(h: &mut KeyHasher, p: &NicpParams) {
         .f64(p.huber)
         .f64(p.rigid_trigger)
         .u64(p.rigid_iterations as u64)
-        .f64(p.lm_lambda);
+        .f64(p.lm_lambda)
+        .u64(p.predict as u64);
 }
 
 fn digest_of<T: Serialize>(v: &T) -> Result<Digest, NodeError> {
@@ -1070,6 +1097,7 @@ pub fn track_memo(
     let mut report = MemoReport::default();
     let mut prev_key = Digest([0; 32]);
     let mut prev = NodeTransforms::identity(nn);
+    let mut prev2: Option<NodeTransforms> = None;
     let mut traj = Trajectory {
         fps: clouds.fps,
         ..Default::default()
@@ -1111,7 +1139,11 @@ pub fn track_memo(
                         stats,
                     }
                 } else {
-                    let (x, stats) = pr.register_frame(&target, &prev, p);
+                    let init = match (&prev2, p.predict) {
+                        (Some(p2), true) => extrapolate(p2, &prev),
+                        _ => prev.clone(),
+                    };
+                    let (x, stats) = pr.register_frame(&target, &init, p);
                     FrameRecord {
                         transforms: x,
                         stats,
@@ -1124,7 +1156,7 @@ pub fn track_memo(
                 rec
             }
         };
-        prev = rec.transforms.clone();
+        prev2 = Some(std::mem::replace(&mut prev, rec.transforms.clone()));
         prev_key = key;
         traj.stats.push(rec.stats);
         traj.node_rotations.push(rec.transforms.rotations);

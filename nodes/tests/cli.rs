@@ -186,10 +186,12 @@ fn watch_re_evaluates_on_change_and_survives_a_bad_edit() {
             .map_while(Result::ok)
             .for_each(|l| drop(tx2.send(format!("ERR {l}"))))
     });
+    let seen = std::cell::RefCell::new(Vec::<String>::new());
     let wait_for = |pred: &dyn Fn(&str) -> bool| -> bool {
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
         while std::time::Instant::now() < deadline {
             if let Ok(l) = rx.recv_timeout(std::time::Duration::from_millis(200)) {
+                seen.borrow_mut().push(l.clone());
                 if pred(&l) {
                     return true;
                 }
@@ -200,15 +202,19 @@ fn watch_re_evaluates_on_change_and_survives_a_bad_edit() {
     let ok1 = wait_for(&|l| l.starts_with("sum") && l.contains("out: 5"));
     let ok1b = ok1 && wait_for(&|l| l.starts_with("watching"));
     std::fs::write(&g, G.replace("3.0", "4.0")).unwrap();
-    let ok2 = ok1b && wait_for(&|l| l.starts_with("sum") && l.contains("out: 6"));
+    let ok2 = ok1b
+        && wait_for(&|l| l.starts_with("sum") && l.contains("out: 6"))
+        && wait_for(&|l| l.starts_with("watching"));
     std::fs::write(&g, "(version: 1, nodes: { oops").unwrap();
+    // stdout and stderr are read by two threads, so "watching" may arrive before or after the error line.
     let ok3 = ok2 && wait_for(&|l| l.starts_with("ERR") && l.contains("g.ron"));
+    std::thread::sleep(std::time::Duration::from_millis(500));
     std::fs::write(&g, G.replace("3.0", "5.0")).unwrap();
     let ok4 = ok3 && wait_for(&|l| l.starts_with("sum") && l.contains("out: 7"));
     let _ = child.kill();
     let _ = child.wait();
     assert!(ok1 && ok1b, "first evaluation");
     assert!(ok2, "re-evaluation after an edit");
-    assert!(ok3, "a bad edit is reported");
+    assert!(ok3, "a bad edit is reported; output: {:#?}", seen.borrow());
     assert!(ok4, "watching goes on after a bad edit");
 }

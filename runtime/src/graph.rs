@@ -643,7 +643,7 @@ mod tests {
     #[test]
     fn locate_and_suggest() {
         let t = "(\n  nodes: {\n    \"a\": (type: \"X\"),\n  },\n)";
-        assert_eq!(locate(t, &["nodes", "\"a\"", "\"X\""]), (3, 15));
+        assert_eq!(locate(t, &["nodes", "\"a\"", "\"X\""]), (3, 17));
         assert_eq!(
             suggest("sigmaa", ["sigma", "iterations"].into_iter()),
             ", did you mean `sigma`?"

@@ -304,9 +304,6 @@ fn watch(path: &Path, registry: &Arc<Registry>, args: &EvalArgs) -> Result<i32> 
                 }
             }
         }
-        for p in watched.drain(..) {
-            let _ = watcher.unwatch(&p);
-        }
         let mut targets: Vec<(PathBuf, RecursiveMode)> = Vec::new();
         for p in &wanted {
             let t = if p.is_dir() {
@@ -322,8 +319,17 @@ fn watch(path: &Path, registry: &Arc<Registry>, args: &EvalArgs) -> Result<i32> 
                 targets.push(t);
             }
         }
+        // Re-arm only what changed, so that no event is missed between an unwatch and a watch.
+        let keep: Vec<PathBuf> = targets.iter().map(|(p, _)| p.clone()).collect();
+        watched.retain(|p| {
+            let k = keep.contains(p);
+            if !k {
+                let _ = watcher.unwatch(p);
+            }
+            k
+        });
         for (p, mode) in targets {
-            if watcher.watch(&p, mode).is_ok() {
+            if !watched.contains(&p) && watcher.watch(&p, mode).is_ok() {
                 watched.push(p);
             }
         }
