@@ -37,14 +37,18 @@ fn metrics(r: &EvalResult, node: &str) -> Metrics {
 fn every_example_graph_validates() {
     let reg = t4d_nodes::registry();
     let mut n = 0;
-    for e in std::fs::read_dir(repo().join("graphs")).unwrap() {
+    let dirs = [repo().join("graphs"), repo().join("graphs/bench")];
+    for e in dirs.iter().flat_map(|d| std::fs::read_dir(d).unwrap()) {
         let p = e.unwrap().path();
         if p.extension().is_some_and(|x| x == "ron") {
             Graph::load_valid(&p, &reg).unwrap_or_else(|e| panic!("{e}"));
             n += 1;
         }
     }
-    assert!(n >= 5, "expected the example graphs, found {n}");
+    assert!(
+        n >= 9,
+        "expected the example and benchmark graphs, found {n}"
+    );
 }
 
 /// Issue 3: render → write folder → DepthLoader → BackProject reproduces the visible surface of the source
