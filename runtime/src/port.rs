@@ -235,11 +235,11 @@ pub struct Files {
 impl PortValue for Files {
     const PORT: PortType = PortType::Files;
     fn summary(&self) -> String {
-        self.files
-            .iter()
-            .map(|(p, _)| p.as_str())
-            .collect::<Vec<_>>()
-            .join(", ")
+        match self.files.as_slice() {
+            [] => "no files".to_string(),
+            [(p, _)] => p.clone(),
+            [(p, _), rest @ ..] => format!("{p} and {} more", rest.len()),
+        }
     }
 }
 

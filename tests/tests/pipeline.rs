@@ -218,3 +218,114 @@ fn eval_graph_runs_end_to_end() {
     assert!(dir.path().join("eval.png").is_file());
     assert!(dir.path().join("eval.glb").is_file());
 }
+
+/// Issue 5: on a Fox render the curve skeleton has one branch per leg, the tail and the head (whose ends may
+/// split into snout and ears).
+/// Also writes `out/fox_curve_skeleton.png` (side view: mesh vertices grey, skeleton red) for inspection.
+#[test]
+fn fox_curve_skeleton_has_legs_tail_and_head() {
+    use t4d_nodes::types::CurveSkeleton;
+    let dir = tempfile::tempdir().unwrap();
+    let r = eval_text(
+        &format!(
+            r#"(version: 1, nodes: {{
+                "source": (type: "LoadAnimatedMesh", params: {{ "path": "{}", "clip": "Walk", "frames": 30 }}),
+                "render": (type: "RenderDepth"),
+                "bp": (type: "BackProject"),
+                "graph": (type: "DeformGraphBuild"),
+                "nicp": (type: "NICP"),
+                "curve": (type: "CurveSkeleton"),
+            }}, wires: [
+                ("source.sequence", "render.sequence"), ("render.video", "bp.video"),
+                ("bp.mesh", "graph.mesh"), ("bp.mesh", "nicp.mesh"), ("graph.graph", "nicp.graph"), ("bp.clouds", "nicp.clouds"),
+                ("bp.mesh", "curve.mesh"), ("nicp.trajectory", "curve.trajectory"), ("render.camera", "curve.camera"),
+            ])"#,
+            fox()
+        ),
+        dir.path(),
+    );
+    let sk = r
+        .output("curve", "skeleton")
+        .and_then(|v| v.get::<CurveSkeleton>())
+        .unwrap();
+    let mesh = r
+        .output("bp", "mesh")
+        .and_then(|v| v.get::<Mesh>())
+        .unwrap();
+    let mut degree = vec![0usize; sk.nodes.len()];
+    for e in &sk.edges {
+        degree[e[0] as usize] += 1;
+        degree[e[1] as usize] += 1;
+    }
+    let leaves: Vec<_> = (0..sk.nodes.len())
+        .filter(|&i| degree[i] == 1)
+        .map(|i| sk.nodes[i])
+        .collect();
+    eprintln!(
+        "curve skeleton: {} nodes, {} edges, leaves at {:?}",
+        sk.nodes.len(),
+        sk.edges.len(),
+        leaves.iter().map(|p| (p.x, p.y, p.z)).collect::<Vec<_>>()
+    );
+    // Picture: orthographic side view (x → right... the render looks along −X at azimuth 90, so plot z, y).
+    let (w, h) = (480usize, 360usize);
+    let mut img = vec![255u8; w * h * 3];
+    let (lo, hi) = t4d_nodes::geom::bbox(&mesh.positions).unwrap();
+    let s = 0.9 * (w as f64 / (hi.z - lo.z)).min(h as f64 / (hi.y - lo.y));
+    let px = |p: &t4d_nodes::types::V3| {
+        (
+            ((p.z - lo.z) * s) as i64 + 24,
+            (h as f64 - (p.y - lo.y) * s) as i64 - 18,
+        )
+    };
+    let mut put = |x: i64, y: i64, c: [u8; 3]| {
+        if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
+            let i = (y as usize * w + x as usize) * 3;
+            img[i..i + 3].copy_from_slice(&c);
+        }
+    };
+    for p in mesh.positions.iter().step_by(7) {
+        let (x, y) = px(p);
+        put(x, y, [190, 190, 190]);
+    }
+    for e in &sk.edges {
+        let (a, b) = (px(&sk.nodes[e[0] as usize]), px(&sk.nodes[e[1] as usize]));
+        for k in 0..=100 {
+            let t = k as f64 / 100.0;
+            let (x, y) = (
+                (a.0 as f64 * (1.0 - t) + b.0 as f64 * t) as i64,
+                (a.1 as f64 * (1.0 - t) + b.1 as f64 * t) as i64,
+            );
+            for d in -1..=1 {
+                put(x + d, y, [220, 30, 30]);
+                put(x, y + d, [220, 30, 30]);
+            }
+        }
+    }
+    for p in &sk.nodes {
+        let (x, y) = px(p);
+        for dx in -2..=2 {
+            for dy in -2..=2 {
+                put(x + dx, y + dy, [20, 20, 160]);
+            }
+        }
+    }
+    let mut buf = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut buf, w as u32, h as u32);
+        enc.set_color(png::ColorType::Rgb);
+        let mut wr = enc.write_header().unwrap();
+        wr.write_image_data(&img).unwrap();
+    }
+    std::fs::create_dir_all(repo().join("out")).unwrap();
+    std::fs::write(repo().join("out/fox_curve_skeleton.png"), buf).unwrap();
+    // World frame: +Y up, the Fox faces +Z. Feet are the low leaves, the tail the rearmost, the head branch
+    // (snout and ears) the front ones; nothing else may end a branch.
+    let feet = leaves.iter().filter(|p| p.y < -0.1).count();
+    let tail = leaves.iter().filter(|p| p.z < -0.3 && p.y > -0.1).count();
+    let head = leaves.iter().filter(|p| p.z > 0.25 && p.y > 0.0).count();
+    assert_eq!(feet, 4, "one branch per leg");
+    assert_eq!(tail, 1, "one tail branch");
+    assert!(head >= 1, "a head branch");
+    assert_eq!(feet + tail + head, leaves.len(), "no other branches");
+}
