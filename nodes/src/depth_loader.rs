@@ -6,7 +6,7 @@
 //! (the last run of digits, so `2.png` comes before `10.png`):
 //! - Transfer4D / DeepDeform / DeformingThings4D: `depth/*.png` (16-bit), `intrinsics.txt` or `cam_intr.txt`
 //!   (3×3 K or a 4×4 matrix whose upper-left 3×3 is K), optional `mask/` with the same numbers
-//!   (`000000.png` or `000000_shirt.png`), optional `extrinsics.txt` / `cam_extr.txt` (4×4 camera-to-world);
+//!   (`000000.png` or `000000_shirt.png`), optional `cam_to_world.txt` (as RenderDepth writes) / `extrinsics.txt` / `cam_extr.txt` (4×4 camera-to-world);
 //! - KillingFusion / TUM style: `depth_%06d.png`, `omask_%06d.png`, `intrinsics_kinect1.txt` in one folder;
 //! - OpenEXR float depth in metres (`*.exr`; channel Z, depth, Y or R, else the first). NaN/inf = invalid.
 //!
@@ -623,7 +623,12 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
     } else if p.extrinsics == "auto" {
         find_text_file(
             dir,
-            &["extrinsics.txt", "cam_extr.txt", "camera_extrinsics.txt"],
+            &[
+                "cam_to_world.txt",
+                "extrinsics.txt",
+                "cam_extr.txt",
+                "camera_extrinsics.txt",
+            ],
             "extr",
             &prefix,
         )?
@@ -713,7 +718,7 @@ impl Node for DepthLoader {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "DepthLoader",
-            1,
+            2,
             "Sources",
             "A folder of depth frames (16-bit PNG or EXR) plus intrinsics → depth video in metres and its camera.",
         )

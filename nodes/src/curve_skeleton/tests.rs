@@ -1,3 +1,4 @@
+// #[cfg(test)]: this whole file is test code (declared `#[cfg(test)] mod tests;` in its parent).
 //! Tests on synthetic articulated shapes (voxelised unions of capsules / tori, with known joints).
 
 use super::local_separators::*;

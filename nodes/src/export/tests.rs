@@ -1,3 +1,4 @@
+// #[cfg(test)]: this whole file is test code (declared `#[cfg(test)] mod tests;` in its parent).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::BTreeMap;
