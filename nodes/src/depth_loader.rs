@@ -1031,20 +1031,7 @@ mod tests {
         assert!(DepthLoader.cook(&ctx, &Inputs::default()).is_ok());
     }
 
-    fn shared(rel: &str) -> Option<PathBuf> {
-        let root = std::env::var_os("T4D_SHARED_DATA")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| {
-                PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"))
-            });
-        let p = root.join(rel);
-        if p.exists() {
-            Some(p)
-        } else {
-            eprintln!("skipping: {} is absent", p.display());
-            None
-        }
-    }
+    use crate::test_data::shared;
 
     /// Back-project the valid (and, if present, masked) pixels of a frame: (count, robust extent = diagonal of
     /// the per-axis 2–98 % range, median depth). Raw bbox diagonals are dominated by a few mask-edge pixels

@@ -34,6 +34,29 @@ pub mod evaluate;
 pub mod retarget;
 pub mod tracking_error;
 
+/// Test data locations: the bundled `data/` and the shared (not shipped) `../shared/data`.
+#[cfg(test)]
+pub(crate) mod test_data {
+    use std::path::PathBuf;
+
+    /// A file of the shared data set (`T4D_SHARED_DATA` overrides its root), or `None` with a note when absent,
+    /// so tests skip cleanly where `../shared` is not beside the checkout.
+    pub fn shared(rel: &str) -> Option<PathBuf> {
+        let root = std::env::var_os("T4D_SHARED_DATA")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| {
+                PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"))
+            });
+        let p = root.join(rel);
+        if p.exists() {
+            Some(p)
+        } else {
+            eprintln!("skipping: {} is absent", p.display());
+            None
+        }
+    }
+}
+
 /// A registry with every node type and value type of t4d.
 pub fn registry() -> t4d_runtime::Registry {
     let mut r = t4d_runtime::Registry::new();

@@ -388,21 +388,7 @@ mod tests {
             "/../data/horse/Horse.glb"
         ))
     }
-    fn shared(rel: &str) -> Option<PathBuf> {
-        // T4D_SHARED_DATA overrides the location for runs from a worktree that has no `shared/` beside it.
-        let root = std::env::var_os("T4D_SHARED_DATA")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| {
-                PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"))
-            });
-        let p = root.join(rel);
-        if p.exists() {
-            Some(p)
-        } else {
-            eprintln!("skipping: {} is absent", p.display());
-            None
-        }
-    }
+    use crate::test_data::shared;
     fn max_motion(seq: &MeshSequence) -> f64 {
         seq.frames
             .iter()

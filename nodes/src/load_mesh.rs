@@ -246,20 +246,7 @@ mod tests {
     use super::*;
     use std::path::PathBuf;
 
-    fn shared(rel: &str) -> Option<PathBuf> {
-        let root = std::env::var_os("T4D_SHARED_DATA")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| {
-                PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"))
-            });
-        let p = root.join(rel);
-        if p.exists() {
-            Some(p)
-        } else {
-            eprintln!("skipping: {} is absent", p.display());
-            None
-        }
-    }
+    use crate::test_data::shared;
     fn v(m: &Metrics, k: &str) -> f64 {
         m.values[k]
     }
