@@ -348,9 +348,7 @@ impl Evaluator {
                             _ => from.to_string(),
                         };
                         drop(r);
-                        if matches!(up_status_cancelled(results, from), true)
-                            || self.cancel.is_cancelled()
-                        {
+                        if up_status_cancelled(results, from) || self.cancel.is_cancelled() {
                             self.events.emit(Event::Cancelled {
                                 node: id.to_string(),
                             });
