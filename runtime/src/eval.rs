@@ -415,6 +415,13 @@ impl Evaluator {
             h.str(port).digest(&v.digest());
         }
         let key = h.finish();
+        let hit = |level: CacheLevel, outputs: BTreeMap<String, Value>| {
+            self.events.emit(Event::CacheHit {
+                node: id.to_string(),
+                level,
+            });
+            result(NodeStatus::Cached { level }, Some(key), outputs)
+        };
 
         // Bypass: pass the first input of each output's type through.
         if decl.bypass {
@@ -442,31 +449,11 @@ impl Evaluator {
                     }
                 }
             }
-            self.events.emit(Event::CacheHit {
-                node: id.to_string(),
-                level: CacheLevel::Memory,
-            });
-            return result(
-                NodeStatus::Cached {
-                    level: CacheLevel::Memory,
-                },
-                Some(key),
-                outputs,
-            );
+            return hit(CacheLevel::Memory, outputs);
         }
 
         if let Some(e) = self.cache.get_memory(&key).filter(Entry::files_intact) {
-            self.events.emit(Event::CacheHit {
-                node: id.to_string(),
-                level: CacheLevel::Memory,
-            });
-            return result(
-                NodeStatus::Cached {
-                    level: CacheLevel::Memory,
-                },
-                Some(key),
-                e.outputs,
-            );
+            return hit(CacheLevel::Memory, e.outputs);
         }
         if let Ok(e) = self
             .cache
@@ -479,17 +466,7 @@ impl Evaluator {
                     .all(|o| e.outputs.get(o.name).is_some_and(|v| v.port_type() == o.ty))
             {
                 self.cache.put_memory(key, e.clone());
-                self.events.emit(Event::CacheHit {
-                    node: id.to_string(),
-                    level: CacheLevel::Disk,
-                });
-                return result(
-                    NodeStatus::Cached {
-                        level: CacheLevel::Disk,
-                    },
-                    Some(key),
-                    e.outputs,
-                );
+                return hit(CacheLevel::Disk, e.outputs);
             }
         }
 

@@ -33,6 +33,25 @@ fn metrics(r: &EvalResult, node: &str) -> Metrics {
         .expect("metrics output")
 }
 
+/// Graph text of the Fox walk (30 frames) rendered, back-projected and tracked by NICP, plus `nodes`/`wires`.
+fn tracked_fox(nodes: &str, wires: &str) -> String {
+    format!(
+        r#"(version: 1, nodes: {{
+            "source": (type: "LoadAnimatedMesh", params: {{ "path": "{}", "clip": "Walk", "frames": 30 }}),
+            "render": (type: "RenderDepth"),
+            "bp": (type: "BackProject"),
+            "graph": (type: "DeformGraphBuild"),
+            "nicp": (type: "NICP"),
+            {nodes}
+        }}, wires: [
+            ("source.sequence", "render.sequence"), ("render.video", "bp.video"),
+            ("bp.mesh", "graph.mesh"), ("bp.mesh", "nicp.mesh"), ("graph.graph", "nicp.graph"), ("bp.clouds", "nicp.clouds"),
+            {wires}
+        ])"#,
+        fox()
+    )
+}
+
 #[test]
 fn every_example_graph_validates() {
     let reg = t4d_nodes::registry();
@@ -136,20 +155,9 @@ fn render_folder_roundtrip_reproduces_the_visible_surface() {
 fn nicp_tracks_the_fox_walk() {
     let dir = tempfile::tempdir().unwrap();
     let r = eval_text(
-        &format!(
-            r#"(version: 1, nodes: {{
-                "source": (type: "LoadAnimatedMesh", params: {{ "path": "{}", "clip": "Walk", "frames": 30 }}),
-                "render": (type: "RenderDepth"),
-                "bp": (type: "BackProject"),
-                "graph": (type: "DeformGraphBuild"),
-                "nicp": (type: "NICP"),
-                "err": (type: "TrackingError"),
-            }}, wires: [
-                ("source.sequence", "render.sequence"), ("render.video", "bp.video"),
-                ("bp.mesh", "graph.mesh"), ("bp.mesh", "nicp.mesh"), ("graph.graph", "nicp.graph"), ("bp.clouds", "nicp.clouds"),
-                ("nicp.trajectory", "err.trajectory"), ("bp.mesh", "err.mesh"), ("render.video", "err.video"), ("source.sequence", "err.truth"),
-            ])"#,
-            fox()
+        &tracked_fox(
+            r#""err": (type: "TrackingError"),"#,
+            r#"("nicp.trajectory", "err.trajectory"), ("bp.mesh", "err.mesh"), ("render.video", "err.video"), ("source.sequence", "err.truth"),"#,
         ),
         dir.path(),
     );
@@ -227,20 +235,9 @@ fn fox_curve_skeleton_has_legs_tail_and_head() {
     use t4d_nodes::types::CurveSkeleton;
     let dir = tempfile::tempdir().unwrap();
     let r = eval_text(
-        &format!(
-            r#"(version: 1, nodes: {{
-                "source": (type: "LoadAnimatedMesh", params: {{ "path": "{}", "clip": "Walk", "frames": 30 }}),
-                "render": (type: "RenderDepth"),
-                "bp": (type: "BackProject"),
-                "graph": (type: "DeformGraphBuild"),
-                "nicp": (type: "NICP"),
-                "curve": (type: "CurveSkeleton"),
-            }}, wires: [
-                ("source.sequence", "render.sequence"), ("render.video", "bp.video"),
-                ("bp.mesh", "graph.mesh"), ("bp.mesh", "nicp.mesh"), ("graph.graph", "nicp.graph"), ("bp.clouds", "nicp.clouds"),
-                ("bp.mesh", "curve.mesh"), ("nicp.trajectory", "curve.trajectory"), ("render.camera", "curve.camera"),
-            ])"#,
-            fox()
+        &tracked_fox(
+            r#""curve": (type: "CurveSkeleton"),"#,
+            r#"("bp.mesh", "curve.mesh"), ("nicp.trajectory", "curve.trajectory"), ("render.camera", "curve.camera"),"#,
         ),
         dir.path(),
     );
