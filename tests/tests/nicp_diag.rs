@@ -1,0 +1,197 @@
+//! Diagnostic (ignored): where does NICP's error on the Fox walk sit?
+//!
+//! `NICP_PARAMS='"w_arap": 0.005' FRAMES=60 FRAME=14 cargo test --release --workspace --test nicp_diag -- --ignored --nocapture`
+//!
+//! Env: `NICP_PARAMS`, `GRAPH_PARAMS`, `RENDER_PARAMS`, `BP_PARAMS` (RON param entries of those nodes), `FRAMES`,
+//! `FRAME` (the frame to analyse; default the worst). Prints the per-frame error, iterations, the mean error vector,
+//! errors by height band and side, and writes `/tmp/diag/frameN.png`: a side view with the true positions in grey,
+//! the tracked ones coloured by error, and green error vectors.
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use t4d_nodes::render_depth::{transform_point, truth_point};
+use t4d_nodes::types::{DepthVideo, Mesh, MeshSequence, Metrics, Trajectory, V3};
+use t4d_runtime::{Cache, Evaluator, Graph};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+#[test]
+#[ignore]
+fn nicp_diag() {
+    let np = std::env::var("NICP_PARAMS").unwrap_or_default();
+    let gp = std::env::var("GRAPH_PARAMS").unwrap_or_default();
+    let rp = std::env::var("RENDER_PARAMS").unwrap_or_default();
+    let bpp = std::env::var("BP_PARAMS").unwrap_or_default();
+    let frames: usize = std::env::var("FRAMES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(60);
+    let text = format!(
+        r#"(version: 1, nodes: {{
+            "source": (type: "LoadAnimatedMesh", params: {{ "path": "{}", "clip": "Walk", "frames": {frames} }}),
+            "render": (type: "RenderDepth", params: {{ {rp} }}),
+            "bp": (type: "BackProject", params: {{ {bpp} }}),
+            "graph": (type: "DeformGraphBuild", params: {{ {gp} }}),
+            "nicp": (type: "NICP", params: {{ {np} }}),
+            "err": (type: "TrackingError"),
+        }}, wires: [
+            ("source.sequence", "render.sequence"), ("render.video", "bp.video"),
+            ("bp.mesh", "graph.mesh"), ("bp.mesh", "nicp.mesh"), ("graph.graph", "nicp.graph"), ("bp.clouds", "nicp.clouds"),
+            ("nicp.trajectory", "err.trajectory"), ("bp.mesh", "err.mesh"), ("render.video", "err.video"), ("source.sequence", "err.truth"),
+        ])"#,
+        repo().join("data/fox/Fox.glb").display()
+    );
+    let dir = Path::new("/tmp/diag");
+    std::fs::create_dir_all(dir).unwrap();
+    let reg = Arc::new(t4d_nodes::registry());
+    let g = Graph::parse(&text, Some(&dir.join("test.ron")), dir.to_path_buf())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let ev = Evaluator::new(reg, Arc::new(Cache::memory_only()));
+    let t0 = std::time::Instant::now();
+    let r = ev.evaluate(&g, &[]).unwrap_or_else(|e| panic!("{e}"));
+    for (id, n) in &r.nodes {
+        assert!(n.status.ok(), "node {id}: {:?}", n.status);
+    }
+    eprintln!("eval {:.2} s", t0.elapsed().as_secs_f64());
+    let m = r
+        .output("err", "metrics")
+        .and_then(|v| v.get::<Metrics>())
+        .unwrap();
+    let pct = &m.series["error_pct"];
+    let traj = r
+        .output("nicp", "trajectory")
+        .and_then(|v| v.get::<Trajectory>())
+        .unwrap();
+    eprintln!("per-frame % : {:.2?}", pct);
+    eprintln!(
+        "mean {:.3} worst {:.3}",
+        m.values["mean_error_pct"], m.values["worst_frame_error_pct"]
+    );
+    let traj = r
+        .output("nicp", "trajectory")
+        .and_then(|v| v.get::<Trajectory>())
+        .unwrap();
+    let its: Vec<u32> = traj.stats.iter().map(|s| s.iterations).collect();
+    let conv = traj.stats.iter().filter(|s| s.converged).count();
+    eprintln!("iterations {its:?}, converged {conv}");
+    let mesh = r
+        .output("bp", "mesh")
+        .and_then(|v| v.get::<Mesh>())
+        .unwrap();
+    let video = r
+        .output("render", "video")
+        .and_then(|v| v.get::<DepthVideo>())
+        .unwrap();
+    let seq = r
+        .output("source", "sequence")
+        .and_then(|v| v.get::<MeshSequence>())
+        .unwrap();
+    let truth = video.truth.as_ref().unwrap();
+    eprintln!("cam_to_world {}", video.camera.cam_to_world);
+    let worst = (0..pct.len())
+        .max_by(|&a, &b| pct[a].total_cmp(&pct[b]))
+        .unwrap();
+    let fr: usize = std::env::var("FRAME")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(worst);
+    let (lo, hi) = t4d_nodes::geom::bbox(&mesh.positions).unwrap();
+    eprintln!("bbox lo {lo:?} hi {hi:?}");
+    // bands: height (y) quartiles x depth (x: near = larger x?) halves
+    let mut bins = vec![(0.0f64, 0usize); 12];
+    let mut errs = vec![f64::NAN; mesh.positions.len()];
+    let mut truths = vec![V3::zeros(); mesh.positions.len()];
+    for v in 0..mesh.positions.len() {
+        let Some(p) = truth_point(&seq.frames[fr], truth, 0, mesh.pixel[v] as usize) else {
+            continue;
+        };
+        let p = transform_point(&video.camera.cam_to_world, &p);
+        truths[v] = p;
+        let d = (traj.positions[fr][v] - p).norm();
+        errs[v] = d;
+        let q = mesh.positions[v];
+        let hb = (((q.y - lo.y) / (hi.y - lo.y) * 6.0) as usize).min(5);
+        let db = if q.x > 0.5 * (lo.x + hi.x) { 1 } else { 0 };
+        bins[hb * 2 + db].0 += d;
+        bins[hb * 2 + db].1 += 1;
+    }
+    {
+        let (mut me, mut md, mut n) = (V3::zeros(), V3::zeros(), 0.0);
+        for v in 0..mesh.positions.len() {
+            if errs[v].is_nan() {
+                continue;
+            }
+            me += truths[v] - traj.positions[fr][v];
+            md += truths[v] - mesh.positions[v];
+            n += 1.0;
+        }
+        eprintln!(
+            "mean error vector {:?}, mean true displacement {:?}",
+            me / n,
+            md / n
+        );
+    }
+    for hb in 0..6 {
+        eprintln!(
+            "height band {hb}: low-x {:.3} m ({}), high-x {:.3} m ({})",
+            bins[hb * 2].0 / bins[hb * 2].1.max(1) as f64,
+            bins[hb * 2].1,
+            bins[hb * 2 + 1].0 / bins[hb * 2 + 1].1.max(1) as f64,
+            bins[hb * 2 + 1].1
+        );
+    }
+    // picture: side view (z right, y up): target cloud gray, tracked colored by error, truth of worst in blue
+    let (w, h) = (900usize, 700usize);
+    let mut img = vec![255u8; w * h * 3];
+    let s = 0.85 * (w as f64 / (hi.z - lo.z)).min(h as f64 / (hi.y - lo.y));
+    let px = |p: &V3| {
+        (
+            ((p.z - lo.z) * s) as i64 + 60,
+            (h as f64 - (p.y - lo.y) * s) as i64 - 60,
+        )
+    };
+    let mut put = |x: i64, y: i64, c: [u8; 3]| {
+        if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
+            let i = (y as usize * w + x as usize) * 3;
+            img[i..i + 3].copy_from_slice(&c);
+        }
+    };
+    for v in (0..mesh.positions.len()).step_by(3) {
+        let (x, y) = px(&truths[v]);
+        put(x, y, [200, 200, 200]);
+    }
+    for v in (0..mesh.positions.len()).step_by(3) {
+        if errs[v].is_nan() {
+            continue;
+        }
+        let e = (errs[v] / 0.08).min(1.0);
+        let (x, y) = px(&traj.positions[fr][v]);
+        let c = if mesh.positions[v].x > 0.5 * (lo.x + hi.x) {
+            [(255.0 * e) as u8, 0, (255.0 * (1.0 - e)) as u8]
+        } else {
+            [(255.0 * e) as u8, (160.0 * (1.0 - e)) as u8, 0]
+        };
+        put(x, y, c);
+    }
+    for v in (0..mesh.positions.len()).step_by(60) {
+        if errs[v].is_nan() {
+            continue;
+        }
+        let (a, b) = (px(&traj.positions[fr][v]), px(&truths[v]));
+        for k in 0..=40 {
+            let t = k as f64 / 40.0;
+            put(
+                (a.0 as f64 * (1.0 - t) + b.0 as f64 * t) as i64,
+                (a.1 as f64 * (1.0 - t) + b.1 as f64 * t) as i64,
+                [0, 150, 0],
+            );
+        }
+    }
+    let f = std::fs::File::create(format!("/tmp/diag/frame{fr}.png")).unwrap();
+    let mut enc = png::Encoder::new(f, w as u32, h as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.write_header().unwrap().write_image_data(&img).unwrap();
+    eprintln!("wrote /tmp/diag/frame{fr}.png");
+}
