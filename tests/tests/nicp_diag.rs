@@ -60,10 +60,6 @@ fn nicp_diag() {
         .and_then(|v| v.get::<Metrics>())
         .unwrap();
     let pct = &m.series["error_pct"];
-    let traj = r
-        .output("nicp", "trajectory")
-        .and_then(|v| v.get::<Trajectory>())
-        .unwrap();
     eprintln!("per-frame % : {:.2?}", pct);
     eprintln!(
         "mean {:.3} worst {:.3}",
