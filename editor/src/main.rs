@@ -1,5 +1,242 @@
-//! t4d-editor: the visual graph editor (issue 7, not started yet).
+//! `t4d-editor [GRAPH]`: the visual graph editor.
+//!
+//! Options:
+//!   --no-cache             keep the cache in memory only (default: `.t4d-cache` beside the graph, as the CLI)
+//!   --no-watch             do not reload when the graph file or its inputs change on disk
+//!   --select NODE          select a node (its output shows in the viewport)
+//!   --size WxH             window size in points (default 1600x900)
+//!   --measure-fps SECS     repaint continuously and report frame rates on stderr (overall and while NICP
+//!                          cooks), then quit when the evaluation is done or after SECS
+//!   --screenshot PNG       when the evaluation is done, wait --delay seconds (default 2), save a screenshot
+//!                          and quit
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use t4d_editor::app::FrameStats;
+use t4d_editor::{AppOptions, EditorApp};
+use t4d_runtime::Cache;
+
+#[derive(Default)]
+struct Args {
+    graph: Option<PathBuf>,
+    no_cache: bool,
+    no_watch: bool,
+    select: Option<String>,
+    size: (f32, f32),
+    measure_fps: Option<f64>,
+    screenshot: Option<PathBuf>,
+    delay: f64,
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut a = Args {
+        size: (1600.0, 900.0),
+        delay: 2.0,
+        ..Default::default()
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(s) = it.next() {
+        let mut val = |name: &str| it.next().ok_or_else(|| format!("{name} needs a value"));
+        match s.as_str() {
+            "--no-cache" => a.no_cache = true,
+            "--no-watch" => a.no_watch = true,
+            "--select" => a.select = Some(val("--select")?),
+            "--size" => {
+                let v = val("--size")?;
+                let (w, h) = v
+                    .split_once('x')
+                    .ok_or_else(|| format!("--size {v}: expected WxH"))?;
+                a.size = (
+                    w.parse().map_err(|_| format!("--size {v}: bad width"))?,
+                    h.parse().map_err(|_| format!("--size {v}: bad height"))?,
+                );
+            }
+            "--measure-fps" => {
+                let v = val("--measure-fps")?;
+                a.measure_fps = Some(
+                    v.parse()
+                        .map_err(|_| format!("--measure-fps {v}: not a number"))?,
+                );
+            }
+            "--screenshot" => a.screenshot = Some(PathBuf::from(val("--screenshot")?)),
+            "--delay" => {
+                let v = val("--delay")?;
+                a.delay = v
+                    .parse()
+                    .map_err(|_| format!("--delay {v}: not a number"))?;
+            }
+            "-h" | "--help" => {
+                println!("usage: t4d-editor [GRAPH] [--no-cache] [--no-watch] [--select NODE] [--size WxH] [--measure-fps SECS] [--screenshot PNG [--delay SECS]]");
+                std::process::exit(0);
+            }
+            s if s.starts_with('-') => return Err(format!("unknown option {s}")),
+            s => a.graph = Some(PathBuf::from(s)),
+        }
+    }
+    Ok(a)
+}
+
+struct Shell {
+    app: EditorApp,
+    args: Args,
+    start: Instant,
+    done_at: Option<Instant>,
+    shot_requested: bool,
+    finished: bool,
+}
+
+impl Shell {
+    fn report_fps(&self) {
+        let Some(s) = &self.app.stats else { return };
+        for (busy, what) in [(true, "while NICP cooks"), (false, "otherwise")] {
+            match s.summary(busy) {
+                Some((n, min, med, p5)) => eprintln!(
+                    "fps {what}: {n} frames, min {min:.1}, 5th percentile {p5:.1}, median {med:.1}"
+                ),
+                None => eprintln!("fps {what}: no frames"),
+            }
+        }
+    }
+}
+
+impl eframe::App for Shell {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        self.app.ui(ui);
+        let ctx = ui.ctx().clone();
+        if self.finished {
+            return;
+        }
+        if self.app.busy() {
+            self.done_at = None;
+        } else if self.done_at.is_none() {
+            self.done_at = Some(Instant::now());
+        }
+        if let Some(limit) = self.args.measure_fps {
+            ctx.request_repaint();
+            let elapsed = self.start.elapsed().as_secs_f64();
+            let done = self.done_at.is_some() && elapsed > 1.0;
+            if done || elapsed > limit {
+                self.report_fps();
+                self.finished = true;
+                ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+            }
+        }
+        if let Some(path) = self.args.screenshot.clone() {
+            ctx.request_repaint_after(Duration::from_millis(50));
+            let ready = self
+                .done_at
+                .is_some_and(|t| t.elapsed().as_secs_f64() > self.args.delay);
+            if ready && !self.shot_requested {
+                self.shot_requested = true;
+                ctx.send_viewport_cmd(egui::ViewportCommand::Screenshot(Default::default()));
+            }
+            let image = ui.input(|i| {
+                i.raw.events.iter().find_map(|e| match e {
+                    egui::Event::Screenshot { image, .. } => Some(image.clone()),
+                    _ => None,
+                })
+            });
+            if let Some(img) = image {
+                match save_png(&path, &img) {
+                    Ok(()) => eprintln!("saved {}", path.display()),
+                    Err(e) => eprintln!("error: saving {}: {e}", path.display()),
+                }
+                self.finished = true;
+                ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+            }
+        }
+    }
+}
+
+fn save_png(path: &std::path::Path, img: &egui::ColorImage) -> Result<(), String> {
+    let [w, h] = img.size;
+    let mut bytes = Vec::with_capacity(w * h * 3);
+    for c in &img.pixels {
+        bytes.extend_from_slice(&[c.r(), c.g(), c.b()]);
+    }
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, w as u32, h as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_compression(png::Compression::High);
+        let mut wr = enc.write_header().map_err(|e| e.to_string())?;
+        wr.write_image_data(&bytes).map_err(|e| e.to_string())?;
+    }
+    t4d_runtime::write_atomic(path, &out).map_err(|e| e.to_string())
+}
+
 fn main() {
-    eprintln!("t4d-editor is not implemented yet; use `t4d-graph eval GRAPH`.");
-    std::process::exit(2);
+    let args = match parse_args() {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(2);
+        }
+    };
+    let registry = Arc::new(t4d_nodes::registry());
+    let cache = if args.no_cache {
+        Cache::memory_only()
+    } else {
+        let dir = args
+            .graph
+            .as_ref()
+            .and_then(|g| g.parent())
+            .map_or_else(
+                || PathBuf::from("."),
+                |p| {
+                    if p.as_os_str().is_empty() {
+                        PathBuf::from(".")
+                    } else {
+                        p.to_path_buf()
+                    }
+                },
+            )
+            .join(".t4d-cache");
+        Cache::with_disk(dir)
+    };
+    let mut app = EditorApp::new(
+        registry,
+        AppOptions {
+            cache: Arc::new(cache),
+            watch: !args.no_watch,
+        },
+    );
+    if let Some(g) = &args.graph {
+        app.open(g);
+    }
+    if let Some(s) = &args.select {
+        if app.model.graph.nodes.contains_key(s) {
+            app.model.selected = Some(s.clone());
+        } else {
+            eprintln!("warning: --select {s}: no such node");
+        }
+    }
+    if args.measure_fps.is_some() {
+        app.stats = Some(FrameStats::default());
+    }
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_title("t4d-editor")
+            .with_inner_size([args.size.0, args.size.1]),
+        ..Default::default()
+    };
+    let shell = Shell {
+        app,
+        args,
+        start: Instant::now(),
+        done_at: None,
+        shot_requested: false,
+        finished: false,
+    };
+    if let Err(e) = eframe::run_native(
+        "t4d-editor",
+        options,
+        Box::new(move |_cc| Ok(Box::new(shell))),
+    ) {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
 }

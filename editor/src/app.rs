@@ -1,0 +1,471 @@
+//! The editor window: toolbar, palette, canvas, inspector, viewport and problems, wired to the model, the
+//! evaluation worker and the file watcher.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use egui::{Color32, RichText, Ui};
+use t4d_runtime::{Cache, Registry};
+
+use crate::canvas::Canvas;
+use crate::model::{Badge, EditorModel, UpdateMode};
+use crate::viewport::Viewport;
+use crate::watch::FileWatch;
+use crate::worker::{FromWorker, Worker};
+
+/// How the app is set up.
+pub struct AppOptions {
+    pub cache: Arc<Cache>,
+    /// Watch the graph file and its inputs for changes.
+    pub watch: bool,
+}
+
+impl Default for AppOptions {
+    fn default() -> Self {
+        AppOptions {
+            cache: Arc::new(Cache::memory_only()),
+            watch: false,
+        }
+    }
+}
+
+/// Frame-time statistics (for `--measure-fps`).
+#[derive(Default, Clone, Debug)]
+pub struct FrameStats {
+    pub last: Option<Instant>,
+    /// (frame time in s, whether a NICP node was cooking during the frame).
+    pub samples: Vec<(f64, bool)>,
+}
+
+impl FrameStats {
+    pub fn tick(&mut self, busy: bool) {
+        let now = Instant::now();
+        if let Some(t) = self.last {
+            self.samples
+                .push((now.duration_since(t).as_secs_f64(), busy));
+        }
+        self.last = Some(now);
+    }
+    /// (frames, min fps, median fps, 5th-percentile fps) over the samples where `busy` matches.
+    pub fn summary(&self, busy: bool) -> Option<(usize, f64, f64, f64)> {
+        let mut dts: Vec<f64> = self
+            .samples
+            .iter()
+            .filter(|s| s.1 == busy)
+            .map(|s| s.0)
+            .collect();
+        if dts.is_empty() {
+            return None;
+        }
+        dts.sort_by(f64::total_cmp);
+        let n = dts.len();
+        let max_dt = dts[n - 1];
+        let med = dts[n / 2];
+        let p95 = dts[((n as f64 * 0.95) as usize).min(n - 1)];
+        Some((n, 1.0 / max_dt, 1.0 / med, 1.0 / p95))
+    }
+}
+
+type Wake = Arc<Mutex<Option<egui::Context>>>;
+
+/// The editor application (usable from eframe and from egui_kittest).
+pub struct EditorApp {
+    pub model: EditorModel,
+    pub canvas: Canvas,
+    pub viewport: Viewport,
+    worker: Worker,
+    watch: Option<FileWatch>,
+    wake: Wake,
+    /// Generation of the latest submitted evaluation.
+    pub submitted_gen: u64,
+    submitted_rev: u64,
+    running: bool,
+    search: String,
+    open_path: String,
+    save_path: String,
+    /// Text of the file as last loaded or saved (so our own saves do not trigger a reload).
+    disk_text: Option<String>,
+    /// The file changed on disk while there were unsaved edits.
+    disk_changed: bool,
+    pub stats: Option<FrameStats>,
+    /// Every node id that cooked since this was last cleared (tests).
+    pub cooked_log: Vec<String>,
+}
+
+impl EditorApp {
+    pub fn new(registry: Arc<Registry>, opts: AppOptions) -> EditorApp {
+        let wake: Wake = Arc::new(Mutex::new(None));
+        let w = wake.clone();
+        let wake_fn: Arc<dyn Fn() + Send + Sync> = Arc::new(move || {
+            if let Ok(c) = w.lock() {
+                if let Some(c) = c.as_ref() {
+                    c.request_repaint();
+                }
+            }
+        });
+        let worker = Worker::spawn(registry.clone(), opts.cache.clone(), wake_fn.clone());
+        let watch = opts.watch.then(|| FileWatch::new(wake_fn));
+        EditorApp {
+            model: EditorModel::new(registry),
+            canvas: Canvas::new(),
+            viewport: Viewport::default(),
+            worker,
+            watch,
+            wake,
+            submitted_gen: 0,
+            submitted_rev: 0,
+            running: false,
+            search: String::new(),
+            open_path: String::new(),
+            save_path: String::new(),
+            disk_text: None,
+            disk_changed: false,
+            stats: None,
+            cooked_log: Vec::new(),
+        }
+    }
+
+    /// Open a graph file (errors are shown in the problems panel, never fatal).
+    pub fn open(&mut self, path: &Path) {
+        self.model.open(path);
+        self.disk_text = std::fs::read_to_string(path).ok();
+        self.disk_changed = false;
+        self.open_path = path.display().to_string();
+        self.save_path = self.open_path.clone();
+        self.canvas.fit_requested = true;
+        self.rewatch(&Default::default());
+    }
+
+    pub fn save_as(&mut self, path: &Path) {
+        match self.model.save_as(path) {
+            Ok(()) => {
+                self.disk_text = std::fs::read_to_string(path).ok();
+                self.disk_changed = false;
+                self.rewatch(&Default::default());
+            }
+            Err(e) => self.model.message = Some((e, true)),
+        }
+    }
+
+    fn rewatch(&mut self, inputs: &std::collections::BTreeSet<PathBuf>) {
+        if let Some(w) = self.watch.as_mut() {
+            w.set(self.model.path.as_deref(), inputs);
+        }
+    }
+
+    /// Whether an evaluation is in flight.
+    pub fn busy(&self) -> bool {
+        self.running
+    }
+
+    /// Send the evaluable part of the graph to the worker.
+    pub fn evaluate_now(&mut self) {
+        let (g, why) = self.model.evaluable();
+        self.model.begin_evaluation(&why);
+        self.submitted_gen += 1;
+        self.submitted_rev = self.model.eval_rev;
+        self.running = true;
+        self.worker.submit(self.submitted_gen, g);
+    }
+
+    fn handle(&mut self, m: FromWorker) {
+        match m {
+            FromWorker::Started(_) => {}
+            FromWorker::Event(g, e) => {
+                if g == self.submitted_gen {
+                    if let t4d_runtime::Event::Cooked { node, .. } = &e {
+                        self.cooked_log.push(node.clone());
+                    }
+                    self.model.apply_event(&e);
+                }
+            }
+            FromWorker::Done(g, r) => {
+                if g == self.submitted_gen {
+                    self.running = false;
+                    let inputs = r
+                        .as_ref()
+                        .map(|r| r.input_files.clone())
+                        .unwrap_or_default();
+                    self.model.finish_evaluation(g, r);
+                    self.rewatch(&inputs);
+                }
+            }
+        }
+    }
+
+    /// Apply worker messages and file changes; submit an evaluation when auto mode sees a change.
+    pub fn pump(&mut self) {
+        for m in self.worker.poll() {
+            self.handle(m);
+        }
+        if let Some(w) = &self.watch {
+            let c = w.poll();
+            if c.graph {
+                self.on_graph_file_changed();
+            }
+            if c.inputs {
+                // Input files changed: the evaluator re-hashes them, so re-submitting re-cooks what they feed.
+                self.submitted_rev = 0;
+            }
+        }
+        if self.model.mode == UpdateMode::Auto && self.submitted_rev != self.model.eval_rev {
+            self.evaluate_now();
+        }
+    }
+
+    fn on_graph_file_changed(&mut self) {
+        let Some(path) = self.model.path.clone() else {
+            return;
+        };
+        let text = std::fs::read_to_string(&path).ok();
+        if text.is_none() || text == self.disk_text {
+            return;
+        }
+        if self.model.dirty {
+            self.disk_changed = true;
+            self.model.message = Some((
+                format!(
+                    "{} changed on disk (you have unsaved edits)",
+                    path.display()
+                ),
+                true,
+            ));
+        } else {
+            let sel = self.model.selected.clone();
+            self.open(&path);
+            if sel
+                .as_ref()
+                .is_some_and(|s| self.model.graph.nodes.contains_key(s))
+            {
+                self.model.selected = sel;
+            }
+            self.model.message = Some((format!("reloaded {}", path.display()), false));
+        }
+    }
+
+    /// Wait (pumping) until no evaluation is in flight, up to `timeout`. For tests and batch modes.
+    pub fn wait_idle(&mut self, timeout: Duration) -> bool {
+        let end = Instant::now() + timeout;
+        self.pump();
+        while self.running {
+            let left = end.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return false;
+            }
+            if let Some(m) = self
+                .worker
+                .recv_timeout(left.min(Duration::from_millis(50)))
+            {
+                self.handle(m);
+            }
+            self.pump();
+        }
+        true
+    }
+
+    /// Is any NICP node cooking right now?
+    pub fn nicp_cooking(&self) -> bool {
+        self.model.states.iter().any(|(id, s)| {
+            matches!(s.badge, Badge::Cooking { .. })
+                && self
+                    .model
+                    .graph
+                    .nodes
+                    .get(id)
+                    .is_some_and(|n| n.type_name == "NICP")
+        })
+    }
+
+    /// One frame of UI.
+    pub fn ui(&mut self, ui: &mut Ui) {
+        if let Ok(mut w) = self.wake.lock() {
+            if w.is_none() {
+                *w = Some(ui.ctx().clone());
+            }
+        }
+        self.pump();
+        if let Some(s) = self.stats.as_mut() {
+            let busy = self.running
+                && self.model.states.iter().any(|(id, st)| {
+                    matches!(st.badge, Badge::Cooking { .. })
+                        && self
+                            .model
+                            .graph
+                            .nodes
+                            .get(id)
+                            .is_some_and(|n| n.type_name == "NICP")
+                });
+            s.tick(busy);
+        }
+        egui::Panel::top("toolbar").show(ui, |ui| self.toolbar(ui));
+        egui::Panel::bottom("status")
+            .resizable(true)
+            .default_size(90.0)
+            .show(ui, |ui| self.status(ui));
+        egui::Panel::left("palette")
+            .resizable(true)
+            .default_size(190.0)
+            .show(ui, |ui| self.palette(ui));
+        egui::Panel::right("inspector")
+            .resizable(true)
+            .default_size(480.0)
+            .show(ui, |ui| {
+                let h = ui.available_height();
+                egui::ScrollArea::vertical()
+                    .id_salt("inspector-scroll")
+                    .max_height(h * 0.42)
+                    .show(ui, |ui| crate::inspector::show(ui, &mut self.model));
+                ui.separator();
+                ui.label(RichText::new("Viewport").strong());
+                match self.model.selected.clone() {
+                    Some(id) => {
+                        let outs = self.model.outputs.get(&id).cloned().unwrap_or_default();
+                        self.viewport.show(ui, &id, &outs);
+                    }
+                    None => {
+                        ui.label("Select a node to see its output.");
+                    }
+                }
+            });
+        egui::CentralPanel::default().show(ui, |ui| {
+            self.canvas.show(ui, &mut self.model);
+        });
+        if self.running {
+            // Keep badges moving while the worker reports progress.
+            ui.ctx().request_repaint_after(Duration::from_millis(100));
+        }
+    }
+
+    fn toolbar(&mut self, ui: &mut Ui) {
+        ui.horizontal(|ui| {
+            ui.label("graph");
+            ui.add(egui::TextEdit::singleline(&mut self.open_path).desired_width(260.0));
+            if ui.button("Open").clicked() {
+                let p = PathBuf::from(self.open_path.trim());
+                self.open(&p);
+            }
+            if ui
+                .add_enabled(self.model.path.is_some(), egui::Button::new("Reload"))
+                .clicked()
+            {
+                if let Some(p) = self.model.path.clone() {
+                    self.open(&p);
+                }
+            }
+            ui.separator();
+            ui.add(egui::TextEdit::singleline(&mut self.save_path).desired_width(220.0));
+            let save = ui.button(if self.model.dirty { "Save*" } else { "Save" });
+            if save.clicked() && !self.save_path.trim().is_empty() {
+                let p = PathBuf::from(self.save_path.trim());
+                self.save_as(&p);
+            }
+            ui.separator();
+            ui.label("update");
+            ui.selectable_value(&mut self.model.mode, UpdateMode::Auto, "auto");
+            ui.selectable_value(&mut self.model.mode, UpdateMode::Manual, "manual");
+            let stale = self.submitted_rev != self.model.eval_rev;
+            if ui
+                .add(egui::Button::new(if stale { "Run ●" } else { "Run" }))
+                .on_hover_text("evaluate now")
+                .clicked()
+            {
+                self.evaluate_now();
+            }
+            if ui
+                .add_enabled(self.running, egui::Button::new("Cancel"))
+                .clicked()
+            {
+                self.worker.cancel();
+            }
+            if ui
+                .button("Fit")
+                .on_hover_text("fit the graph in view")
+                .clicked()
+            {
+                self.canvas.fit_requested = true;
+            }
+            if self.running {
+                ui.spinner();
+                ui.label("evaluating…");
+            }
+        });
+    }
+
+    fn palette(&mut self, ui: &mut Ui) {
+        ui.label(RichText::new("Nodes").strong());
+        ui.horizontal(|ui| {
+            let l = ui.label("search");
+            ui.add(
+                egui::TextEdit::singleline(&mut self.search)
+                    .hint_text("name, category, doc")
+                    .desired_width(f32::INFINITY),
+            )
+            .labelled_by(l.id);
+        });
+        let pal = self.model.palette(&self.search);
+        egui::ScrollArea::vertical().show(ui, |ui| {
+            for (cat, types) in pal {
+                egui::CollapsingHeader::new(cat)
+                    .default_open(true)
+                    .show(ui, |ui| {
+                        for t in types {
+                            let doc = self.model.registry.info(t).map_or("", |i| i.doc);
+                            if ui.button(t).on_hover_text(doc).clicked() {
+                                // Drop new nodes to the right of the existing ones.
+                                let x = self
+                                    .model
+                                    .graph
+                                    .layout
+                                    .values()
+                                    .map(|p| p[0])
+                                    .fold(0.0f32, f32::max);
+                                let n = self.model.graph.nodes.len() as f32;
+                                let pos = if self.model.graph.nodes.is_empty() {
+                                    [0.0, 0.0]
+                                } else {
+                                    [x + 240.0, (n % 4.0) * 60.0]
+                                };
+                                if let Err(e) = self.model.add_node(t, pos) {
+                                    self.model.message = Some((e, true));
+                                }
+                            }
+                        }
+                    });
+            }
+        });
+    }
+
+    fn status(&mut self, ui: &mut Ui) {
+        if let Some((m, err)) = &self.model.message {
+            let c = if *err {
+                Color32::from_rgb(255, 110, 110)
+            } else {
+                Color32::from_gray(200)
+            };
+            ui.colored_label(c, m);
+        }
+        if self.disk_changed {
+            ui.horizontal(|ui| {
+                ui.colored_label(Color32::YELLOW, "the file changed on disk");
+                if ui.button("Reload from disk").clicked() {
+                    if let Some(p) = self.model.path.clone() {
+                        self.open(&p);
+                    }
+                }
+            });
+        }
+        let n = self.model.load_errors.len() + self.model.problems.len();
+        if n == 0 {
+            ui.label(RichText::new("no problems").small().weak());
+            return;
+        }
+        egui::ScrollArea::vertical()
+            .id_salt("problems")
+            .show(ui, |ui| {
+                for p in self.model.load_errors.iter().chain(&self.model.problems) {
+                    ui.colored_label(Color32::from_rgb(255, 140, 100), p);
+                }
+            });
+    }
+}

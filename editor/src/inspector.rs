@@ -1,0 +1,292 @@
+//! The inspector: the selected node's status, inputs (with a source picker) and param widgets generated from
+//! the param metadata (sliders for ranged numbers, drag values otherwise, combo boxes for choices, text fields
+//! for strings and paths).
+
+use egui::{Color32, RichText, Ui};
+use t4d_runtime::{ParamKind, ParamSpec, ParamValue, PortRef};
+
+use crate::canvas::color;
+use crate::model::{fmt_ms, Badge, EditorModel};
+
+/// Draw the inspector of the selected node.
+pub fn show(ui: &mut Ui, model: &mut EditorModel) {
+    let Some(id) = model.selected.clone() else {
+        ui.label("Select a node to edit its params.");
+        return;
+    };
+    let Some(decl) = model.graph.nodes.get(&id).cloned() else {
+        model.selected = None;
+        return;
+    };
+    let Some(info) = model.registry.info(&decl.type_name).cloned() else {
+        ui.colored_label(
+            Color32::RED,
+            format!("`{id}`: unknown node type `{}`", decl.type_name),
+        );
+        return;
+    };
+    ui.heading(&id);
+    ui.label(RichText::new(format!("{} · {}", info.type_name, info.category)).italics());
+    ui.label(RichText::new(info.doc).small());
+    if let Some(st) = model.states.get(&id) {
+        let [r, g, b] = st.badge.color();
+        let mut t = st.badge.label();
+        if let Some(ms) = st.last_cook_ms {
+            if !matches!(st.badge, Badge::Cooked { .. }) {
+                t = format!("{t} (last cook {})", fmt_ms(ms));
+            }
+        }
+        ui.colored_label(Color32::from_rgb(r, g, b), t);
+        if let Some(d) = st.badge.detail() {
+            ui.label(RichText::new(d).small().color(Color32::from_rgb(r, g, b)));
+        }
+    }
+    // Bypass.
+    let can = model.can_bypass(&id);
+    let mut bypass = decl.bypass;
+    let r = ui.add_enabled(can || bypass, egui::Checkbox::new(&mut bypass, "bypass"));
+    let r = if can {
+        r.on_hover_text("pass the first input of each output's type through")
+    } else {
+        r.on_disabled_hover_text("only nodes whose outputs have an input of the same type")
+    };
+    if r.changed() {
+        if let Err(e) = model.set_bypass(&id, bypass) {
+            model.message = Some((e, true));
+        }
+    }
+    ui.separator();
+    // Inputs.
+    if !info.inputs.is_empty() {
+        ui.label(RichText::new("Inputs").strong());
+        let outputs: Vec<(PortRef, t4d_runtime::PortType)> = model
+            .graph
+            .nodes
+            .iter()
+            .filter(|(k, _)| **k != id)
+            .filter_map(|(k, n)| model.registry.info(&n.type_name).map(|i| (k, i)))
+            .flat_map(|(k, i)| {
+                i.outputs.iter().map(move |o| {
+                    (
+                        PortRef {
+                            node: k.clone(),
+                            port: o.name.to_string(),
+                        },
+                        o.ty,
+                    )
+                })
+            })
+            .collect();
+        egui::Grid::new("inputs").num_columns(2).show(ui, |ui| {
+            for p in &info.inputs {
+                let to = PortRef {
+                    node: id.clone(),
+                    port: p.name.to_string(),
+                };
+                ui.label(RichText::new(p.name).color(color(p.ty)))
+                    .on_hover_text(format!("{}: {}", p.ty, p.doc));
+                let cur = model.graph.wires.iter().find(|w| w.to == to).cloned();
+                let cur_text = cur
+                    .as_ref()
+                    .map_or_else(|| "(not connected)".to_string(), |w| w.from.to_string());
+                let bad = cur.as_ref().and_then(|w| model.wire_problem(w));
+                let mut pick: Option<Option<PortRef>> = None;
+                egui::ComboBox::from_id_salt(("src", p.name))
+                    .selected_text(if bad.is_some() {
+                        RichText::new(&cur_text).color(Color32::RED)
+                    } else {
+                        RichText::new(&cur_text)
+                    })
+                    .show_ui(ui, |ui| {
+                        if ui
+                            .selectable_label(cur.is_none(), "(not connected)")
+                            .clicked()
+                        {
+                            pick = Some(None);
+                        }
+                        for (o, ty) in &outputs {
+                            let text = RichText::new(format!("{o} ({ty})"));
+                            let text = if *ty == p.ty {
+                                text.color(color(*ty))
+                            } else {
+                                text.weak()
+                            };
+                            let sel = cur.as_ref().is_some_and(|w| &w.from == o);
+                            if ui.selectable_label(sel, text).clicked() {
+                                pick = Some(Some(o.clone()));
+                            }
+                        }
+                    });
+                if let Some(b) = bad {
+                    ui.end_row();
+                    ui.label("");
+                    ui.colored_label(Color32::RED, b);
+                }
+                match pick {
+                    Some(Some(from)) => {
+                        let _ = model.connect(from, to);
+                    }
+                    Some(None) => model.disconnect_input(&to),
+                    None => {}
+                }
+                ui.end_row();
+            }
+        });
+        ui.separator();
+    }
+    // Params.
+    if info.params.is_empty() {
+        ui.label("No params.");
+        return;
+    }
+    ui.label(RichText::new("Params").strong());
+    egui::Grid::new("params")
+        .num_columns(2)
+        .striped(true)
+        .show(ui, |ui| {
+            for spec in &info.params {
+                let value = model
+                    .param(&id, spec.name)
+                    .unwrap_or_else(|| spec.default.clone());
+                let overridden = decl.params.contains_key(spec.name);
+                let mut name = RichText::new(spec.name);
+                if overridden {
+                    name = name.strong();
+                }
+                let label = ui.label(name);
+                let hover = format!(
+                    "{}{}{}",
+                    spec.doc,
+                    if spec.unit.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" [{}]", spec.unit)
+                    },
+                    format!("\ndefault: {}", spec.default)
+                );
+                let label = label.on_hover_text(hover);
+                if let Some(v) = param_widget(ui, spec, &value, label.id, model, &id) {
+                    if let Err(e) = model.set_param(&id, spec.name, v) {
+                        model.message = Some((e, true));
+                    }
+                }
+                ui.end_row();
+            }
+        });
+}
+
+/// One param's widget; returns the new value when the user changed it.
+fn param_widget(
+    ui: &mut Ui,
+    spec: &ParamSpec,
+    value: &ParamValue,
+    label: egui::Id,
+    model: &EditorModel,
+    id: &str,
+) -> Option<ParamValue> {
+    let unit = if spec.unit.is_empty() {
+        String::new()
+    } else {
+        format!(" {}", spec.unit)
+    };
+    match (spec.kind, value) {
+        (ParamKind::Bool, ParamValue::Bool(b)) => {
+            let mut b = *b;
+            ui.checkbox(&mut b, "")
+                .labelled_by(label)
+                .changed()
+                .then_some(ParamValue::Bool(b))
+        }
+        (ParamKind::Int, ParamValue::Int(i)) => {
+            let mut i = *i;
+            let r = match (spec.min, spec.max) {
+                (Some(lo), Some(hi)) if hi - lo <= 1e6 => ui.add(
+                    egui::Slider::new(&mut i, lo as i64..=hi as i64)
+                        .suffix(unit)
+                        .logarithmic(lo >= 0.0 && hi - lo > 1000.0),
+                ),
+                (lo, hi) => ui.add(
+                    egui::DragValue::new(&mut i)
+                        .range(
+                            lo.map_or(i64::MIN, |x| x as i64)..=hi.map_or(i64::MAX, |x| x as i64),
+                        )
+                        .suffix(unit),
+                ),
+            };
+            r.labelled_by(label).changed().then_some(ParamValue::Int(i))
+        }
+        (ParamKind::Float, ParamValue::Float(x)) => {
+            let mut x = *x;
+            let r = match (spec.min, spec.max) {
+                (Some(lo), Some(hi)) if hi > lo => ui.add(
+                    egui::Slider::new(&mut x, lo..=hi)
+                        .suffix(unit)
+                        .logarithmic(lo > 0.0 && hi / lo > 100.0),
+                ),
+                (lo, hi) => ui.add(
+                    egui::DragValue::new(&mut x)
+                        .speed(0.01)
+                        .range(lo.unwrap_or(f64::NEG_INFINITY)..=hi.unwrap_or(f64::INFINITY))
+                        .suffix(unit),
+                ),
+            };
+            r.labelled_by(label)
+                .changed()
+                .then_some(ParamValue::Float(x))
+        }
+        (ParamKind::Choice, ParamValue::Str(s)) => {
+            let mut pick = None;
+            egui::ComboBox::from_id_salt(("choice", spec.name))
+                .selected_text(s.as_str())
+                .show_ui(ui, |ui| {
+                    for c in spec.choices {
+                        if ui.selectable_label(s == c, *c).clicked() && s != c {
+                            pick = Some(ParamValue::Str(c.to_string()));
+                        }
+                    }
+                });
+            pick
+        }
+        (ParamKind::InputPath | ParamKind::OutputPath, ParamValue::Str(s)) => {
+            // Paths are edited in a buffer and applied on Enter or when the field loses focus.
+            let key = egui::Id::new(("path-edit", id, spec.name));
+            let mut t: String = ui
+                .ctx()
+                .data(|d| d.get_temp::<String>(key))
+                .unwrap_or_else(|| s.clone());
+            let mut out = None;
+            ui.horizontal(|ui| {
+                let r = ui.add(egui::TextEdit::singleline(&mut t).desired_width(200.0));
+                let r = r.labelled_by(label);
+                if r.lost_focus() {
+                    ui.ctx().data_mut(|d| d.remove::<String>(key));
+                    if t != *s {
+                        out = Some(ParamValue::Str(t.clone()));
+                    }
+                } else if r.has_focus() {
+                    ui.ctx().data_mut(|d| d.insert_temp(key, t.clone()));
+                }
+                if spec.kind == ParamKind::InputPath && !s.is_empty() {
+                    let full = model.graph.resolve_path(s);
+                    if full.exists() {
+                        ui.colored_label(Color32::GREEN, "✔")
+                            .on_hover_text(full.display().to_string());
+                    } else {
+                        ui.colored_label(Color32::RED, "✖")
+                            .on_hover_text(format!("{} does not exist", full.display()));
+                    }
+                }
+            });
+            out
+        }
+        (_, ParamValue::Str(s)) => {
+            let mut t = s.clone();
+            let r = ui.add(egui::TextEdit::singleline(&mut t).desired_width(200.0));
+            r.labelled_by(label).changed().then_some(ParamValue::Str(t))
+        }
+        (k, v) => {
+            ui.label(format!("{v} ({k})"));
+            None
+        }
+    }
+}

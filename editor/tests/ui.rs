@@ -1,0 +1,252 @@
+//! egui_kittest tests driving the editor's key interactions headless (no GPU, no display): add a node from the
+//! palette, connect two pins by dragging, refuse a mismatched wire, open a file holding a bad wire, and change
+//! a param and see that only the downstream nodes re-cooked.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use egui::accesskit::{Action, ActionData, ActionRequest};
+use egui_kittest::kittest::{NodeT, Queryable};
+use egui_kittest::Harness;
+use t4d_editor::model::{Badge, UpdateMode};
+use t4d_editor::{AppOptions, EditorApp};
+
+fn app() -> EditorApp {
+    EditorApp::new(Arc::new(t4d_nodes::registry()), AppOptions::default())
+}
+
+fn harness(app: EditorApp) -> Harness<'static, EditorApp> {
+    Harness::builder()
+        .with_size(egui::vec2(1400.0, 900.0))
+        .build_ui_state(|ui, app: &mut EditorApp| app.ui(ui), app)
+}
+
+/// Let the worker finish and the UI catch up.
+fn settle(h: &mut Harness<'static, EditorApp>) {
+    h.run_steps(2);
+    assert!(
+        h.state_mut().wait_idle(Duration::from_secs(20)),
+        "evaluation did not finish"
+    );
+    h.run_steps(3);
+}
+
+/// A folder that holds none of the files the nodes' default paths name, so file-reading nodes fail fast.
+fn empty_dir() -> PathBuf {
+    std::env::temp_dir()
+}
+
+/// Drag from one pin to another with the pointer, as a user would.
+fn drag_wire(h: &mut Harness<'static, EditorApp>, from: (&str, &str), to: (&str, &str)) {
+    let a = h
+        .state()
+        .canvas
+        .pin_screen_pos(from.0, true, from.1)
+        .unwrap_or_else(|| panic!("no pin {}.{}", from.0, from.1));
+    let b = h
+        .state()
+        .canvas
+        .pin_screen_pos(to.0, false, to.1)
+        .unwrap_or_else(|| panic!("no pin {}.{}", to.0, to.1));
+    h.hover_at(a);
+    h.run_steps(1);
+    h.drag_at(a);
+    h.run_steps(1);
+    for k in 1..=4 {
+        h.hover_at(a + (b - a) * (k as f32 / 4.0));
+        h.run_steps(1);
+    }
+    h.drop_at(b);
+    h.run_steps(3);
+}
+
+#[test]
+fn add_node_from_palette() {
+    let mut h = harness(app());
+    h.run_steps(2);
+    h.get_by_label("Constant").click();
+    h.run_steps(2);
+    let m = &h.state().model;
+    assert_eq!(m.graph.nodes.len(), 1);
+    assert_eq!(m.graph.nodes["constant"].type_name, "Constant");
+    assert_eq!(m.selected.as_deref(), Some("constant"));
+    // Search filters the palette.
+    h.get_by_label("search").click();
+    h.run_steps(1);
+    h.get_by_label("search").type_text("nicp");
+    h.run_steps(2);
+    assert!(h.query_by_label("NICP").is_some());
+    assert!(h.query_by_label("Add").is_none());
+}
+
+#[test]
+fn connect_by_dragging_pins() {
+    let mut a = app();
+    a.model
+        .open_text(
+            r#"(version: 1, nodes: { "c": (type: "Constant", params: { "value": 2.0 }), "s": (type: "Add") },
+                layout: { "c": (0.0, 0.0), "s": (300.0, 0.0) })"#,
+            empty_dir(),
+        )
+        .unwrap();
+    let mut h = harness(a);
+    settle(&mut h);
+    drag_wire(&mut h, ("c", "out"), ("s", "a"));
+    assert_eq!(
+        h.state().model.graph.wires.len(),
+        1,
+        "message: {:?}",
+        h.state().model.message
+    );
+    settle(&mut h);
+    let out = h.state().model.outputs["s"]["out"].clone();
+    assert_eq!(out.summary(), "2");
+    assert!(matches!(
+        h.state().model.states["s"].badge,
+        Badge::Cooked { .. }
+    ));
+}
+
+#[test]
+fn mismatched_wire_is_refused() {
+    let mut a = app();
+    a.model
+        .open_text(
+            r#"(version: 1, nodes: { "m": (type: "LoadMesh"), "s": (type: "Add") },
+                layout: { "m": (0.0, 0.0), "s": (320.0, 0.0) })"#,
+            empty_dir(),
+        )
+        .unwrap();
+    a.model.mode = UpdateMode::Manual;
+    let mut h = harness(a);
+    h.run_steps(3);
+    drag_wire(&mut h, ("m", "mesh"), ("s", "a"));
+    let m = &h.state().model;
+    assert!(m.graph.wires.is_empty());
+    let (msg, err) = m.message.clone().unwrap_or_default();
+    assert!(
+        err && msg.contains("refused") && msg.contains("Mesh"),
+        "{msg}"
+    );
+    assert_eq!(h.state().canvas.snarl.wires().count(), 0);
+    // The message is on screen.
+    assert!(h.query_by_label_contains("refused").is_some());
+}
+
+#[test]
+fn bad_wire_in_file_opens_and_shows_red() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.ron");
+    std::fs::write(
+        &path,
+        r#"(version: 1, nodes: { "m": (type: "LoadMesh"), "s": (type: "Add") },
+            wires: [("m.mesh", "s.a")])"#,
+    )
+    .unwrap();
+    let mut a = app();
+    a.model.mode = UpdateMode::Manual;
+    a.open(&path);
+    let mut h = harness(a);
+    h.run_steps(3);
+    let st = h.state();
+    assert_eq!(st.model.graph.wires.len(), 1);
+    assert_eq!(st.canvas.snarl.wires().count(), 1);
+    assert!(st
+        .model
+        .problems
+        .iter()
+        .any(|p| p.contains("type mismatch")));
+    // The bad wire is marked on the canvas and the problem is listed with its file position.
+    assert!(h.query_by_label("✖ bad wire").is_some());
+    assert!(h.query_by_label_contains("bad.ron:2:").is_some());
+}
+
+#[test]
+fn param_change_recooks_only_downstream() {
+    let mut a = app();
+    a.model
+        .open_text(
+            r#"(version: 1,
+                nodes: {
+                    "a": (type: "Constant", params: { "value": 1.0 }),
+                    "b": (type: "Constant", params: { "value": 2.0 }),
+                    "s": (type: "Add"),
+                    "t": (type: "Add", params: { "offset": 10.0 }),
+                    "u": (type: "Add"),
+                },
+                wires: [("a.out", "s.a"), ("b.out", "s.b"), ("s.out", "t.a"), ("a.out", "u.a")])"#,
+            empty_dir(),
+        )
+        .unwrap();
+    let mut h = harness(a);
+    settle(&mut h);
+    {
+        let st = h.state();
+        let mut all = st.cooked_log.clone();
+        all.sort();
+        assert_eq!(all, ["a", "b", "s", "t", "u"]);
+        assert_eq!(st.model.outputs["t"]["out"].summary(), "13");
+    }
+    h.state_mut().cooked_log.clear();
+    h.state_mut().model.selected = Some("b".into());
+    h.run_steps(2);
+    // Set b.value to 5 through its drag-value widget.
+    let (target_node, target_tree) = h.get_by_label("value").accesskit_node().locate();
+    h.event(egui::Event::AccessKitActionRequest(ActionRequest {
+        target_node,
+        target_tree,
+        action: Action::SetValue,
+        data: Some(ActionData::NumericValue(5.0)),
+    }));
+    h.run_steps(2);
+    assert_eq!(
+        h.state().model.param("b", "value"),
+        Some(t4d_runtime::ParamValue::Float(5.0))
+    );
+    settle(&mut h);
+    let st = h.state();
+    let mut cooked = st.cooked_log.clone();
+    cooked.sort();
+    assert_eq!(cooked, ["b", "s", "t"]);
+    assert_eq!(st.model.last_cooked, ["b", "s", "t"]);
+    assert!(matches!(st.model.states["a"].badge, Badge::Cached { .. }));
+    assert!(matches!(st.model.states["u"].badge, Badge::Cached { .. }));
+    assert_eq!(st.model.outputs["t"]["out"].summary(), "16");
+}
+
+#[test]
+fn edit_cancels_stale_work_and_bypass_passes_through() {
+    let mut a = app();
+    a.model
+        .open_text(
+            r#"(version: 1,
+                nodes: { "a": (type: "Constant", params: { "value": 1.0 }), "s": (type: "Add", params: { "offset": 4.0 }) },
+                wires: [("a.out", "s.a")])"#,
+            empty_dir(),
+        )
+        .unwrap();
+    let mut h = harness(a);
+    // Several edits in a row: only the last generation's result counts.
+    for v in [2.0, 3.0, 7.0] {
+        h.state_mut()
+            .model
+            .set_param("a", "value", t4d_runtime::ParamValue::Float(v))
+            .unwrap();
+        h.run_steps(1);
+    }
+    settle(&mut h);
+    assert_eq!(h.state().model.outputs["s"]["out"].summary(), "11");
+    // Bypass s: its Scalar input passes through to its Scalar output.
+    assert!(h.state().model.can_bypass("s"));
+    h.state_mut().model.set_bypass("s", true).unwrap();
+    settle(&mut h);
+    assert_eq!(h.state().model.outputs["s"]["out"].summary(), "7");
+    // A node whose outputs have no input of the same type cannot be bypassed.
+    let id = h
+        .state_mut()
+        .model
+        .add_node("LoadMesh", [0.0, 300.0])
+        .unwrap();
+    assert!(h.state_mut().model.set_bypass(&id, true).is_err());
+}
