@@ -47,6 +47,16 @@ impl FrameStats {
         }
         self.last = Some(now);
     }
+    /// Share of the frames (where `busy` matches) that took at most `1 / fps`.
+    pub fn share_at_least(&self, busy: bool, fps: f64) -> f64 {
+        let (mut n, mut ok) = (0usize, 0usize);
+        for s in self.samples.iter().filter(|s| s.1 == busy) {
+            n += 1;
+            ok += usize::from(s.0 <= 1.0 / fps);
+        }
+        ok as f64 / n.max(1) as f64
+    }
+
     /// (frames, min fps, median fps, 5th-percentile fps) over the samples where `busy` matches.
     pub fn summary(&self, busy: bool) -> Option<(usize, f64, f64, f64)> {
         let mut dts: Vec<f64> = self
@@ -264,6 +274,22 @@ impl EditorApp {
         true
     }
 
+    /// The mesh feeding node `id` (its first wired input carrying a Mesh), for drawing under its output.
+    fn input_mesh(&self, id: &str) -> Option<Arc<t4d_nodes::types::Mesh>> {
+        self.model
+            .graph
+            .wires
+            .iter()
+            .filter(|w| w.to.node == id)
+            .find_map(|w| {
+                self.model
+                    .outputs
+                    .get(&w.from.node)?
+                    .get(&w.from.port)?
+                    .get_arc::<t4d_nodes::types::Mesh>()
+            })
+    }
+
     /// Is any NICP node cooking right now?
     pub fn nicp_cooking(&self) -> bool {
         self.model.states.iter().any(|(id, s)| {
@@ -321,7 +347,8 @@ impl EditorApp {
                 match self.model.selected.clone() {
                     Some(id) => {
                         let outs = self.model.outputs.get(&id).cloned().unwrap_or_default();
-                        self.viewport.show(ui, &id, &outs);
+                        let surface = self.input_mesh(&id);
+                        self.viewport.show(ui, &id, &outs, surface);
                     }
                     None => {
                         ui.label("Select a node to see its output.");

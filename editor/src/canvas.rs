@@ -40,6 +40,10 @@ pub struct Canvas {
     pub to_global: TSTransform,
     /// Fit the whole graph into view on the next frame.
     pub fit_requested: bool,
+    /// Frames left in which the fit is (re)applied, as real node sizes become known.
+    fit_frames: u32,
+    /// Node rectangles in graph space from the last frame.
+    rects: Rc<RefCell<HashMap<String, Rect>>>,
     last_selection: Vec<NodeId>,
     widget: SnarlWidget,
 }
@@ -71,6 +75,8 @@ impl Canvas {
             pins: Rc::default(),
             to_global: TSTransform::IDENTITY,
             fit_requested: true,
+            fit_frames: 0,
+            rects: Rc::default(),
             last_selection: Vec::new(),
             widget: SnarlWidget::new().id_salt("t4d-canvas").style(style()),
         }
@@ -176,13 +182,17 @@ impl Canvas {
     /// Draw the canvas and apply the user's edits to the model.
     pub fn show(&mut self, ui: &mut Ui, model: &mut EditorModel) {
         self.sync(model);
-        let fit = self
-            .fit_requested
-            .then(|| fit_transform(model, ui.max_rect()));
-        self.fit_requested = false;
+        if self.fit_requested {
+            self.fit_requested = false;
+            self.fit_frames = 3;
+        }
+        let fit = (self.fit_frames > 0)
+            .then(|| fit_transform(model, ui.max_rect(), &self.rects.borrow()));
+        self.fit_frames = self.fit_frames.saturating_sub(1);
         let mut viewer = Viewer {
             model,
             pins: self.pins.clone(),
+            rects: self.rects.clone(),
             to_global: None,
             fit,
         };
@@ -275,10 +285,12 @@ fn style() -> SnarlStyle {
 }
 
 /// A transform showing every node's position inside `rect`.
-fn fit_transform(model: &EditorModel, rect: Rect) -> TSTransform {
+fn fit_transform(model: &EditorModel, rect: Rect, known: &HashMap<String, Rect>) -> TSTransform {
     let mut bb = Rect::NOTHING;
     for id in model.graph.nodes.keys() {
-        if let Some(p) = model.graph.layout.get(id) {
+        if let Some(r) = known.get(id) {
+            bb = bb.union(*r);
+        } else if let Some(p) = model.graph.layout.get(id) {
             // Nodes are roughly 190 × 150 points.
             bb = bb.union(Rect::from_min_size(
                 Pos2::new(p[0], p[1]),
@@ -289,10 +301,10 @@ fn fit_transform(model: &EditorModel, rect: Rect) -> TSTransform {
     if !bb.is_positive() || !rect.is_positive() {
         return TSTransform::from_translation(rect.min.to_vec2() + egui::vec2(20.0, 20.0));
     }
-    let margin = 30.0;
+    let margin = 20.0;
     let s = ((rect.width() - 2.0 * margin) / bb.width())
         .min((rect.height() - 2.0 * margin) / bb.height())
-        .clamp(0.2, 1.0);
+        .clamp(0.2, 1.5);
     TSTransform {
         scaling: s,
         translation: rect.center().to_vec2() - bb.center().to_vec2() * s,
@@ -322,6 +334,7 @@ impl SnarlPin for RecPin {
 struct Viewer<'a> {
     model: &'a mut EditorModel,
     pins: Rc<RefCell<HashMap<PinKey, Rect>>>,
+    rects: Rc<RefCell<HashMap<String, Rect>>>,
     to_global: Option<TSTransform>,
     fit: Option<TSTransform>,
 }
@@ -358,6 +371,18 @@ impl Viewer<'_> {
 impl SnarlViewer<NodeView> for Viewer<'_> {
     fn title(&mut self, node: &NodeView) -> String {
         format!("{} ({})", node.id, node.type_name)
+    }
+
+    fn final_node_rect(
+        &mut self,
+        node: NodeId,
+        rect: Rect,
+        _ui: &mut Ui,
+        snarl: &mut Snarl<NodeView>,
+    ) {
+        if let Some(v) = snarl.get_node(node) {
+            self.rects.borrow_mut().insert(v.id.clone(), rect);
+        }
     }
 
     fn current_transform(&mut self, to_global: &mut TSTransform, _snarl: &mut Snarl<NodeView>) {

@@ -85,6 +85,8 @@ struct Shell {
     done_at: Option<Instant>,
     shot_requested: bool,
     finished: bool,
+    /// CPU time of each frame's UI code (without painting).
+    ui_secs: Vec<f64>,
 }
 
 impl Shell {
@@ -93,17 +95,30 @@ impl Shell {
         for (busy, what) in [(true, "while NICP cooks"), (false, "otherwise")] {
             match s.summary(busy) {
                 Some((n, min, med, p5)) => eprintln!(
-                    "fps {what}: {n} frames, min {min:.1}, 5th percentile {p5:.1}, median {med:.1}"
+                    "fps {what}: {n} frames, min {min:.1}, 5th percentile {p5:.1}, median {med:.1}, \
+                     {:.1}% of frames at >= 30 fps",
+                    100.0 * s.share_at_least(busy, 30.0)
                 ),
                 None => eprintln!("fps {what}: no frames"),
             }
+        }
+        let mut u = self.ui_secs.clone();
+        u.sort_by(f64::total_cmp);
+        if let (Some(med), Some(max)) = (u.get(u.len() / 2), u.last()) {
+            eprintln!(
+                "UI code per frame (before painting): median {:.1} ms, max {:.1} ms",
+                med * 1e3,
+                max * 1e3
+            );
         }
     }
 }
 
 impl eframe::App for Shell {
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        let t0 = Instant::now();
         self.app.ui(ui);
+        self.ui_secs.push(t0.elapsed().as_secs_f64());
         let ctx = ui.ctx().clone();
         if self.finished {
             return;
@@ -230,6 +245,7 @@ fn main() {
         done_at: None,
         shot_requested: false,
         finished: false,
+        ui_secs: Vec::new(),
     };
     if let Err(e) = eframe::run_native(
         "t4d-editor",

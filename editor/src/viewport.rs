@@ -190,22 +190,17 @@ impl Preview {
         }
     }
 
-    /// Data in camera space (y down), as produced from depth frames.
-    pub fn camera_space(&self) -> bool {
-        match self {
-            Preview::Mesh(m) => !m.pixel.is_empty(),
-            Preview::PointClouds(_)
-            | Preview::DeformGraph(_)
-            | Preview::Trajectory(_)
-            | Preview::CurveSkeleton(_)
-            | Preview::MotionSkeleton(_) => true,
-            _ => false,
-        }
-    }
-
-    /// Geometry of frame `f`.
-    pub fn frame(&self, f: usize) -> Frame3 {
+    /// Geometry of frame `f`. `surface` is the mesh feeding the node (if any): a trajectory is drawn as that
+    /// mesh deforming, and skeletons and deformation graphs are drawn over it.
+    pub fn frame(&self, f: usize, surface: Option<&TMesh>) -> Frame3 {
         let mut out = Frame3::default();
+        let ghost = Color32::from_rgba_unmultiplied(150, 150, 170, 70);
+        let under = |out: &mut Frame3| {
+            if let Some(m) = surface {
+                add_mesh(out, &m.positions, &m.triangles);
+                out.mesh_color = Some(ghost);
+            }
+        };
         let bone = Color32::from_rgb(255, 200, 40);
         let joint = Color32::from_rgb(255, 90, 40);
         match self {
@@ -220,6 +215,7 @@ impl Preview {
                 }
             }
             Preview::DeformGraph(g) => {
+                under(&mut out);
                 add_points(&mut out, &g.nodes, Color32::from_rgb(120, 255, 160));
                 for (i, es) in g.edges.iter().enumerate() {
                     for (j, _) in es {
@@ -235,10 +231,16 @@ impl Preview {
             }
             Preview::Trajectory(t) => {
                 if let Some(p) = t.positions.get(f) {
-                    add_points(&mut out, p, Color32::from_rgb(200, 160, 255));
+                    match surface
+                        .filter(|m| m.positions.len() == p.len() && !m.triangles.is_empty())
+                    {
+                        Some(m) => add_mesh(&mut out, p, &m.triangles),
+                        None => add_points(&mut out, p, Color32::from_rgb(200, 160, 255)),
+                    }
                 }
             }
             Preview::CurveSkeleton(c) => {
+                under(&mut out);
                 add_points(&mut out, &c.nodes, joint);
                 for e in &c.edges {
                     if let (Some(a), Some(b)) =
@@ -249,7 +251,30 @@ impl Preview {
                 }
             }
             Preview::MotionSkeleton(m) => {
-                add_points(&mut out, &m.rest_vertices, Color32::from_gray(110));
+                // The source vertices skinned by the skeleton's own weights and bone motions (LBS).
+                let step = m.rest_vertices.len().div_ceil(MAX_POINTS).max(1);
+                let bt = m.bone_transforms.get(f);
+                for (i, v) in m.rest_vertices.iter().enumerate().step_by(step) {
+                    let p = match (bt, m.weights.get(i)) {
+                        (Some(bt), Some(ws)) if !ws.is_empty() => {
+                            let mut acc = V3::zeros();
+                            let mut wsum = 0.0;
+                            for (b, w) in ws {
+                                if let Some(t) = bt.get(*b as usize) {
+                                    acc += (t * nalgebra::Point3::from(*v)).coords * *w;
+                                    wsum += *w;
+                                }
+                            }
+                            if wsum > 1e-12 {
+                                acc / wsum
+                            } else {
+                                *v
+                            }
+                        }
+                        _ => *v,
+                    };
+                    out.points.push((p3(&p), Color32::from_gray(110)));
+                }
                 let j = m.joint_positions.get(f).unwrap_or(&m.joints);
                 add_skeleton(&mut out, j, &m.parents, bone, joint);
             }
@@ -275,7 +300,7 @@ impl Preview {
         let n = self.frames();
         let step = (n / 8).max(1);
         for f in (0..n).step_by(step) {
-            let fr = self.frame(f);
+            let fr = self.frame(f, None);
             let pts = fr
                 .triangles
                 .iter()
@@ -341,6 +366,27 @@ fn add_skeleton(
     }
 }
 
+/// Which output a node's viewport shows first (lower is better): the richest geometry.
+fn rank(t: PortType) -> usize {
+    const ORDER: [PortType; 14] = [
+        PortType::Animation,
+        PortType::MotionSkeleton,
+        PortType::Rig,
+        PortType::Trajectory,
+        PortType::MeshSequence,
+        PortType::CurveSkeleton,
+        PortType::DeformGraph,
+        PortType::Mesh,
+        PortType::DepthVideo,
+        PortType::PointClouds,
+        PortType::Metrics,
+        PortType::Camera,
+        PortType::Scalar,
+        PortType::Files,
+    ];
+    ORDER.iter().position(|x| *x == t).unwrap_or(ORDER.len())
+}
+
 /// The viewport's state between frames.
 pub struct Viewport {
     pub orbit: Orbit,
@@ -375,7 +421,6 @@ impl Default for Viewport {
 impl Viewport {
     /// Frame the camera on `p`'s bounds.
     pub fn frame_on(&mut self, p: &Preview) {
-        self.flip_y = p.camera_space();
         if let Some((lo, hi)) = p.bounds() {
             let mut c = [
                 (lo[0] + hi[0]) * 0.5,
@@ -388,7 +433,7 @@ impl Viewport {
             }
             let r = 0.5 * dot(sub(hi, lo), sub(hi, lo)).sqrt();
             self.orbit.target = c;
-            self.orbit.distance = (r / (self.orbit.fov_y * 0.5).tan() * 1.15).max(1e-3);
+            self.orbit.distance = (r / (self.orbit.fov_y * 0.5).tan() * 0.8).max(1e-3);
         }
     }
 
@@ -398,6 +443,7 @@ impl Viewport {
         ui: &mut Ui,
         node: &str,
         outputs: &std::collections::BTreeMap<String, Value>,
+        surface: Option<Arc<TMesh>>,
     ) {
         if outputs.is_empty() {
             ui.label(format!("`{node}` has no output to show yet."));
@@ -411,7 +457,7 @@ impl Viewport {
             .or_else(|| {
                 outputs
                     .iter()
-                    .find(|(_, v)| v.port_type() != PortType::Files)
+                    .min_by_key(|(_, v)| rank(v.port_type()))
                     .map(|(k, _)| k.clone())
             })
             .or_else(|| outputs.keys().next().cloned())
@@ -432,8 +478,8 @@ impl Viewport {
             {
                 self.framed = None;
             }
-            ui.checkbox(&mut self.flip_y, "camera space")
-                .on_hover_text("data in camera coordinates (y down, z forward)");
+            ui.checkbox(&mut self.flip_y, "flip")
+                .on_hover_text("turn the data 180° about x (for y-down camera coordinates)");
         });
         self.port = Some(port.clone());
         let Some(v) = outputs.get(&port) else {
@@ -528,7 +574,7 @@ impl Viewport {
         }
         let painter = ui.painter_at(rect);
         painter.rect_filled(rect, 4.0, Color32::from_gray(28));
-        let mut fr = preview.frame(self.frame);
+        let mut fr = preview.frame(self.frame, surface.as_deref());
         if self.flip_y {
             let f = |p: &mut P3| {
                 p[1] = -p[1];
@@ -598,8 +644,8 @@ impl Viewport {
     }
 }
 
-/// Paint one frame: triangles back to front with two-sided Lambert shading from a head light, then lines,
-/// then points.
+/// Paint one frame: triangles back to front with two-sided Lambert shading from a head light, then points,
+/// then lines (skeletons stay visible over point clouds).
 pub fn paint(painter: &egui::Painter, view: &View, fr: &Frame3) {
     let base = fr.mesh_color.unwrap_or(Color32::from_rgb(190, 170, 150));
     let mut tris: Vec<(f32, [Pos2; 3], f32)> = Vec::with_capacity(fr.triangles.len());
@@ -617,10 +663,11 @@ pub fn paint(painter: &egui::Painter, view: &View, fr: &Frame3) {
     tris.sort_by(|x, y| y.0.total_cmp(&x.0));
     let mut mesh = Mesh::default();
     for (_, p, s) in &tris {
-        let c = Color32::from_rgb(
+        let c = Color32::from_rgba_premultiplied(
             (base.r() as f32 * s) as u8,
             (base.g() as f32 * s) as u8,
             (base.b() as f32 * s) as u8,
+            base.a(),
         );
         let i = mesh.vertices.len() as u32;
         for q in p {
@@ -634,11 +681,6 @@ pub fn paint(painter: &egui::Painter, view: &View, fr: &Frame3) {
     if !mesh.vertices.is_empty() {
         painter.add(Shape::mesh(mesh));
     }
-    for (a, b, c) in &fr.lines {
-        if let (Some(a), Some(b)) = (view.project(*a), view.project(*b)) {
-            painter.line_segment([a.0, b.0], Stroke::new(2.5, *c));
-        }
-    }
     let mut pts = Mesh::default();
     for (p, c) in &fr.points {
         if let Some((q, _)) = view.project(*p) {
@@ -651,6 +693,11 @@ pub fn paint(painter: &egui::Painter, view: &View, fr: &Frame3) {
     }
     if !pts.vertices.is_empty() {
         painter.add(Shape::mesh(pts));
+    }
+    for (a, b, c) in &fr.lines {
+        if let (Some(a), Some(b)) = (view.project(*a), view.project(*b)) {
+            painter.line_segment([a.0, b.0], Stroke::new(2.5, *c));
+        }
     }
 }
 
@@ -686,7 +733,7 @@ mod tests {
         a.joint_positions = vec![a.rig.joints.clone(); 5];
         let p = Preview::Animation(Arc::new(a));
         assert_eq!(p.frames(), 5);
-        let f = p.frame(3);
+        let f = p.frame(3, None);
         assert_eq!(f.triangles.len(), 1);
         assert_eq!(f.lines.len(), 1);
         assert!(p.bounds().is_some());

@@ -109,9 +109,11 @@ fn run(
     current: Arc<Mutex<CancelToken>>,
     wake: Arc<dyn Fn() + Send + Sync>,
 ) {
+    lower_priority();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(worker_threads())
         .thread_name(|i| format!("t4d-eval-{i}"))
+        .start_handler(|_| lower_priority())
         .build();
     let mut ev = Evaluator::new(registry, cache);
     while let Ok(mut job) = jobs.recv() {
@@ -143,4 +145,29 @@ fn run(
         let _ = out.send(FromWorker::Done(gen, res.map_err(|e| e.to_string())));
         wake();
     }
+}
+
+/// Give the calling thread the lowest CPU priority (nice 19), so that on a machine with few cores the UI
+/// thread and the GL driver win whenever they compete with evaluation. Linux only, best effort: the
+/// thread's id is read from `/proc/thread-self` and handed to `renice`, which sets per-thread niceness.
+/// `T4D_EDITOR_NICE=0` turns it off.
+fn lower_priority() {
+    if std::env::var("T4D_EDITOR_NICE").is_ok_and(|v| v == "0") {
+        return;
+    }
+    let Ok(link) = std::fs::read_link("/proc/thread-self") else {
+        return;
+    };
+    let Some(tid) = link
+        .file_name()
+        .and_then(|t| t.to_str())
+        .map(str::to_string)
+    else {
+        return;
+    };
+    let _ = std::process::Command::new("renice")
+        .args(["-n", "19", "-p", &tid])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status();
 }
