@@ -13,7 +13,7 @@ use t4d_nodes::types::{
 use t4d_runtime::{PortType, Value};
 
 /// Largest number of triangles / points drawn per frame (larger inputs are subsampled).
-const MAX_TRIANGLES: usize = 60_000;
+const MAX_TRIANGLES: usize = 400_000;
 const MAX_POINTS: usize = 20_000;
 
 /// Orbit camera.
@@ -298,7 +298,7 @@ impl Preview {
         let mut lo = [f32::INFINITY; 3];
         let mut hi = [f32::NEG_INFINITY; 3];
         let n = self.frames();
-        let step = (n / 8).max(1);
+        let step = (n / 3).max(1);
         for f in (0..n).step_by(step) {
             let fr = self.frame(f, None);
             let pts = fr
@@ -399,6 +399,8 @@ pub struct Viewport {
     /// Which value is framed (node, port, digest) so a new one re-frames the camera.
     framed: Option<(String, String, t4d_runtime::Digest)>,
     depth_tex: Option<((t4d_runtime::Digest, usize), egui::TextureHandle)>,
+    /// The rasterised surface of the current frame.
+    surface_tex: Option<egui::TextureHandle>,
     pub port: Option<String>,
 }
 
@@ -413,6 +415,7 @@ impl Default for Viewport {
             clock: 0.0,
             framed: None,
             depth_tex: None,
+            surface_tex: None,
             port: None,
         }
     }
@@ -591,6 +594,39 @@ impl Viewport {
                 f(&mut p.0);
             }
         }
+        // Surfaces go through a CPU z-buffer into one texture (cheap for any GL, exact occlusion); lines and
+        // points are painted over it.
+        let ppp = ui.ctx().pixels_per_point();
+        let (w, h) = (
+            (rect.width() * ppp).round().max(1.0) as usize,
+            (rect.height() * ppp).round().max(1.0) as usize,
+        );
+        if !fr.triangles.is_empty() {
+            let pix_view = View::new(
+                &self.orbit,
+                Rect::from_min_size(Pos2::ZERO, Vec2::new(w as f32, h as f32)),
+            );
+            let img = rasterize(&pix_view, w, h, &fr);
+            match &mut self.surface_tex {
+                Some(t) => t.set(img, egui::TextureOptions::LINEAR),
+                None => {
+                    self.surface_tex = Some(ui.ctx().load_texture(
+                        "viewport-surface",
+                        img,
+                        egui::TextureOptions::LINEAR,
+                    ))
+                }
+            }
+            if let Some(t) = &self.surface_tex {
+                painter.image(
+                    t.id(),
+                    rect,
+                    Rect::from_min_max(Pos2::ZERO, Pos2::new(1.0, 1.0)),
+                    Color32::WHITE,
+                );
+            }
+            fr.triangles.clear();
+        }
         let view = View::new(&self.orbit, rect);
         paint(&painter, &view, &fr);
         if n > 1 {
@@ -642,6 +678,74 @@ impl Viewport {
             ui.image((t.id(), Vec2::new(w as f32 * s, h as f32 * s)));
         }
     }
+}
+
+/// Rasterise the frame's triangles into a `w` × `h` image with a z-buffer and flat two-sided Lambert shading
+/// from a head light. A translucent mesh colour (e.g. a ghost surface under a skeleton) is blended without
+/// writing depth.
+pub fn rasterize(view: &View, w: usize, h: usize, fr: &Frame3) -> egui::ColorImage {
+    let bg = Color32::from_gray(28);
+    let mut color = vec![bg; w * h];
+    let mut zbuf = vec![f32::INFINITY; w * h];
+    let base = fr.mesh_color.unwrap_or(Color32::from_rgb(190, 170, 150));
+    let opaque = base.a() == 255;
+    for t in &fr.triangles {
+        let (Some(a), Some(b), Some(c)) =
+            (view.project(t[0]), view.project(t[1]), view.project(t[2]))
+        else {
+            continue;
+        };
+        let n = norm(cross(sub(t[1], t[0]), sub(t[2], t[0])));
+        let shade = 0.25 + 0.75 * dot(n, view.fwd).abs();
+        let (p0, p1, p2) = (a.0, b.0, c.0);
+        let area = (p1.x - p0.x) * (p2.y - p0.y) - (p1.y - p0.y) * (p2.x - p0.x);
+        if area.abs() < 1e-9 {
+            continue;
+        }
+        let x0 = p0.x.min(p1.x).min(p2.x).floor().max(0.0) as usize;
+        let x1 = (p0.x.max(p1.x).max(p2.x).ceil() as isize).min(w as isize - 1);
+        let y0 = p0.y.min(p1.y).min(p2.y).floor().max(0.0) as usize;
+        let y1 = (p0.y.max(p1.y).max(p2.y).ceil() as isize).min(h as isize - 1);
+        if x1 < 0 || y1 < 0 {
+            continue;
+        }
+        let (x1, y1) = (x1 as usize, y1 as usize);
+        let r = (base.r() as f32 * shade) as u8;
+        let g = (base.g() as f32 * shade) as u8;
+        let bl = (base.b() as f32 * shade) as u8;
+        let inv = 1.0 / area;
+        for y in y0..=y1 {
+            let py = y as f32 + 0.5;
+            for x in x0..=x1 {
+                let px = x as f32 + 0.5;
+                let w0 = ((p1.x - px) * (p2.y - py) - (p1.y - py) * (p2.x - px)) * inv;
+                let w1 = ((p2.x - px) * (p0.y - py) - (p2.y - py) * (p0.x - px)) * inv;
+                let w2 = 1.0 - w0 - w1;
+                if w0 < 0.0 || w1 < 0.0 || w2 < 0.0 {
+                    continue;
+                }
+                let z = w0 * a.1 + w1 * b.1 + w2 * c.1;
+                let i = y * w + x;
+                if z >= zbuf[i] {
+                    continue;
+                }
+                if opaque {
+                    zbuf[i] = z;
+                    color[i] = Color32::from_rgb(r, g, bl);
+                } else {
+                    let al = base.a() as f32 / 255.0;
+                    let d = color[i];
+                    let mix = |s: u8, d: u8| (s as f32 * shade * al + d as f32 * (1.0 - al)) as u8;
+                    color[i] = Color32::from_rgb(
+                        mix(base.r(), d.r()),
+                        mix(base.g(), d.g()),
+                        mix(base.b(), d.b()),
+                    );
+                }
+            }
+        }
+    }
+    egui::ColorImage::new([w, h], color)
 }
 
 /// Paint one frame: triangles back to front with two-sided Lambert shading from a head light, then points,
@@ -719,6 +823,32 @@ mod tests {
         // A point above the target projects above the centre.
         let (q, _) = v.project([1.0, 2.5, 3.0]).unwrap();
         assert!(q.y < rect.center().y);
+    }
+
+    #[test]
+    fn rasterizer_keeps_the_nearest_surface() {
+        let o = Orbit {
+            yaw: 0.0,
+            pitch: 0.0,
+            distance: 5.0,
+            ..Orbit::default()
+        };
+        let v = View::new(&o, Rect::from_min_size(Pos2::ZERO, Vec2::new(64.0, 64.0)));
+        // A big far triangle and a small near one, both facing the camera.
+        let mut fr = Frame3::default();
+        fr.triangles
+            .push([[-3.0, -3.0, -1.0], [3.0, -3.0, -1.0], [0.0, 3.0, -1.0]]);
+        fr.triangles
+            .push([[-0.5, -0.5, 1.0], [0.5, -0.5, 1.0], [0.0, 0.5, 1.0]]);
+        fr.mesh_color = Some(Color32::from_rgb(200, 100, 50));
+        let img = rasterize(&v, 64, 64, &fr);
+        let c = img.pixels[32 * 64 + 32];
+        assert_eq!((c.r(), c.g(), c.b()), (200, 100, 50));
+        // The background shows outside both.
+        assert_eq!(img.pixels[0], Color32::from_gray(28));
+        // Both are drawn, front first then back, in either order the near one wins.
+        fr.triangles.reverse();
+        assert_eq!(rasterize(&v, 64, 64, &fr).pixels[32 * 64 + 32], c);
     }
 
     #[test]

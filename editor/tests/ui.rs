@@ -250,3 +250,70 @@ fn edit_cancels_stale_work_and_bypass_passes_through() {
         .unwrap();
     assert!(h.state_mut().model.set_bypass(&id, true).is_err());
 }
+
+#[test]
+fn reloads_when_the_graph_file_changes_on_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("g.ron");
+    std::fs::write(
+        &path,
+        r#"(version: 1, nodes: { "a": (type: "Constant", params: { "value": 1.0 }) })"#,
+    )
+    .unwrap();
+    let mut a = EditorApp::new(
+        Arc::new(t4d_nodes::registry()),
+        AppOptions {
+            watch: true,
+            ..AppOptions::default()
+        },
+    );
+    a.open(&path);
+    assert!(a.wait_idle(Duration::from_secs(10)));
+    assert_eq!(a.model.outputs["a"]["out"].summary(), "1");
+    // Saving from the editor itself does not reload.
+    a.save_as(&path);
+    // An outside edit reloads and re-evaluates.
+    std::fs::write(
+        &path,
+        r#"(version: 1, nodes: { "a": (type: "Constant", params: { "value": 4.0 }), "s": (type: "Add") },
+            wires: [("a.out", "s.a")])"#,
+    )
+    .unwrap();
+    let end = std::time::Instant::now() + Duration::from_secs(10);
+    while !a.model.graph.nodes.contains_key("s") && std::time::Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(50));
+        a.pump();
+    }
+    assert!(a.model.graph.nodes.contains_key("s"), "not reloaded");
+    assert!(a.wait_idle(Duration::from_secs(10)));
+    assert_eq!(a.model.outputs["s"]["out"].summary(), "4");
+}
+
+#[test]
+fn manual_mode_waits_for_run() {
+    let mut a = app();
+    a.model.mode = UpdateMode::Manual;
+    a.model
+        .open_text(
+            r#"(version: 1, nodes: { "a": (type: "Constant", params: { "value": 3.0 }) })"#,
+            empty_dir(),
+        )
+        .unwrap();
+    let mut h = harness(a);
+    h.run_steps(3);
+    assert_eq!(h.state().submitted_gen, 0);
+    assert!(h.state().model.outputs.is_empty());
+    h.get_by_label("Run ●").click();
+    settle(&mut h);
+    assert_eq!(h.state().submitted_gen, 1);
+    assert_eq!(h.state().model.outputs["a"]["out"].summary(), "3");
+    // Switching to auto evaluates after each edit.
+    h.get_by_label("auto").click();
+    h.run_steps(1);
+    h.state_mut()
+        .model
+        .set_param("a", "value", t4d_runtime::ParamValue::Float(8.0))
+        .unwrap();
+    settle(&mut h);
+    assert_eq!(h.state().model.outputs["a"]["out"].summary(), "8");
+}
