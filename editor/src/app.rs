@@ -143,7 +143,7 @@ impl EditorApp {
         self.disk_changed = false;
         self.open_path = path.display().to_string();
         self.save_path = self.open_path.clone();
-        self.canvas.fit_requested = true;
+        self.canvas.reset();
         self.rewatch(&Default::default());
     }
 

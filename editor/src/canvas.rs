@@ -82,6 +82,17 @@ impl Canvas {
         }
     }
 
+    /// Forget everything shown (after opening a file): the next frame rebuilds from the model and fits it.
+    pub fn reset(&mut self) {
+        self.snarl = Snarl::new();
+        self.ids.clear();
+        self.synced_rev = 0;
+        self.last_selection.clear();
+        self.pins.borrow_mut().clear();
+        self.rects.borrow_mut().clear();
+        self.fit_requested = true;
+    }
+
     /// Screen position of a pin's centre as drawn in the last frame.
     pub fn pin_screen_pos(&self, node: &str, output: bool, port: &str) -> Option<Pos2> {
         let r = *self

@@ -204,18 +204,23 @@ impl EditorModel {
 
     /// Save to `path` (RON; params equal to their defaults dropped; positions only in `layout`).
     pub fn save_as(&mut self, path: &Path) -> Result<(), String> {
-        let text = self.graph.to_ron(&self.registry);
+        let new_base = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+        let mut graph = self.graph.clone();
+        if absolute(&new_base) != absolute(&graph.base_dir) {
+            rebase_paths(&mut graph, &self.registry, &new_base);
+        }
+        let text = graph.to_ron(&self.registry);
         let text = format!("// Saved by t4d-editor.\n{text}\n");
         t4d_runtime::write_atomic(path, text.as_bytes())
             .map_err(|e| format!("saving {}: {e}", path.display()))?;
         if self.path.as_deref() != Some(path) {
-            // Relative paths in the graph resolve against the new file's folder from now on.
-            let base = path
-                .parent()
-                .filter(|p| !p.as_os_str().is_empty())
-                .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
-            self.graph.base_dir = base;
-            self.graph.file = Some(path.to_path_buf());
+            // Relative paths now resolve against the new file's folder (and were rebased to keep their targets).
+            graph.base_dir = new_base;
+            graph.file = Some(path.to_path_buf());
+            self.graph = graph;
             self.path = Some(path.to_path_buf());
             self.changed(false);
         }
@@ -741,6 +746,57 @@ impl EditorModel {
     }
 }
 
+fn absolute(p: &Path) -> PathBuf {
+    std::fs::canonicalize(p).unwrap_or_else(|_| {
+        std::env::current_dir()
+            .map(|d| d.join(p))
+            .unwrap_or_else(|_| p.to_path_buf())
+    })
+}
+
+/// `target` relative to the folder `from` (both absolute), with `..` as needed.
+fn relative_to(target: &Path, from: &Path) -> PathBuf {
+    let t: Vec<_> = target.components().collect();
+    let f: Vec<_> = from.components().collect();
+    let common = t.iter().zip(&f).take_while(|(a, b)| a == b).count();
+    let mut out = PathBuf::new();
+    for _ in common..f.len() {
+        out.push("..");
+    }
+    for c in &t[common..] {
+        out.push(c.as_os_str());
+    }
+    out
+}
+
+/// Rewrite the relative path params (set or default) of `g` so that they name the same files when the graph is
+/// saved into `new_base`: saving elsewhere keeps the graph's meaning.
+fn rebase_paths(g: &mut Graph, registry: &Registry, new_base: &Path) {
+    let old_base = absolute(&g.base_dir);
+    let new_base = absolute(new_base);
+    for n in g.nodes.values_mut() {
+        let Some(info) = registry.info(&n.type_name) else {
+            continue;
+        };
+        for spec in &info.params {
+            if !matches!(spec.kind, ParamKind::InputPath | ParamKind::OutputPath) {
+                continue;
+            }
+            let v = n.params.get(spec.name).unwrap_or(&spec.default);
+            let Some(s) = v.as_str() else { continue };
+            if s.is_empty() || Path::new(s).is_absolute() {
+                continue;
+            }
+            let target = old_base.join(s);
+            let rel = relative_to(&target, &new_base);
+            n.params.insert(
+                spec.name.to_string(),
+                ParamValue::Str(rel.to_string_lossy().into_owned()),
+            );
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -817,7 +873,41 @@ mod tests {
         let text = std::fs::read_to_string(&out).unwrap();
         let g2 = Graph::load(&out).unwrap();
         let g1 = Graph::load(&path).unwrap();
-        assert_eq!(g1.nodes, g2.nodes);
+        assert_eq!(
+            g1.nodes.keys().collect::<Vec<_>>(),
+            g2.nodes.keys().collect::<Vec<_>>()
+        );
+        // Saved elsewhere, every path param still names the same file.
+        let reg = t4d_nodes::registry();
+        for (id, n1) in &g1.nodes {
+            let n2 = &g2.nodes[id];
+            assert_eq!(n1.type_name, n2.type_name);
+            for spec in &reg.info(&n1.type_name).unwrap().params {
+                let v1 = n1.params.get(spec.name).unwrap_or(&spec.default);
+                let v2 = n2.params.get(spec.name).unwrap_or(&spec.default);
+                if matches!(spec.kind, ParamKind::InputPath | ParamKind::OutputPath) {
+                    let (p1, p2) = (
+                        g1.resolve_path(v1.as_str().unwrap()),
+                        g2.resolve_path(v2.as_str().unwrap()),
+                    );
+                    assert_eq!(absolute(&p1), absolute(&p2), "{id}.{}", spec.name);
+                } else {
+                    assert_eq!(v1, v2, "{id}.{}", spec.name);
+                }
+            }
+        }
+        // Saved in place, the document is unchanged.
+        let same = PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../graphs/t4d_editor_test_copy.ron"
+        ));
+        let mut m2 = model();
+        m2.open(&path);
+        m2.save_as(&same).unwrap();
+        let g3 = Graph::load(&same).unwrap();
+        let _ = std::fs::remove_file(&same);
+        assert_eq!(g1.nodes, g3.nodes);
+        assert_eq!(g1.layout, g3.layout);
         let mut w1 = g1.wires.clone();
         let mut w2 = g2.wires.clone();
         w1.sort();
