@@ -897,15 +897,12 @@ mod tests {
             }
         }
         // Saved in place, the document is unchanged.
-        let same = PathBuf::from(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../graphs/t4d_editor_test_copy.ron"
-        ));
+        let same = dir.path().join("copy.ron");
+        std::fs::copy(&path, &same).unwrap();
         let mut m2 = model();
-        m2.open(&path);
+        m2.open(&same);
         m2.save_as(&same).unwrap();
         let g3 = Graph::load(&same).unwrap();
-        let _ = std::fs::remove_file(&same);
         assert_eq!(g1.nodes, g3.nodes);
         assert_eq!(g1.layout, g3.layout);
         let mut w1 = g1.wires.clone();
