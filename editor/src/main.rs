@@ -102,6 +102,16 @@ impl Shell {
                 None => eprintln!("fps {what}: no frames"),
             }
         }
+        if let Some(csv) = std::env::var_os("T4D_EDITOR_FRAMES_CSV") {
+            let mut text = String::from("frame_s,nicp_cooking,ui_s\n");
+            for (i, (dt, busy)) in s.samples.iter().enumerate() {
+                let ui = self.ui_secs.get(i + 1).copied().unwrap_or(0.0);
+                text.push_str(&format!("{dt:.5},{},{ui:.5}\n", u8::from(*busy)));
+            }
+            if let Err(e) = std::fs::write(&csv, text) {
+                eprintln!("error: writing {}: {e}", csv.to_string_lossy());
+            }
+        }
         let mut u = self.ui_secs.clone();
         u.sort_by(f64::total_cmp);
         if let (Some(med), Some(max)) = (u.get(u.len() / 2), u.last()) {
