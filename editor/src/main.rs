@@ -8,7 +8,7 @@
 //!   --measure-fps SECS     repaint continuously and report frame rates on stderr (overall and while NICP
 //!                          cooks), then quit when the evaluation is done or after SECS
 //!   --screenshot PNG       when the evaluation is done, wait --delay seconds (default 2), save a screenshot
-//!                          and quit
+//!                          and quit (`--screenshot-at SECS`: at SECS after start instead, done or not)
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -28,6 +28,8 @@ struct Args {
     measure_fps: Option<f64>,
     screenshot: Option<PathBuf>,
     delay: f64,
+    /// Take the screenshot this many seconds after start, done or not.
+    shot_at: Option<f64>,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -61,6 +63,13 @@ fn parse_args() -> Result<Args, String> {
                 );
             }
             "--screenshot" => a.screenshot = Some(PathBuf::from(val("--screenshot")?)),
+            "--screenshot-at" => {
+                let v = val("--screenshot-at")?;
+                a.shot_at = Some(
+                    v.parse()
+                        .map_err(|_| format!("--screenshot-at {v}: not a number"))?,
+                );
+            }
             "--delay" => {
                 let v = val("--delay")?;
                 a.delay = v
@@ -68,7 +77,7 @@ fn parse_args() -> Result<Args, String> {
                     .map_err(|_| format!("--delay {v}: not a number"))?;
             }
             "-h" | "--help" => {
-                println!("usage: t4d-editor [GRAPH] [--no-cache] [--no-watch] [--select NODE] [--size WxH] [--measure-fps SECS] [--screenshot PNG [--delay SECS]]");
+                println!("usage: t4d-editor [GRAPH] [--no-cache] [--no-watch] [--select NODE] [--size WxH] [--measure-fps SECS] [--screenshot PNG [--delay SECS | --screenshot-at SECS]]");
                 std::process::exit(0);
             }
             s if s.starts_with('-') => return Err(format!("unknown option {s}")),
@@ -150,9 +159,12 @@ impl eframe::App for Shell {
         }
         if let Some(path) = self.args.screenshot.clone() {
             ctx.request_repaint_after(Duration::from_millis(50));
-            let ready = self
-                .done_at
-                .is_some_and(|t| t.elapsed().as_secs_f64() > self.args.delay);
+            let ready = match self.args.shot_at {
+                Some(at) => self.start.elapsed().as_secs_f64() > at,
+                None => self
+                    .done_at
+                    .is_some_and(|t| t.elapsed().as_secs_f64() > self.args.delay),
+            };
             if ready && !self.shot_requested {
                 self.shot_requested = true;
                 ctx.send_viewport_cmd(egui::ViewportCommand::Screenshot(Default::default()));
