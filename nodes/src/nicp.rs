@@ -10,6 +10,17 @@
 //!    + w_arap / Σα Σ_(j,k) α_jk ‖R_j (g_k − g_j) + g_j + t_j − (g_k + t_k)‖²`
 //!
 //! over `S` sampled source vertices, with q_i the closest point of P^t (kiddo kd-tree) and m_i its normal.
+//!
+//! Two additions to the paper's energy make single-view tracking hold when parts overlap in the view (the near
+//! and far legs of a walking animal seen from the side):
+//! - a **backward data term** (`w_backward`): sampled frame points that no deformed sample lies near (farther than
+//!   `backward_min_spacing` × the samples' spacing) pull their closest sample, with the same point/plane form and
+//!   gates. Closest-point terms alone only pull the source onto the data; when a leg was carried onto the other
+//!   leg, the observed leg it left is explained by nothing and nothing pulls it back. Well-explained points are
+//!   left out, as they would only add sampling bias;
+//! - **visibility-aware stiffness**: an edge's ARAP weight blends from `w_arap` (both nodes have data) to
+//!   `w_arap_unseen` (a node whose samples found no correspondence) by (1 − the less-seen node's data
+//!   support)², so parts hidden in a frame keep their shape while seen parts may bend freely.
 //! Correspondences farther than `max_distance` (3× in the first iteration, 2× in the second: coarse to fine) or
 //! whose normals disagree by more than `max_normal_angle_deg` are dropped; the rest are Huber-weighted (ψ). Unlike the paper's code (Adam on a GPU, 100 iterations per frame, ~30 s
 //! per frame) we solve it like NeuralTracking / DynamicFusion: Levenberg–Marquardt on the sparse normal equations
@@ -43,17 +54,22 @@ type M6 = Matrix6<f64>;
 t4d_runtime::params! {
     /// Parameters of [`Nicp`].
     pub struct NicpParams {
-        iterations: u32 = 5, "Levenberg–Marquardt iterations per frame (correspondences refreshed each)", range(1.0, 200.0);
+        iterations: u32 = 20, "Levenberg–Marquardt iterations per frame (correspondences refreshed each)", range(1.0, 200.0);
         samples: usize = 5000, "source vertices sampled for the data term (all if fewer)", range(1.0, 1e7);
         w_point: f64 = 0.1, "weight of the point-to-point data term", range(0.0, 1e6);
         w_plane: f64 = 1.0, "weight of the point-to-plane data term", range(0.0, 1e6);
-        w_arap: f64 = 0.3, "weight of the ARAP term (per mean edge, relative to the mean data term)", range(0.0, 1e6);
+        w_arap: f64 = 0.01, "weight of the ARAP term (per mean edge, relative to the mean data term) between nodes the frame sees", range(0.0, 1e6);
+        w_arap_unseen: f64 = 3.0, "ARAP weight of edges at nodes without data (occluded parts keep their shape); edges blend by (1 − the less-seen node's support)²", range(0.0, 1e6);
         max_distance: f64 = 0.05, "correspondences farther than this are rejected", range(1e-9, 1e9), unit("scene units");
         max_normal_angle_deg: f64 = 60.0, "correspondences whose normals differ more are rejected", range(0.0, 180.0), unit("deg");
         huber: f64 = 0.01, "Huber threshold of the data residual", range(1e-9, 1e9), unit("scene units");
         rigid_trigger: f64 = 0.5, "run rigid ICP first when the 25th-percentile distance exceeds this × σ", range(0.0, 1e6);
         rigid_iterations: u32 = 20, "maximum rigid ICP iterations for large motion", range(0.0, 1000.0);
         lm_lambda: f64 = 1e-4, "initial Levenberg–Marquardt damping (relative to the diagonal)", range(1e-12, 1e6);
+        w_backward: f64 = 3.0, "weight of the backward data term: sampled frame points pull their closest deformed source sample, so observed parts no source vertex explains (a leg the tracker lost) are claimed (0 = off)", range(0.0, 1e6);
+        backward_min_spacing: f64 = 3.0, "only frame points farther than this × the samples' median spacing from every deformed sample take part in the backward term (well-explained points would add nothing but sampling bias)", range(0.0, 1e6);
+        backward_samples: usize = 3000, "frame points sampled for the backward term", range(1.0, 1e7);
+        tolerance: f64 = 0.0, "a frame stops early when an iteration lowers the energy by less than this fraction of it (0: only when the steps vanish)", range(0.0, 1.0);
         predict: bool = true, "warm start by constant-velocity extrapolation of the two previous frames (else the previous frame)";
     }
 }
@@ -107,7 +123,7 @@ struct FrameRecord {
 }
 
 /// Bump when the registration result for the same inputs changes (part of the per-frame keys).
-const NODE_VERSION: u32 = 1;
+const NODE_VERSION: u32 = 2;
 
 fn err(msg: impl Into<String>) -> NodeError {
     NodeError::invalid(format!("NICP: {}", msg.into()))
@@ -317,6 +333,35 @@ pub struct Problem<'a> {
     llt_symbolic: SymbolicCholesky<usize>,
     /// Source normal sign relative to the clouds' (None: unknown, compare |cos|).
     normal_sign: Option<f64>,
+    /// Median distance from a sample to its nearest other sample (rest pose).
+    spacing: f64,
+}
+
+/// Median nearest-neighbour distance among the samples' rest positions (0 for fewer than 2).
+fn median_spacing(samples: &[Sample]) -> f64 {
+    let pts: Vec<[f64; 3]> = samples
+        .iter()
+        .map(|s| [s.rest.x, s.rest.y, s.rest.z])
+        .collect();
+    if pts.len() < 2 {
+        return 0.0;
+    }
+    let Ok(tree) = ImmutableKdTree::<f64, 3>::new_from_slice(&pts) else {
+        return 0.0;
+    };
+    let two = NonZeroUsize::new(2).unwrap_or(NonZeroUsize::MIN);
+    let mut d: Vec<f64> = pts
+        .par_iter()
+        .map(|p| {
+            tree.query(p)
+                .nearest_n::<SquaredEuclidean<f64>>(two)
+                .execute()
+                .iter()
+                .map(|r| r.distance.max(0.0).sqrt())
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    quantile(&mut d, 0.5)
 }
 
 /// `blk[r.., c..] += w · m` for a 3×3 sub-block.
@@ -449,6 +494,7 @@ impl<'a> Problem<'a> {
             Default::default(),
         )
         .map_err(|e| NodeError::Other(format!("NICP: symbolic Cholesky: {e:?}")))?;
+        let spacing = median_spacing(&samples);
         Ok(Problem {
             graph,
             rest: &mesh.positions,
@@ -461,6 +507,7 @@ impl<'a> Problem<'a> {
             symbolic,
             llt_symbolic,
             normal_sign: None,
+            spacing,
         })
     }
 
@@ -577,13 +624,134 @@ impl<'a> Problem<'a> {
             .collect()
     }
 
+    /// Backward correspondences: a strided subset of the frame's points, each matched to its closest deformed
+    /// sample (same gates as the forward ones, the frame point's normal in the plane term). `psi` carries the
+    /// term's weight relative to the forward term.
+    fn correspond_backward(
+        &self,
+        target: &Target,
+        x: &NodeTransforms,
+        p: &NicpParams,
+    ) -> Vec<(u32, Corr)> {
+        if p.w_backward <= 0.0 || self.samples.is_empty() || target.points.is_empty() {
+            return Vec::new();
+        }
+        let def = self.deformed_samples(x);
+        let pts: Vec<[f64; 3]> = def.iter().map(|(v, _)| [v.x, v.y, v.z]).collect();
+        let Ok(tree) = ImmutableKdTree::<f64, 3>::new_from_slice(&pts) else {
+            return Vec::new();
+        };
+        let cos_max = p.max_normal_angle_deg.to_radians().cos();
+        let sign = if target.oriented {
+            self.normal_sign
+        } else {
+            None
+        };
+        let stride = (target.points.len() / p.backward_samples.max(1)).max(1);
+        let n_back = target.points.len().div_ceil(stride);
+        let scale = p.w_backward * self.samples.len() as f64 / n_back.max(1) as f64;
+        (0..target.points.len())
+            .into_par_iter()
+            .step_by(stride)
+            .filter_map(|j| {
+                let q = target.points[j];
+                let r = tree
+                    .query(&[q.x, q.y, q.z])
+                    .nearest_one::<SquaredEuclidean<f64>>()
+                    .execute();
+                let d = r.distance.max(0.0).sqrt();
+                if d > p.max_distance || d < p.backward_min_spacing * self.spacing {
+                    return None;
+                }
+                let (_, n) = def[r.item as usize];
+                let m = target.normals[j];
+                if n.norm_squared() > 0.0 && m.norm_squared() > 0.0 {
+                    let c = n.dot(&m) / m.norm();
+                    let c = match sign {
+                        Some(s) => s * c,
+                        None => c.abs(),
+                    };
+                    if c < cos_max {
+                        return None;
+                    }
+                }
+                let m = m.try_normalize(1e-12).unwrap_or_else(V3::zeros);
+                let psi = if d <= p.huber { 1.0 } else { p.huber / d };
+                Some((
+                    r.item as u32,
+                    Corr {
+                        q,
+                        m,
+                        psi: psi * scale,
+                    },
+                ))
+            })
+            .collect()
+    }
+
     fn data_matrix(&self, c: &Corr, p: &NicpParams) -> M3 {
         let s = c.psi / self.samples.len() as f64;
         s * (p.w_point * M3::identity() + p.w_plane * c.m * c.m.transpose())
     }
 
     /// Energy of Eq. 4 for fixed correspondences.
-    fn energy(&self, x: &NodeTransforms, corr: &[Option<Corr>], p: &NicpParams) -> f64 {
+    fn energy(&self, x: &NodeTransforms, corr: &Corrs, p: &NicpParams) -> f64 {
+        let back: Vec<f64> = corr
+            .back
+            .par_iter()
+            .with_min_len(256)
+            .map(|(i, c)| {
+                let s = &self.samples[*i as usize];
+                let r = self.deform(&s.rest, &self.influences[s.lo..s.hi], x) - c.q;
+                r.dot(&(self.data_matrix(c, p) * r))
+            })
+            .collect();
+        back.iter().sum::<f64>() + self.data_fwd(x, &corr.fwd, p) + self.arap_energy(x, &corr.arap)
+    }
+
+    /// Energy with the forward correspondences and the uniform ARAP weight (frame statistics).
+    fn energy_fwd(&self, x: &NodeTransforms, corr: &[Option<Corr>], p: &NicpParams) -> f64 {
+        let w = vec![p.w_arap; self.edges.len()];
+        self.data_fwd(x, corr, p) + self.arap_energy(x, &w)
+    }
+
+    /// Σ_e w_e c_e ‖r_e‖² with per-edge ARAP weights `w`.
+    fn arap_energy(&self, x: &NodeTransforms, w: &[f64]) -> f64 {
+        self.edges
+            .iter()
+            .zip(w)
+            .map(|(e, w)| w * e.c * self.arap_residual(e, x).norm_squared())
+            .sum()
+    }
+
+    /// Per-edge ARAP weights from the nodes' data support: the fraction of a node's sample weight that has a
+    /// forward correspondence. Edges between well-seen nodes get `w_arap`, edges at unseen nodes `w_arap_unseen`.
+    fn arap_weights(&self, fwd: &[Option<Corr>], p: &NicpParams) -> Vec<f64> {
+        let nn = self.n_nodes();
+        let (mut seen, mut all) = (vec![0.0f64; nn], vec![0.0f64; nn]);
+        for (s, c) in self.samples.iter().zip(fwd) {
+            for &(k, w) in &self.influences[s.lo..s.hi] {
+                all[k as usize] += w;
+                if c.is_some() {
+                    seen[k as usize] += w;
+                }
+            }
+        }
+        let support: Vec<f64> = seen
+            .iter()
+            .zip(&all)
+            .map(|(s, a)| if *a > 0.0 { s / a } else { 0.0 })
+            .collect();
+        self.edges
+            .iter()
+            .map(|e| {
+                let u = 1.0 - support[e.j as usize].min(support[e.k as usize]);
+                p.w_arap + (p.w_arap_unseen - p.w_arap) * u * u
+            })
+            .collect()
+    }
+
+    fn data_fwd(&self, x: &NodeTransforms, corr: &[Option<Corr>], p: &NicpParams) -> f64 {
         // Collected, then summed in order: a deterministic result whatever rayon's splitting.
         let terms: Vec<f64> = self
             .samples
@@ -598,13 +766,7 @@ impl<'a> Problem<'a> {
                 }
             })
             .collect();
-        let data: f64 = terms.iter().sum();
-        let arap: f64 = self
-            .edges
-            .iter()
-            .map(|e| e.c * self.arap_residual(e, x).norm_squared())
-            .sum();
-        data + p.w_arap * arap
+        terms.iter().sum()
     }
 
     fn arap_residual(&self, e: &Edge, x: &NodeTransforms) -> V3 {
@@ -615,23 +777,25 @@ impl<'a> Problem<'a> {
     }
 
     /// Normal equations JᵀWJ (blocks) and JᵀWr, and the energy at `x`.
-    fn assemble(
-        &self,
-        x: &NodeTransforms,
-        corr: &[Option<Corr>],
-        p: &NicpParams,
-    ) -> (Vec<M6>, Vec<f64>) {
+    fn assemble(&self, x: &NodeTransforms, corr: &Corrs, p: &NicpParams) -> (Vec<M6>, Vec<f64>) {
         let nb = self.blocks.len();
         let nn = self.n_nodes();
-        let ns = self.samples.len();
+        let all: Vec<(u32, Corr)> = corr
+            .fwd
+            .iter()
+            .enumerate()
+            .filter_map(|(i, c)| c.map(|c| (i as u32, c)))
+            .chain(corr.back.iter().copied())
+            .collect();
+        let ns = all.len();
         let parts = (rayon::current_num_threads().max(1) * 2).min(ns.div_ceil(512).max(1));
         let chunk = ns.div_ceil(parts);
         let accum = |range: std::ops::Range<usize>| {
             let mut blocks = vec![M6::zeros(); nb];
             let mut grad = vec![0.0; 6 * nn];
             let mut sk: Vec<(M3, M3, M3)> = Vec::with_capacity(8);
-            for i in range {
-                let Some(c) = &corr[i] else { continue };
+            for &(i, ref c) in &all[range] {
+                let i = i as usize;
                 let s = &self.samples[i];
                 let infl = &self.influences[s.lo..s.hi];
                 let v = self.deform(&s.rest, infl, x);
@@ -696,9 +860,9 @@ impl<'a> Problem<'a> {
             }
         }
         // ARAP edges.
-        if p.w_arap > 0.0 {
-            for e in &self.edges {
-                let c = p.w_arap * e.c;
+        {
+            for (e, w) in self.edges.iter().zip(&corr.arap) {
+                let c = w * e.c;
                 let (j, k) = (e.j as usize, e.k as usize);
                 let r = self.arap_residual(e, x);
                 let bj = x.rotations[j] * e.d;
@@ -884,9 +1048,14 @@ impl<'a> Problem<'a> {
                 max_distance: p.max_distance * (3.0 - it as f64).max(1.0),
                 ..p.clone()
             };
-            let corr = self.correspond(target, &x, &gate);
-            if corr.iter().all(Option::is_none) {
-                last_corr = Some(corr);
+            let fwd = self.correspond(target, &x, &gate);
+            let corr = Corrs {
+                arap: self.arap_weights(&fwd, p),
+                back: self.correspond_backward(target, &x, &gate),
+                fwd,
+            };
+            if corr.fwd.iter().all(Option::is_none) && corr.back.is_empty() {
+                last_corr = Some(corr.fwd);
                 break;
             }
             iterations += 1;
@@ -907,13 +1076,14 @@ impl<'a> Problem<'a> {
                                 tra = tra.max(v.abs());
                             }
                         }
-                        accepted = Some((xn, rot < 1e-4 && tra < tol_t));
+                        let small = (rot < 1e-4 && tra < tol_t) || e0 - e1 < p.tolerance * e0;
+                        accepted = Some((xn, small));
                         break;
                     }
                 }
                 lambda *= 8.0;
             }
-            last_corr = Some(corr);
+            last_corr = Some(corr.fwd);
             match accepted {
                 None => {
                     converged = true;
@@ -975,12 +1145,20 @@ impl<'a> Problem<'a> {
         };
         FrameStats {
             residual,
-            energy: self.energy(x, corr, p),
+            energy: self.energy_fwd(x, corr, p),
             iterations,
             inlier_fraction: d2.len() as f64 / self.samples.len().max(1) as f64,
             converged,
         }
     }
+}
+
+/// Forward correspondences (one per sample, if any) and backward ones (sample, correspondence).
+struct Corrs {
+    fwd: Vec<Option<Corr>>,
+    back: Vec<(u32, Corr)>,
+    /// ARAP weight per edge.
+    arap: Vec<f64>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -1005,13 +1183,18 @@ fn hash_params(h: &mut KeyHasher, p: &NicpParams) {
         .f64(p.w_point)
         .f64(p.w_plane)
         .f64(p.w_arap)
+        .f64(p.w_arap_unseen)
         .f64(p.max_distance)
         .f64(p.max_normal_angle_deg)
         .f64(p.huber)
         .f64(p.rigid_trigger)
         .u64(p.rigid_iterations as u64)
         .f64(p.lm_lambda)
-        .u64(p.predict as u64);
+        .u64(p.predict as u64)
+        .f64(p.w_backward)
+        .u64(p.backward_samples as u64)
+        .f64(p.backward_min_spacing)
+        .f64(p.tolerance);
 }
 
 fn digest_of<T: Serialize>(v: &T) -> Result<Digest, NodeError> {

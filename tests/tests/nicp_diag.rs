@@ -185,6 +185,37 @@ fn nicp_diag() {
             );
         }
     }
+    // Second picture: the observed cloud of the frame (grey); vertices off by > 3 cm: tracked red, truth blue.
+    {
+        let clouds = r
+            .output("bp", "clouds")
+            .and_then(|v| v.get::<t4d_nodes::types::PointClouds>())
+            .unwrap();
+        let mut img2 = vec![255u8; w * h * 3];
+        let mut put2 = |x: i64, y: i64, c: [u8; 3]| {
+            if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
+                let i = (y as usize * w + x as usize) * 3;
+                img2[i..i + 3].copy_from_slice(&c);
+            }
+        };
+        for p in clouds.frames[fr].points.iter().step_by(2) {
+            let (x, y) = px(p);
+            put2(x, y, [190, 190, 190]);
+        }
+        for v in (0..mesh.positions.len()).step_by(2) {
+            if errs[v].is_nan() || errs[v] < 0.03 {
+                continue;
+            }
+            let (x, y) = px(&truths[v]);
+            put2(x, y, [0, 0, 255]);
+            let (x, y) = px(&traj.positions[fr][v]);
+            put2(x, y, [255, 0, 0]);
+        }
+        let f = std::fs::File::create(format!("/tmp/diag/frame{fr}_off.png")).unwrap();
+        let mut enc = png::Encoder::new(f, w as u32, h as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.write_header().unwrap().write_image_data(&img2).unwrap();
+    }
     let f = std::fs::File::create(format!("/tmp/diag/frame{fr}.png")).unwrap();
     let mut enc = png::Encoder::new(f, w as u32, h as u32);
     enc.set_color(png::ColorType::Rgb);

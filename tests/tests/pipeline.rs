@@ -149,8 +149,9 @@ fn render_folder_roundtrip_reproduces_the_visible_surface() {
     );
 }
 
-/// Issue 4 asks for ≤ 1 % of the bounding-box diagonal at every frame on the Fox walk; NICP does not reach that
-/// yet (see the issue notes), so this guards the level it does reach: mean ≤ 2 %, every frame ≤ 4 %.
+/// Issue 4 asks for ≤ 1 % of the bounding-box diagonal at every frame on the 60-frame Fox walk (measured 0.64 %
+/// mean, 1.02 % worst: see the issue notes); this 30-frame version (0.68 % mean, 1.38 % worst) guards that level:
+/// mean ≤ 1 %, every frame ≤ 2 %.
 #[test]
 fn nicp_tracks_the_fox_walk() {
     let dir = tempfile::tempdir().unwrap();
@@ -171,12 +172,12 @@ fn nicp_tracks_the_fox_walk() {
         pct[0]
     );
     assert!(
-        m.values["mean_error_pct"] <= 2.0,
+        m.values["mean_error_pct"] <= 1.0,
         "mean {:.3} %",
         m.values["mean_error_pct"]
     );
     assert!(
-        pct.iter().all(|p| *p <= 4.0),
+        pct.iter().all(|p| *p <= 2.0),
         "worst frame {:.3} %",
         m.values["worst_frame_error_pct"]
     );

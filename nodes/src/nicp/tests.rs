@@ -510,8 +510,17 @@ fn bench_parts() {
     });
     let tg = tg.unwrap();
     let x = NodeTransforms::identity(graph.nodes.len());
-    let mut corr = vec![];
-    tm("correspond", 10, &mut || corr = pr.correspond(&tg, &x, &p));
+    let mut corr = Corrs {
+        fwd: vec![],
+        back: vec![],
+        arap: vec![p.w_arap; pr.edges.len()],
+    };
+    tm("correspond", 10, &mut || {
+        corr.fwd = pr.correspond(&tg, &x, &p)
+    });
+    tm("correspond_backward", 10, &mut || {
+        corr.back = pr.correspond_backward(&tg, &x, &p)
+    });
     let mut ab = None;
     tm("assemble", 10, &mut || {
         ab = Some(pr.assemble(&x, &corr, &p))
@@ -555,16 +564,20 @@ fn gradient_matches_finite_differences() {
         x.rotations[k] = Rotation3::new(V3::new(0.3 * a.sin(), 0.2 * a.cos(), 0.1)).into_inner();
         x.translations[k] = V3::new(0.01 * a.cos(), 0.02, -0.01 * a.sin());
     }
-    let corr: Vec<Option<Corr>> = (0..pr.samples.len())
-        .map(|i| {
-            let a = i as f64;
-            Some(Corr {
-                q: pr.samples[i].rest + V3::new(0.01 * a.sin(), 0.0, 0.01),
-                m: V3::new(a.cos(), 1.0, a.sin()).normalize(),
-                psi: 1.0,
-            })
-        })
-        .collect();
+    let corr = |i: usize, b: f64| Corr {
+        q: pr.samples[i].rest + V3::new(0.01 * (i as f64 + b).sin(), 0.0, 0.01 * b),
+        m: V3::new((i as f64 + b).cos(), 1.0, (i as f64).sin()).normalize(),
+        psi: 1.0 + b,
+    };
+    // Forward correspondences for every sample, and backward ones (several per sample for some).
+    let corr = Corrs {
+        fwd: (0..pr.samples.len()).map(|i| Some(corr(i, 0.0))).collect(),
+        back: (0..pr.samples.len())
+            .step_by(3)
+            .flat_map(|i| [(i as u32, corr(i, 0.5)), (i as u32, corr(i, 1.5))])
+            .collect(),
+        arap: (0..pr.edges.len()).map(|e| 0.1 + 0.01 * e as f64).collect(),
+    };
     let p = NicpParams {
         w_point: 0.3,
         ..Default::default()
@@ -582,6 +595,40 @@ fn gradient_matches_finite_differences() {
             (fd - 2.0 * grad[i]).abs() < 1e-6 + 1e-4 * fd.abs(),
             "unknown {i}: fd {fd} vs 2g {}",
             2.0 * grad[i]
+        );
+    }
+}
+
+/// Parameter sweep on the bend cases (full and front-half visibility):
+/// `SWEEP='w_arap: 0.01, iterations: 20;w_arap: 0.3' cargo test --release --workspace sweep_bend -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn sweep_bend() {
+    let total = 40f64.to_radians();
+    let full = bend_clouds(8, total, &all);
+    let half = bend_clouds(8, total, &|_, n| n.z > 0.05);
+    for spec in std::env::var("SWEEP").unwrap_or_default().split(';') {
+        use t4d_runtime::{ParamMap, ParamValue, Params};
+        let map: ParamMap = spec
+            .split(',')
+            .filter(|kv| kv.contains(':'))
+            .map(|kv| {
+                let (k, v) = kv.split_once(':').unwrap();
+                let v = v.trim();
+                let pv = v
+                    .parse::<i64>()
+                    .map(ParamValue::Int)
+                    .unwrap_or_else(|_| ParamValue::Float(v.parse().unwrap()));
+                (k.trim().to_string(), pv)
+            })
+            .collect();
+        let p = NicpParams::from_map(&map).unwrap();
+        let a = bend_error(&full, total, &p);
+        let b = bend_error(&half, total, &p);
+        eprintln!(
+            "SWEEP {spec}: full {:.3} % half {:.3} %",
+            100.0 * a,
+            100.0 * b
         );
     }
 }
