@@ -45,7 +45,6 @@ t4d_runtime::params! {
         max_queue: usize = 100000, "A* priority-queue cap (worst entries are dropped beyond it)", range(100.0, 10000000.0);
         max_expansions: usize = 2000, "A* expansions per search before giving up on a full match", range(10.0, 10000000.0);
         depth_bonus: f64 = 0.05, "A* priority bonus per matched joint (0 = plain A*; > 0 goes deeper first)", range(0.0, 1.0);
-        depth_bonus_max: f64 = 0.4, "when only part of the skeleton embeds, search again with the bonus doubled up to this and keep the result that embeds the most joints (a deeper-first search finds full matches a cheaper search gives up on, at some cost in placement; 0 = no retry)", range(0.0, 1.0);
         keep_orientations: usize = 2, "orientations kept for partial matching after the full-skeleton search", range(1.0, 8.0);
         budget: f64 = 0.0, "total penalty budget of a branch (0 = auto: max(1, (compressed joints − 1)/12))", range(0.0, 100.0);
         fat_root: bool = true, "restrict the root to the 50 largest spheres (Pinocchio's fat joints)";
@@ -261,32 +260,7 @@ fn embed_oriented(
 }
 
 /// Embed a motion skeleton (rest pose = `joints`) into a target mesh; weights by bone heat.
-///
-/// When the search embeds only part of the skeleton, it is repeated with the depth bonus doubled (up to
-/// `depth_bonus_max`), keeping the result that embeds the most joints (the first such, i.e. the least biased search).
 pub fn embed(
-    skel: &MotionSkeleton,
-    target: &Mesh,
-    p: &EmbedParams,
-) -> Result<(Rig, EmbedReport), String> {
-    let mut best = embed_once(skel, target, p)?;
-    let mut bonus = p.depth_bonus;
-    while best.1.joints_embedded < best.1.joints_total && p.depth_bonus_max > bonus {
-        bonus = (2.0 * bonus).max(0.05).min(p.depth_bonus_max);
-        let q = EmbedParams {
-            depth_bonus: bonus,
-            ..p.clone()
-        };
-        let r = embed_once(skel, target, &q)?;
-        if r.1.joints_embedded > best.1.joints_embedded {
-            best = r;
-        }
-    }
-    Ok(best)
-}
-
-/// One embedding with the params as given (no retry).
-pub fn embed_once(
     skel: &MotionSkeleton,
     target: &Mesh,
     p: &EmbedParams,
@@ -526,7 +500,7 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            2,
+            1,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )
