@@ -746,12 +746,30 @@ impl EditorModel {
     }
 }
 
+/// `p` made absolute: canonical when it exists, else joined to the working directory with `.` and `..` resolved
+/// lexically (output files often do not exist yet).
 fn absolute(p: &Path) -> PathBuf {
-    std::fs::canonicalize(p).unwrap_or_else(|_| {
+    if let Ok(c) = std::fs::canonicalize(p) {
+        return c;
+    }
+    let joined = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
         std::env::current_dir()
             .map(|d| d.join(p))
             .unwrap_or_else(|_| p.to_path_buf())
-    })
+    };
+    let mut out = PathBuf::new();
+    for c in joined.components() {
+        match c {
+            std::path::Component::CurDir => {}
+            std::path::Component::ParentDir => {
+                out.pop();
+            }
+            c => out.push(c),
+        }
+    }
+    out
 }
 
 /// `target` relative to the folder `from` (both absolute), with `..` as needed.
