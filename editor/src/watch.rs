@@ -8,6 +8,7 @@ use std::sync::mpsc::{channel, Receiver};
 use std::sync::Arc;
 
 use notify::{RecommendedWatcher, RecursiveMode, Watcher};
+use t4d_runtime::watch::{rearm, watch_targets, WatchOp};
 
 /// What changed on disk since the last poll.
 #[derive(Debug, Default, PartialEq, Eq)]
@@ -56,37 +57,21 @@ impl FileWatch {
     pub fn set(&mut self, graph: Option<&Path>, inputs: &BTreeSet<PathBuf>) {
         self.graph = graph.map(abs);
         self.inputs = inputs.iter().map(|p| abs(p)).collect();
-        let mut targets: Vec<(PathBuf, RecursiveMode)> = Vec::new();
-        for p in self.graph.iter().chain(self.inputs.iter()) {
-            let t = if p.is_dir() {
-                (p.clone(), RecursiveMode::Recursive)
-            } else {
-                (
-                    p.parent()
-                        .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
-                    RecursiveMode::NonRecursive,
-                )
-            };
-            if !targets.iter().any(|(q, _)| *q == t.0) {
-                targets.push(t);
-            }
-        }
+        let targets = watch_targets(self.graph.iter().chain(self.inputs.iter()));
         let Some(w) = self.watcher.as_mut() else {
             return;
         };
-        let keep: Vec<PathBuf> = targets.iter().map(|(p, _)| p.clone()).collect();
-        self.watched.retain(|p| {
-            let k = keep.contains(p);
-            if !k {
-                let _ = w.unwatch(p);
+        rearm(&mut self.watched, &targets, |op| match op {
+            WatchOp::Unwatch(p) => w.unwatch(p).is_ok(),
+            WatchOp::Watch(p, recursive) => {
+                let mode = if recursive {
+                    RecursiveMode::Recursive
+                } else {
+                    RecursiveMode::NonRecursive
+                };
+                w.watch(p, mode).is_ok()
             }
-            k
         });
-        for (p, mode) in targets {
-            if !self.watched.contains(&p) && w.watch(&p, mode).is_ok() {
-                self.watched.push(p);
-            }
-        }
     }
 
     /// Drain pending events.

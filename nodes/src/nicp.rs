@@ -586,15 +586,28 @@ impl<'a> Problem<'a> {
         }
     }
 
-    /// Closest-point correspondences with distance / normal gating and Huber weights.
-    fn correspond(&self, target: &Target, x: &NodeTransforms, p: &NicpParams) -> Vec<Option<Corr>> {
-        let cos_max = p.max_normal_angle_deg.to_radians().cos();
-        let sign = if target.oriented {
+    /// The sign between source and frame normals to compare with (None: compare |cos|).
+    fn sign_for(&self, target: &Target) -> Option<f64> {
+        if target.oriented {
             self.normal_sign
         } else {
             None
-        };
-        let def = self.deformed_samples(x);
+        }
+    }
+
+    /// Closest-point correspondences with distance / normal gating and Huber weights.
+    fn correspond(&self, target: &Target, x: &NodeTransforms, p: &NicpParams) -> Vec<Option<Corr>> {
+        self.correspond_at(target, &self.deformed_samples(x), p)
+    }
+
+    /// [`Problem::correspond`] for already deformed samples `def` (position, normal).
+    fn correspond_at(
+        &self,
+        target: &Target,
+        def: &[(V3, V3)],
+        p: &NicpParams,
+    ) -> Vec<Option<Corr>> {
+        let gate = NormalGate::new(self.sign_for(target), p);
         def.par_iter()
             .with_min_len(256)
             .map(|(v, n)| {
@@ -602,24 +615,7 @@ impl<'a> Problem<'a> {
                 if d > p.max_distance {
                     return None;
                 }
-                let m = target.normals[i];
-                if n.norm_squared() > 0.0 && m.norm_squared() > 0.0 {
-                    let c = n.dot(&m) / m.norm();
-                    let c = match sign {
-                        Some(s) => s * c,
-                        None => c.abs(),
-                    };
-                    if c < cos_max {
-                        return None;
-                    }
-                }
-                let m = m.try_normalize(1e-12).unwrap_or_else(V3::zeros);
-                let psi = if d <= p.huber { 1.0 } else { p.huber / d };
-                Some(Corr {
-                    q: target.points[i],
-                    m,
-                    psi,
-                })
+                gate.corr(target.points[i], target.normals[i], n, d, p.huber)
             })
             .collect()
     }
@@ -630,23 +626,17 @@ impl<'a> Problem<'a> {
     fn correspond_backward(
         &self,
         target: &Target,
-        x: &NodeTransforms,
+        def: &[(V3, V3)],
         p: &NicpParams,
     ) -> Vec<(u32, Corr)> {
-        if p.w_backward <= 0.0 || self.samples.is_empty() || target.points.is_empty() {
+        if p.w_backward <= 0.0 || def.is_empty() || target.points.is_empty() {
             return Vec::new();
         }
-        let def = self.deformed_samples(x);
         let pts: Vec<[f64; 3]> = def.iter().map(|(v, _)| [v.x, v.y, v.z]).collect();
         let Ok(tree) = ImmutableKdTree::<f64, 3>::new_from_slice(&pts) else {
             return Vec::new();
         };
-        let cos_max = p.max_normal_angle_deg.to_radians().cos();
-        let sign = if target.oriented {
-            self.normal_sign
-        } else {
-            None
-        };
+        let gate = NormalGate::new(self.sign_for(target), p);
         let stride = (target.points.len() / p.backward_samples.max(1)).max(1);
         let n_back = target.points.len().div_ceil(stride);
         let scale = p.w_backward * self.samples.len() as f64 / n_back.max(1) as f64;
@@ -664,25 +654,12 @@ impl<'a> Problem<'a> {
                     return None;
                 }
                 let (_, n) = def[r.item as usize];
-                let m = target.normals[j];
-                if n.norm_squared() > 0.0 && m.norm_squared() > 0.0 {
-                    let c = n.dot(&m) / m.norm();
-                    let c = match sign {
-                        Some(s) => s * c,
-                        None => c.abs(),
-                    };
-                    if c < cos_max {
-                        return None;
-                    }
-                }
-                let m = m.try_normalize(1e-12).unwrap_or_else(V3::zeros);
-                let psi = if d <= p.huber { 1.0 } else { p.huber / d };
+                let c = gate.corr(q, target.normals[j], &n, d, p.huber)?;
                 Some((
                     r.item as u32,
                     Corr {
-                        q,
-                        m,
-                        psi: psi * scale,
+                        psi: c.psi * scale,
+                        ..c
                     },
                 ))
             })
@@ -1048,10 +1025,11 @@ impl<'a> Problem<'a> {
                 max_distance: p.max_distance * (3.0 - it as f64).max(1.0),
                 ..p.clone()
             };
-            let fwd = self.correspond(target, &x, &gate);
+            let def = self.deformed_samples(&x);
+            let fwd = self.correspond_at(target, &def, &gate);
             let corr = Corrs {
                 arap: self.arap_weights(&fwd, p),
-                back: self.correspond_backward(target, &x, &gate),
+                back: self.correspond_backward(target, &def, &gate),
                 fwd,
             };
             if corr.fwd.iter().all(Option::is_none) && corr.back.is_empty() {
@@ -1150,6 +1128,41 @@ impl<'a> Problem<'a> {
             inlier_fraction: d2.len() as f64 / self.samples.len().max(1) as f64,
             converged,
         }
+    }
+}
+
+/// The normal-compatibility test shared by forward and backward correspondences.
+struct NormalGate {
+    sign: Option<f64>,
+    cos_max: f64,
+}
+
+impl NormalGate {
+    fn new(sign: Option<f64>, p: &NicpParams) -> Self {
+        NormalGate {
+            sign,
+            cos_max: p.max_normal_angle_deg.to_radians().cos(),
+        }
+    }
+
+    /// The correspondence to frame point `q` (normal `m`) of a sample with normal `n` at distance `d`, unless the
+    /// normals disagree; Huber-weighted with threshold `huber`.
+    fn corr(&self, q: V3, m: V3, n: &V3, d: f64, huber: f64) -> Option<Corr> {
+        if n.norm_squared() > 0.0 && m.norm_squared() > 0.0 {
+            let c = n.dot(&m) / m.norm();
+            let c = match self.sign {
+                Some(s) => s * c,
+                None => c.abs(),
+            };
+            if c < self.cos_max {
+                return None;
+            }
+        }
+        Some(Corr {
+            q,
+            m: m.try_normalize(1e-12).unwrap_or_else(V3::zeros),
+            psi: if d <= huber { 1.0 } else { huber / d },
+        })
     }
 }
 

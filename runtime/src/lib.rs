@@ -14,6 +14,7 @@ pub mod node;
 pub mod params;
 pub mod port;
 pub mod registry;
+pub mod watch;
 
 pub use cache::{write_atomic, Cache};
 pub use digest::{Digest, KeyHasher};

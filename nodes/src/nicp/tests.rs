@@ -519,7 +519,7 @@ fn bench_parts() {
         corr.fwd = pr.correspond(&tg, &x, &p)
     });
     tm("correspond_backward", 10, &mut || {
-        corr.back = pr.correspond_backward(&tg, &x, &p)
+        corr.back = pr.correspond_backward(&tg, &pr.deformed_samples(&x), &p)
     });
     let mut ab = None;
     tm("assemble", 10, &mut || {
