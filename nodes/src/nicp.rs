@@ -70,7 +70,8 @@ t4d_runtime::params! {
         backward_min_spacing: f64 = 3.0, "only frame points farther than this × the samples' median spacing from every deformed sample take part in the backward term (well-explained points would add nothing but sampling bias)", range(0.0, 1e6);
         backward_samples: usize = 3000, "frame points sampled for the backward term", range(1.0, 1e7);
         tolerance: f64 = 0.0, "a frame stops early when an iteration lowers the energy by less than this fraction of it (0: only when the steps vanish)", range(0.0, 1.0);
-        predict: bool = true, "warm start by constant-velocity extrapolation of the two previous frames (else the previous frame)";
+        normal_search: f64 = 0.02, "closest points are searched in position + this × normal (6-D), so that on curved surfaces a sample matches where the normals agree and the surface cannot slide around its curvature (0: by position only)", range(0.0, 1e6), unit("scene units");
+        predict: bool = false, "warm start by constant-velocity extrapolation of the two previous frames (else the previous frame)";
     }
 }
 
@@ -123,7 +124,7 @@ struct FrameRecord {
 }
 
 /// Bump when the registration result for the same inputs changes (part of the per-frame keys).
-const NODE_VERSION: u32 = 2;
+const NODE_VERSION: u32 = 3;
 
 fn err(msg: impl Into<String>) -> NodeError {
     NodeError::invalid(format!("NICP: {}", msg.into()))
@@ -219,6 +220,8 @@ pub struct Target<'a> {
     /// Whether the normals have a consistent orientation (given, or estimated and turned to the camera).
     oriented: bool,
     tree: ImmutableKdTree<f64, 3>,
+    /// Position + κ·normal tree for the normal-augmented search (oriented normals and κ > 0 only), with κ.
+    tree6: Option<(ImmutableKdTree<f64, 6>, f64)>,
 }
 
 impl<'a> Target<'a> {
@@ -226,6 +229,7 @@ impl<'a> Target<'a> {
         cloud: &'a PointCloud,
         camera_center: Option<V3>,
         frame: usize,
+        normal_search: f64,
     ) -> Result<Self, NodeError> {
         validate_cloud(frame, cloud)?;
         let pts: Vec<[f64; 3]> = cloud.points.iter().map(|p| [p.x, p.y, p.z]).collect();
@@ -236,12 +240,45 @@ impl<'a> Target<'a> {
         } else {
             estimate_normals(&cloud.points, &tree, camera_center)
         };
+        let tree6 = if oriented && normal_search > 0.0 {
+            let pts6: Vec<[f64; 6]> = cloud
+                .points
+                .iter()
+                .zip(&normals)
+                .map(|(p, n)| {
+                    let n = n.try_normalize(1e-12).unwrap_or_else(V3::zeros) * normal_search;
+                    [p.x, p.y, p.z, n.x, n.y, n.z]
+                })
+                .collect();
+            let t6 = ImmutableKdTree::new_from_slice(&pts6)
+                .map_err(|e| err(format!("6-D kd-tree of frame {frame}: {e:?}")))?;
+            Some((t6, normal_search))
+        } else {
+            None
+        };
         Ok(Target {
             points: &cloud.points,
             normals,
             oriented,
             tree,
+            tree6,
         })
+    }
+
+    /// Closest point in position + κ·normal space to `p` with (target-oriented) normal `n`; plain closest point
+    /// without the 6-D tree or a normal.
+    fn nearest_with_normal(&self, p: &V3, n: Option<V3>) -> (usize, f64) {
+        match (&self.tree6, n) {
+            (Some((t6, k)), Some(n)) if n.norm_squared() > 0.0 => {
+                let r = t6
+                    .query(&[p.x, p.y, p.z, k * n.x, k * n.y, k * n.z])
+                    .nearest_one::<SquaredEuclidean<f64>>()
+                    .execute();
+                let i = r.item as usize;
+                (i, (self.points[i] - p).norm())
+            }
+            _ => self.nearest(p),
+        }
     }
 
     fn nearest(&self, p: &V3) -> (usize, f64) {
@@ -298,6 +335,8 @@ fn estimate_normals(
 
 /// A sampled source vertex.
 struct Sample {
+    /// Mesh vertex id.
+    vertex: u32,
     rest: V3,
     normal: V3,
     /// Range into `Problem::influences`.
@@ -445,6 +484,7 @@ impl<'a> Problem<'a> {
             }
             sample_blocks.push(b);
             samples.push(Sample {
+                vertex: v,
                 rest: mesh.positions[v as usize],
                 normal: rest_normals[v as usize],
                 lo,
@@ -607,11 +647,12 @@ impl<'a> Problem<'a> {
         def: &[(V3, V3)],
         p: &NicpParams,
     ) -> Vec<Option<Corr>> {
-        let gate = NormalGate::new(self.sign_for(target), p);
+        let sign = self.sign_for(target);
+        let gate = NormalGate::new(sign, p);
         def.par_iter()
             .with_min_len(256)
             .map(|(v, n)| {
-                let (i, d) = target.nearest(v);
+                let (i, d) = target.nearest_with_normal(v, sign.map(|s| s * n));
                 if d > p.max_distance {
                     return None;
                 }
@@ -1085,6 +1126,77 @@ impl<'a> Problem<'a> {
         (x, stats)
     }
 
+    /// Eq. 4 at `x` with correspondences found at `x` (diagnostics: compare the energy of two poses).
+    pub fn icp_energy(&self, target: &Target, x: &NodeTransforms, p: &NicpParams) -> f64 {
+        let def = self.deformed_samples(x);
+        let fwd = self.correspond_at(target, &def, p);
+        let corr = Corrs {
+            arap: self.arap_weights(&fwd, p),
+            back: self.correspond_backward(target, &def, p),
+            fwd,
+        };
+        self.energy(x, &corr, p)
+    }
+
+    /// Fit the node transforms to known target positions of the mesh vertices (`targets[v]`, None: no target),
+    /// point-to-point with a uniform ARAP weight `w_arap`: the best the deformation graph can do with perfect
+    /// correspondences (diagnostics: the representation floor of a tracking error).
+    pub fn fit_known(
+        &self,
+        init: &NodeTransforms,
+        targets: &[Option<V3>],
+        w_arap: f64,
+        iterations: u32,
+    ) -> NodeTransforms {
+        let p = NicpParams {
+            w_point: 1.0,
+            w_plane: 0.0,
+            ..Default::default()
+        };
+        let corr = Corrs {
+            fwd: self
+                .samples
+                .iter()
+                .map(|s| {
+                    targets
+                        .get(s.vertex as usize)
+                        .copied()
+                        .flatten()
+                        .map(|q| Corr {
+                            q,
+                            m: V3::zeros(),
+                            psi: 1.0,
+                        })
+                })
+                .collect(),
+            back: Vec::new(),
+            arap: vec![w_arap; self.edges.len()],
+        };
+        let mut x = init.clone();
+        let mut lambda = p.lm_lambda;
+        for _ in 0..iterations {
+            let (blocks, grad) = self.assemble(&x, &corr, &p);
+            let e0 = self.energy(&x, &corr, &p);
+            let mut next = None;
+            for _ in 0..8 {
+                if let Ok(delta) = self.solve(&blocks, &grad, lambda) {
+                    let xn = self.apply(&x, &delta);
+                    if self.energy(&xn, &corr, &p) <= e0 {
+                        lambda = (lambda / 3.0).max(1e-12);
+                        next = Some(xn);
+                        break;
+                    }
+                }
+                lambda *= 8.0;
+            }
+            match next {
+                Some(xn) => x = xn,
+                None => break,
+            }
+        }
+        x
+    }
+
     fn frame_stats(
         &self,
         target: &Target,
@@ -1207,7 +1319,8 @@ fn hash_params(h: &mut KeyHasher, p: &NicpParams) {
         .f64(p.w_backward)
         .u64(p.backward_samples as u64)
         .f64(p.backward_min_spacing)
-        .f64(p.tolerance);
+        .f64(p.tolerance)
+        .f64(p.normal_search);
 }
 
 fn digest_of<T: Serialize>(v: &T) -> Result<Digest, NodeError> {
@@ -1318,14 +1431,14 @@ pub fn track_memo(
             None => {
                 if problem.is_none() {
                     let mut pr = Problem::new(mesh, graph, p.samples)?;
-                    let t0 = Target::new(&clouds.frames[0], camera_center, 0)?;
+                    let t0 = Target::new(&clouds.frames[0], camera_center, 0, 0.0)?;
                     pr.orient_normals(&t0, p.max_distance);
                     problem = Some(pr);
                 }
                 let pr = problem
                     .as_ref()
                     .ok_or_else(|| NodeError::Other("NICP: setup failed".into()))?;
-                let target = Target::new(cloud, camera_center, t)?;
+                let target = Target::new(cloud, camera_center, t, p.normal_search)?;
                 let rec = if t == 0 {
                     // Frame 0 is the source frame: identity transforms, stats against its cloud.
                     let x = NodeTransforms::identity(nn);

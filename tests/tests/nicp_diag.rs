@@ -129,6 +129,102 @@ fn nicp_diag() {
             md / n
         );
     }
+    // Visible at this frame (the true point is what its pixel sees) or occluded; error split along the camera ray
+    // (depth) and across it.
+    {
+        let cam = &video.camera;
+        let c2w = cam.cam_to_world;
+        let rot = c2w.fixed_view::<3, 3>(0, 0).into_owned();
+        let org = V3::new(c2w[(0, 3)], c2w[(1, 3)], c2w[(2, 3)]);
+        let depth = &video.frames[fr].depth;
+        let mut acc = [(0.0f64, 0.0f64, 0.0f64, 0usize); 2];
+        for v in 0..mesh.positions.len() {
+            if errs[v].is_nan() {
+                continue;
+            }
+            let pc = rot.transpose() * (truths[v] - org);
+            let (u, w) = (cam.fx * pc.x / pc.z + cam.cx, cam.fy * pc.y / pc.z + cam.cy);
+            let (ui, wi) = (u.floor() as i64, w.floor() as i64);
+            let vis =
+                ui >= 0 && wi >= 0 && (ui as u32) < cam.width && (wi as u32) < cam.height && {
+                    let d = depth[wi as usize * cam.width as usize + ui as usize] as f64;
+                    d.is_finite() && d > 0.0 && (d - pc.z).abs() < 0.01
+                };
+            let e = traj.positions[fr][v] - truths[v];
+            let ray = (truths[v] - org).normalize();
+            let along = e.dot(&ray).abs();
+            let across = (e - e.dot(&ray) * ray).norm();
+            let a = &mut acc[vis as usize];
+            a.0 += errs[v];
+            a.1 += along;
+            a.2 += across;
+            a.3 += 1;
+        }
+        for (name, a) in ["occluded", "visible"].iter().zip(acc) {
+            let n = a.3.max(1) as f64;
+            eprintln!(
+                "{name}: {} vertices, mean error {:.4} m (along ray {:.4}, across {:.4}), share of the total {:.4} m",
+                a.3,
+                a.0 / n,
+                a.1 / n,
+                a.2 / n,
+                a.0 / (acc[0].3 + acc[1].3).max(1) as f64
+            );
+        }
+    }
+    // Representation floor: fit the deformation graph to the true positions themselves (dense closest points,
+    // point-to-point), starting from the tracked result.
+    if std::env::var("ORACLE").is_ok() {
+        use t4d_nodes::nicp::{NicpParams, NodeTransforms, Problem, Target};
+        let graph = r
+            .output("graph", "graph")
+            .and_then(|v| v.get::<t4d_nodes::types::DeformGraph>())
+            .unwrap();
+        let targets: Vec<Option<V3>> = (0..mesh.positions.len())
+            .map(|v| (!errs[v].is_nan()).then_some(truths[v]))
+            .collect();
+        let pr = Problem::new(&mesh, &graph, 5000).unwrap();
+        let x0 = NodeTransforms {
+            rotations: traj.node_rotations[fr].clone(),
+            translations: traj.node_translations[fr].clone(),
+        };
+        for w_arap in [0.01, 0.001] {
+            let x = pr.fit_known(&x0, &targets, w_arap, 30);
+            let pos = pr.deform_all(&x);
+            let (mut s, mut n) = (0.0, 0.0);
+            for v in 0..mesh.positions.len() {
+                if !errs[v].is_nan() {
+                    s += (pos[v] - truths[v]).norm();
+                    n += 1.0;
+                }
+            }
+            let clouds = r
+                .output("bp", "clouds")
+                .and_then(|v| v.get::<t4d_nodes::types::PointClouds>())
+                .unwrap();
+            let c2w = video.camera.cam_to_world;
+            let cc = V3::new(c2w[(0, 3)], c2w[(1, 3)], c2w[(2, 3)]);
+            // The default params, with `KAPPA` as `normal_search` (match NICP_PARAMS by hand).
+            let np = NicpParams {
+                normal_search: std::env::var("KAPPA")
+                    .ok()
+                    .and_then(|s| s.parse().ok())
+                    .unwrap_or(0.0),
+                ..Default::default()
+            };
+            let ks = np.normal_search;
+            let mut pr2 = Problem::new(&mesh, &graph, np.samples).unwrap();
+            let t0 = Target::new(&clouds.frames[0], Some(cc), 0, 0.0).unwrap();
+            pr2.orient_normals(&t0, np.max_distance);
+            let tg = Target::new(&clouds.frames[fr], Some(cc), fr, ks).unwrap();
+            eprintln!(
+                "oracle fit (w_arap {w_arap}): mean error {:.4} m; Eq. 4 energy at the tracked pose {:.4e}, at the oracle pose {:.4e}",
+                s / n,
+                pr2.icp_energy(&tg, &x0, &np),
+                pr2.icp_energy(&tg, &x, &np)
+            );
+        }
+    }
     for hb in 0..6 {
         eprintln!(
             "height band {hb}: low-x {:.3} m ({}), high-x {:.3} m ({})",

@@ -149,9 +149,9 @@ fn render_folder_roundtrip_reproduces_the_visible_surface() {
     );
 }
 
-/// Issue 4 asks for ≤ 1 % of the bounding-box diagonal at every frame on the 60-frame Fox walk (measured 0.64 %
-/// mean, 1.02 % worst: see the issue notes); this 30-frame version (0.68 % mean, 1.38 % worst) guards that level:
-/// mean ≤ 1 %, every frame ≤ 2 %.
+/// Issue 4 asks for ≤ 1 % of the bounding-box diagonal at every frame on the 60-frame Fox walk (measured 0.52 %
+/// mean, 0.97 % worst: see the issue notes); this 30-frame version (0.55 % mean, 1.19 % worst) guards that level:
+/// mean ≤ 0.8 %, every frame ≤ 1.5 %.
 #[test]
 fn nicp_tracks_the_fox_walk() {
     let dir = tempfile::tempdir().unwrap();
@@ -172,12 +172,12 @@ fn nicp_tracks_the_fox_walk() {
         pct[0]
     );
     assert!(
-        m.values["mean_error_pct"] <= 1.0,
+        m.values["mean_error_pct"] <= 0.8,
         "mean {:.3} %",
         m.values["mean_error_pct"]
     );
     assert!(
-        pct.iter().all(|p| *p <= 2.0),
+        pct.iter().all(|p| *p <= 1.5),
         "worst frame {:.3} %",
         m.values["worst_frame_error_pct"]
     );

@@ -506,7 +506,7 @@ fn bench_parts() {
     let pr = pr.unwrap();
     let mut tg = None;
     tm("target", 3, &mut || {
-        tg = Some(Target::new(&cloud, None, 1).unwrap())
+        tg = Some(Target::new(&cloud, None, 1, 0.0).unwrap())
     });
     let tg = tg.unwrap();
     let x = NodeTransforms::identity(graph.nodes.len());
@@ -631,4 +631,39 @@ fn sweep_bend() {
             100.0 * b
         );
     }
+}
+
+#[test]
+fn normal_augmented_search_matches_where_normals_agree() {
+    // Two parallel sheets 1 cm apart facing opposite ways, and a point 4 mm above the lower one whose normal
+    // agrees with the upper one: by position the lower sheet is nearer, in position + κ·normal the upper one.
+    let mut cloud = PointCloud::default();
+    for i in 0..20 {
+        for j in 0..20 {
+            let (x, z) = (i as f64 * 0.002, j as f64 * 0.002);
+            cloud.points.push(V3::new(x, 0.0, z));
+            cloud.normals.push(V3::new(0.0, -1.0, 0.0));
+            cloud.points.push(V3::new(x, 0.01, z));
+            cloud.normals.push(V3::new(0.0, 1.0, 0.0));
+        }
+    }
+    let p = V3::new(0.02, 0.004, 0.02);
+    let n = Some(V3::new(0.0, 1.0, 0.0));
+    let plain = Target::new(&cloud, None, 0, 0.0).unwrap();
+    let (i, d) = plain.nearest_with_normal(&p, n);
+    assert!(
+        cloud.points[i].y == 0.0 && (d - 0.004).abs() < 1e-9,
+        "{:?} {d}",
+        cloud.points[i]
+    );
+    let aug = Target::new(&cloud, None, 0, 0.02).unwrap();
+    let (i, d) = aug.nearest_with_normal(&p, n);
+    assert!(
+        cloud.points[i].y == 0.01 && (d - 0.006).abs() < 1e-9,
+        "{:?} {d}",
+        cloud.points[i]
+    );
+    // Without a normal the search is by position.
+    let (i, _) = aug.nearest_with_normal(&p, None);
+    assert_eq!(cloud.points[i].y, 0.0);
 }
