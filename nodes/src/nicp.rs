@@ -11,7 +11,7 @@
 //!
 //! over `S` sampled source vertices, with q_i the closest point of P^t (kiddo kd-tree) and m_i its normal.
 //!
-//! Two additions to the paper's energy make single-view tracking hold when parts overlap in the view (the near
+//! Three additions to the paper's energy make single-view tracking hold when parts overlap in the view (the near
 //! and far legs of a walking animal seen from the side):
 //! - a **backward data term** (`w_backward`): sampled frame points that no deformed sample lies near (farther than
 //!   `backward_min_spacing` × the samples' spacing) pull their closest sample, with the same point/plane form and
@@ -20,13 +20,19 @@
 //!   left out, as they would only add sampling bias;
 //! - **visibility-aware stiffness**: an edge's ARAP weight blends from `w_arap` (both nodes have data) to
 //!   `w_arap_unseen` (a node whose samples found no correspondence) by (1 − the less-seen node's data
-//!   support)², so parts hidden in a frame keep their shape while seen parts may bend freely.
+//!   support)², so parts hidden in a frame keep their shape while seen parts may bend freely;
+//! - **normal-augmented closest points** (`normal_search` κ): a sample's correspondence is its nearest frame
+//!   point in position + κ·normal space (a 6-D kd-tree), so that on curved surfaces it matches where the normals
+//!   agree; plain closest points let the tracked surface slide around its curvature, which on the Fox was most
+//!   of the remaining error.
 //! Correspondences farther than `max_distance` (3× in the first iteration, 2× in the second: coarse to fine) or
 //! whose normals disagree by more than `max_normal_angle_deg` are dropped; the rest are Huber-weighted (ψ). Unlike the paper's code (Adam on a GPU, 100 iterations per frame, ~30 s
 //! per frame) we solve it like NeuralTracking / DynamicFusion: Levenberg–Marquardt on the sparse normal equations
 //! with 6 unknowns per node (a local axis-angle increment, R ← exp([ω]×) R, and a translation increment),
 //! `(JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr`, factored by faer's sparse Cholesky (symbolic analysis once per sequence, the
-//! sparsity pattern being fixed; numeric factorisation per iteration). Correspondences are refreshed every
+//! sparsity pattern being fixed). The first iteration of a frame factorises; later ones, whose matrices differ
+//! only by the creeping correspondences, solve by conjugate gradients preconditioned with that factor (an inexact
+//! Gauss–Newton step, refactorising when it does not converge). Correspondences are refreshed every
 //! iteration; each frame is warm-started from the previous one, and a trimmed rigid ICP (Kabsch) runs first when
 //! the frame moved far.
 //!
@@ -35,10 +41,10 @@
 
 use std::num::NonZeroUsize;
 
-use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholesky};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, LltRef, SymbolicCholesky};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
-use faer::{Conj, Mat, Par, Side};
+use faer::{Conj, Par, Side};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix6, Rotation3, SMatrix, SymmetricEigen};
 use rayon::prelude::*;
@@ -70,7 +76,7 @@ t4d_runtime::params! {
         backward_min_spacing: f64 = 3.0, "only frame points farther than this × the samples' median spacing from every deformed sample take part in the backward term (well-explained points would add nothing but sampling bias)", range(0.0, 1e6);
         backward_samples: usize = 3000, "frame points sampled for the backward term", range(1.0, 1e7);
         tolerance: f64 = 0.0, "a frame stops early when an iteration lowers the energy by less than this fraction of it (0: only when the steps vanish)", range(0.0, 1.0);
-        normal_search: f64 = 0.02, "closest points are searched in position + this × normal (6-D), so that on curved surfaces a sample matches where the normals agree and the surface cannot slide around its curvature (0: by position only)", range(0.0, 1e6), unit("scene units");
+        normal_search: f64 = 0.025, "closest points are searched in position + this × normal (6-D), so that on curved surfaces a sample matches where the normals agree and the surface cannot slide around its curvature (0: by position only)", range(0.0, 1e6), unit("scene units");
         predict: bool = false, "warm start by constant-velocity extrapolation of the two previous frames (else the previous frame)";
     }
 }
@@ -124,7 +130,13 @@ struct FrameRecord {
 }
 
 /// Bump when the registration result for the same inputs changes (part of the per-frame keys).
-const NODE_VERSION: u32 = 3;
+const NODE_VERSION: u32 = 4;
+
+/// Relative residual at which a preconditioned conjugate-gradient solve is accepted (an inexact Gauss–Newton
+/// step: the correspondences move more than this between iterations).
+const PCG_TOLERANCE: f64 = 1e-2;
+/// Conjugate-gradient iterations before a solve falls back to a fresh factorisation.
+const PCG_MAX_ITERATIONS: usize = 12;
 
 fn err(msg: impl Into<String>) -> NodeError {
     NodeError::invalid(format!("NICP: {}", msg.into()))
@@ -221,7 +233,7 @@ pub struct Target<'a> {
     oriented: bool,
     tree: ImmutableKdTree<f64, 3>,
     /// Position + κ·normal tree for the normal-augmented search (oriented normals and κ > 0 only), with κ.
-    tree6: Option<(ImmutableKdTree<f64, 6>, f64)>,
+    tree6: Option<(ImmutableKdTree<f32, 6>, f64)>,
 }
 
 impl<'a> Target<'a> {
@@ -241,13 +253,14 @@ impl<'a> Target<'a> {
             estimate_normals(&cloud.points, &tree, camera_center)
         };
         let tree6 = if oriented && normal_search > 0.0 {
-            let pts6: Vec<[f64; 6]> = cloud
+            // f32: twice as fast to search; the distance is recomputed in f64.
+            let pts6: Vec<[f32; 6]> = cloud
                 .points
                 .iter()
                 .zip(&normals)
                 .map(|(p, n)| {
                     let n = n.try_normalize(1e-12).unwrap_or_else(V3::zeros) * normal_search;
-                    [p.x, p.y, p.z, n.x, n.y, n.z]
+                    [p.x, p.y, p.z, n.x, n.y, n.z].map(|c| c as f32)
                 })
                 .collect();
             let t6 = ImmutableKdTree::new_from_slice(&pts6)
@@ -270,9 +283,10 @@ impl<'a> Target<'a> {
     fn nearest_with_normal(&self, p: &V3, n: Option<V3>) -> (usize, f64) {
         match (&self.tree6, n) {
             (Some((t6, k)), Some(n)) if n.norm_squared() > 0.0 => {
+                let q = [p.x, p.y, p.z, k * n.x, k * n.y, k * n.z].map(|c| c as f32);
                 let r = t6
-                    .query(&[p.x, p.y, p.z, k * n.x, k * n.y, k * n.z])
-                    .nearest_one::<SquaredEuclidean<f64>>()
+                    .query(&q)
+                    .nearest_one::<SquaredEuclidean<f32>>()
                     .execute();
                 let i = r.item as usize;
                 (i, (self.points[i] - p).norm())
@@ -403,11 +417,35 @@ fn median_spacing(samples: &[Sample]) -> f64 {
     quantile(&mut d, 0.5)
 }
 
-/// `blk[r.., c..] += w · m` for a 3×3 sub-block.
-fn add3(blk: &mut M6, r: usize, c: usize, m: &M3, w: f64) {
+/// `blk += α [(r₁·r₂) I − r₂ r₁ᵀ, [r₁]×; −[r₂]×, I] + β u₁ u₂ᵀ`: one sample's J₁ᵀ M J₂ (see [`Problem::assemble`]).
+fn add_data_block(
+    blk: &mut M6,
+    r1: &V3,
+    r2: &V3,
+    u1: &nalgebra::Vector6<f64>,
+    u2: &nalgebra::Vector6<f64>,
+    al: f64,
+    be: f64,
+) {
+    for j in 0..6 {
+        for i in 0..6 {
+            blk[(i, j)] += be * u1[i] * u2[j];
+        }
+    }
+    let d = al * r1.dot(r2);
     for j in 0..3 {
         for i in 0..3 {
-            blk[(r + i, c + j)] += w * m[(i, j)];
+            blk[(i, j)] -= al * r2[i] * r1[j];
+        }
+        blk[(j, j)] += d;
+        blk[(3 + j, 3 + j)] += al;
+    }
+    // [r₁]× in the top right, −[r₂]× in the bottom left.
+    let (s1, s2) = (skew(r1), skew(r2));
+    for j in 0..3 {
+        for i in 0..3 {
+            blk[(i, 3 + j)] += al * s1[(i, j)];
+            blk[(3 + i, j)] -= al * s2[(i, j)];
         }
     }
 }
@@ -806,57 +844,61 @@ impl<'a> Problem<'a> {
             .chain(corr.back.iter().copied())
             .collect();
         let ns = all.len();
-        let parts = (rayon::current_num_threads().max(1) * 2).min(ns.div_ceil(512).max(1));
+        // One accumulator per thread (each is a full set of blocks: more parts would cost more zeroing and merging).
+        let parts = rayon::current_num_threads()
+            .max(1)
+            .min(ns.div_ceil(512).max(1));
         let chunk = ns.div_ceil(parts);
         let accum = |range: std::ops::Range<usize>| {
             let mut blocks = vec![M6::zeros(); nb];
             let mut grad = vec![0.0; 6 * nn];
-            let mut sk: Vec<(M3, M3, M3)> = Vec::with_capacity(8);
+            // Per influence a: r_a = R_a (v − g_a) and u_a = [r_a × m; m].
+            let mut ru: Vec<(V3, nalgebra::Vector6<f64>)> = Vec::with_capacity(8);
             for &(i, ref c) in &all[range] {
                 let i = i as usize;
                 let s = &self.samples[i];
                 let infl = &self.influences[s.lo..s.hi];
                 let v = self.deform(&s.rest, infl, x);
                 let r = v - c.q;
-                let m = self.data_matrix(c, p);
-                let mr = m * r;
-                // J_k = w_k [−S_k | I] with S_k = [R_k (v − g_k)]×, so
-                // J_aᵀ M J_b = w_a w_b [−S_a M S_b, S_a M; −M S_b, M] and J_aᵀ M r = w_a [S_a M r; M r].
-                sk.clear();
+                // M = σ (α I + β m mᵀ) with σ = ψ / S; J_a = w_a [−[r_a]× | I], so
+                // J_aᵀ M J_b = w_a w_b σ (α [(r_a·r_b) I − r_b r_aᵀ, [r_a]×; −[r_b]×, I] + β u_a u_bᵀ) and
+                // J_aᵀ M r = w_a σ (α [r_a × r; r] + β (m·r) u_a).
+                let sig = c.psi / self.samples.len() as f64;
+                let (al, be) = (sig * p.w_point, sig * p.w_plane);
+                let mr = c.m.dot(&r);
+                ru.clear();
                 for &(k, _) in infl {
                     let g = self.graph.nodes[k as usize];
-                    let sa = skew(&(x.rotations[k as usize] * (s.rest - g)));
-                    sk.push((sa, sa * m, m * sa));
+                    let ra = x.rotations[k as usize] * (s.rest - g);
+                    let u = ra.cross(&c.m);
+                    ru.push((
+                        ra,
+                        nalgebra::Vector6::new(u.x, u.y, u.z, c.m.x, c.m.y, c.m.z),
+                    ));
                 }
                 let ids = &self.sample_blocks[i];
                 let mut q = 0;
                 for a in 0..infl.len() {
                     let wa = infl[a].1;
-                    let (sa, sam, _) = &sk[a];
-                    let ga = sa * mr;
+                    let (ra, ua) = &ru[a];
+                    let ga = ra.cross(&r);
                     let base = 6 * infl[a].0 as usize;
                     for d in 0..3 {
-                        grad[base + d] += wa * ga[d];
-                        grad[base + 3 + d] += wa * mr[d];
+                        grad[base + d] += wa * (al * ga[d] + be * mr * ua[d]);
+                        grad[base + 3 + d] += wa * (al * r[d] + be * mr * ua[d + 3]);
                     }
                     for b in a..infl.len() {
                         let ww = wa * infl[b].1;
-                        let (_, _, msb) = &sk[b];
-                        let tl = -(sa * msb);
+                        let (rb, ub) = &ru[b];
                         let id = ids[q] as usize;
                         q += 1;
-                        let blk = &mut blocks[id];
-                        if infl[a].0 <= infl[b].0 {
-                            add3(blk, 0, 0, &tl, ww);
-                            add3(blk, 0, 3, sam, ww);
-                            add3(blk, 3, 0, &(-msb), ww);
-                            add3(blk, 3, 3, &m, ww);
+                        // The block is stored for (row node ≤ column node): transpose when a's node is the larger.
+                        let (r1, r2, u1, u2) = if infl[a].0 <= infl[b].0 {
+                            (ra, rb, ua, ub)
                         } else {
-                            add3(blk, 0, 0, &tl.transpose(), ww);
-                            add3(blk, 3, 0, &sam.transpose(), ww);
-                            add3(blk, 0, 3, &(-msb.transpose()), ww);
-                            add3(blk, 3, 3, &m.transpose(), ww);
-                        }
+                            (rb, ra, ub, ua)
+                        };
+                        add_data_block(&mut blocks[id], r1, r2, u1, u2, ww * al, ww * be);
                     }
                 }
             }
@@ -909,18 +951,23 @@ impl<'a> Problem<'a> {
         (blocks, grad)
     }
 
-    /// Solve (A + λ D) δ = −g with the sparse Cholesky.
-    fn solve(&self, blocks: &[M6], grad: &[f64], lambda: f64) -> Result<Vec<f64>, String> {
+    /// The diagonal shift of the damped system `A + λ D`: λ·max(A_ii, floor) + floor per unknown (the floor keeps
+    /// nodes without data or edges solvable).
+    fn damping(&self, blocks: &[M6], lambda: f64) -> Vec<f64> {
         let nn = self.n_nodes();
-        let dim = 6 * nn;
-        let mut max_diag: f64 = 0.0;
-        for c in 0..nn {
-            let d = &blocks[self.col_block_start[c + 1] - 1];
-            for a in 0..6 {
-                max_diag = max_diag.max(d[(a, a)]);
-            }
-        }
+        let diag = |c: usize| &blocks[self.col_block_start[c + 1] - 1];
+        let max_diag = (0..nn)
+            .flat_map(|c| (0..6).map(move |a| diag(c)[(a, a)]))
+            .fold(0.0f64, f64::max);
         let floor = 1e-9 * max_diag + 1e-15;
+        (0..6 * nn)
+            .map(|i| lambda * diag(i / 6)[(i % 6, i % 6)].max(floor) + floor)
+            .collect()
+    }
+
+    /// Numeric Cholesky factor (the values of L) of `A + diag(shift)`, on the fixed symbolic analysis.
+    fn factorize(&self, blocks: &[M6], shift: &[f64]) -> Result<Vec<f64>, String> {
+        let nn = self.n_nodes();
         let mut vals = Vec::with_capacity(self.symbolic.row_idx().len());
         for c in 0..nn {
             for b in 0..6 {
@@ -932,11 +979,8 @@ impl<'a> Problem<'a> {
                     let blk = &blocks[self.col_block_start[c] + bi];
                     if r as usize == c {
                         for a in 0..=b {
-                            let mut v = blk[(a, b)];
-                            if a == b {
-                                v += lambda * v.max(floor) + floor;
-                            }
-                            vals.push(v);
+                            let shifted = if a == b { shift[6 * c + b] } else { 0.0 };
+                            vals.push(blk[(a, b)] + shifted);
                         }
                     } else {
                         for a in 0..6 {
@@ -949,32 +993,119 @@ impl<'a> Problem<'a> {
         let mat = SparseColMatRef::new(self.symbolic.as_ref(), &vals);
         // Sequential: the system is small (6 × nodes) and rayon's fork/join costs more than it saves here.
         let sym = &self.llt_symbolic;
-        let par = Par::Seq;
-        let req = StackReq::or(
-            sym.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
-            sym.solve_in_place_scratch::<f64>(1, par),
-        );
-        let mut mem = MemBuffer::try_new(req).map_err(|e| format!("{e:?}"))?;
+        let mut mem = MemBuffer::try_new(
+            sym.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()),
+        )
+        .map_err(|e| format!("{e:?}"))?;
         let mut l_values = vec![0.0f64; sym.len_val()];
-        let llt = sym
-            .factorize_numeric_llt(
-                &mut l_values,
-                mat,
-                Side::Upper,
-                Default::default(),
-                par,
-                MemStack::new(&mut mem),
-                Default::default(),
-            )
+        sym.factorize_numeric_llt(
+            &mut l_values,
+            mat,
+            Side::Upper,
+            Default::default(),
+            Par::Seq,
+            MemStack::new(&mut mem),
+            Default::default(),
+        )
+        .map_err(|e| format!("{e:?}"))?;
+        Ok(l_values)
+    }
+
+    /// `rhs ← (L Lᵀ)⁻¹ rhs` with the factor values `l`.
+    fn solve_factor(&self, l: &[f64], rhs: &mut [f64]) -> Result<(), String> {
+        let sym = &self.llt_symbolic;
+        let mut mem = MemBuffer::try_new(sym.solve_in_place_scratch::<f64>(1, Par::Seq))
             .map_err(|e| format!("{e:?}"))?;
-        let mut rhs = Mat::from_fn(dim, 1, |i, _| -grad[i]);
-        llt.solve_in_place_with_conj(Conj::No, rhs.as_mut(), par, MemStack::new(&mut mem));
-        let out = rhs.col_as_slice(0).to_vec();
-        if out.iter().all(|v| v.is_finite()) {
-            Ok(out)
-        } else {
-            Err("non-finite step".into())
+        let llt = LltRef::<usize, f64>::new(sym, l);
+        let n = rhs.len();
+        let mut m = faer::MatMut::from_column_major_slice_mut(rhs, n, 1);
+        llt.solve_in_place_with_conj(Conj::No, m.as_mut(), Par::Seq, MemStack::new(&mut mem));
+        Ok(())
+    }
+
+    /// `(A + diag(shift)) x` from the upper-triangle blocks.
+    fn matvec(&self, blocks: &[M6], shift: &[f64], x: &[f64]) -> Vec<f64> {
+        let mut y: Vec<f64> = x.iter().zip(shift).map(|(x, s)| x * s).collect();
+        for c in 0..self.n_nodes() {
+            let xc = nalgebra::Vector6::from_column_slice(&x[6 * c..6 * c + 6]);
+            for bi in self.col_block_start[c]..self.col_block_start[c + 1] {
+                let r = self.blocks[bi].0 as usize;
+                let blk = &blocks[bi];
+                let yr = blk * xc;
+                for d in 0..6 {
+                    y[6 * r + d] += yr[d];
+                }
+                if r != c {
+                    let xr = nalgebra::Vector6::from_column_slice(&x[6 * r..6 * r + 6]);
+                    let yc = blk.transpose() * xr;
+                    for d in 0..6 {
+                        y[6 * c + d] += yc[d];
+                    }
+                }
+            }
         }
+        y
+    }
+
+    /// Solve (A + λ D) δ = −g. With a factor from an earlier iteration of the frame (`factor`), by conjugate
+    /// gradients preconditioned with it: between iterations the matrix changes little (correspondences creep), so
+    /// a few triangular solves replace a new factorisation. When that does not reach the tolerance (or there is no
+    /// factor yet) the matrix is factorised afresh, solved directly, and the factor kept.
+    fn solve(
+        &self,
+        blocks: &[M6],
+        grad: &[f64],
+        lambda: f64,
+        factor: &mut Option<Vec<f64>>,
+    ) -> Result<Vec<f64>, String> {
+        let shift = self.damping(blocks, lambda);
+        let b: Vec<f64> = grad.iter().map(|g| -g).collect();
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let finite = |v: Vec<f64>| {
+            if v.iter().all(|v| v.is_finite()) {
+                Ok(v)
+            } else {
+                Err("non-finite step".to_string())
+            }
+        };
+        if let Some(l) = factor.as_deref() {
+            let bb = dot(&b, &b);
+            let tol2 = PCG_TOLERANCE * PCG_TOLERANCE * bb;
+            let mut x = vec![0.0; b.len()];
+            let mut r = b.clone();
+            let mut z = r.clone();
+            self.solve_factor(l, &mut z)?;
+            let mut p = z.clone();
+            let mut rz = dot(&r, &z);
+            for _ in 0..PCG_MAX_ITERATIONS {
+                let ap = self.matvec(blocks, &shift, &p);
+                let pap = dot(&p, &ap);
+                if !(pap > 0.0) || !rz.is_finite() {
+                    break;
+                }
+                let alpha = rz / pap;
+                for i in 0..x.len() {
+                    x[i] += alpha * p[i];
+                    r[i] -= alpha * ap[i];
+                }
+                if dot(&r, &r) <= tol2 {
+                    return finite(x);
+                }
+                z.copy_from_slice(&r);
+                self.solve_factor(l, &mut z)?;
+                let rz_new = dot(&r, &z);
+                let beta = rz_new / rz;
+                rz = rz_new;
+                for i in 0..p.len() {
+                    p[i] = z[i] + beta * p[i];
+                }
+            }
+        }
+        let l = self.factorize(blocks, &shift)?;
+        let mut x = b;
+        self.solve_factor(&l, &mut x)?;
+        *factor = Some(l);
+        finite(x)
     }
 
     fn apply(&self, x: &NodeTransforms, delta: &[f64]) -> NodeTransforms {
@@ -1058,6 +1189,7 @@ impl<'a> Problem<'a> {
         let mut iterations = 0;
         let mut converged = false;
         let mut last_corr = None;
+        let mut factor = None;
         let tol_t = 1e-4 * self.graph.sigma;
         for it in 0..p.iterations {
             // Coarse to fine: the correspondence gate starts at 3 × max_distance and shrinks to it by the third
@@ -1067,10 +1199,13 @@ impl<'a> Problem<'a> {
                 ..p.clone()
             };
             let def = self.deformed_samples(&x);
-            let fwd = self.correspond_at(target, &def, &gate);
+            let (fwd, back) = rayon::join(
+                || self.correspond_at(target, &def, &gate),
+                || self.correspond_backward(target, &def, &gate),
+            );
             let corr = Corrs {
                 arap: self.arap_weights(&fwd, p),
-                back: self.correspond_backward(target, &def, &gate),
+                back,
                 fwd,
             };
             if corr.fwd.iter().all(Option::is_none) && corr.back.is_empty() {
@@ -1082,7 +1217,7 @@ impl<'a> Problem<'a> {
             let e0 = self.energy(&x, &corr, p);
             let mut accepted = None;
             for _ in 0..8 {
-                if let Ok(delta) = self.solve(&blocks, &grad, lambda) {
+                if let Ok(delta) = self.solve(&blocks, &grad, lambda, &mut factor) {
                     let xn = self.apply(&x, &delta);
                     let e1 = self.energy(&xn, &corr, p);
                     if e1 <= e0 {
@@ -1174,12 +1309,13 @@ impl<'a> Problem<'a> {
         };
         let mut x = init.clone();
         let mut lambda = p.lm_lambda;
+        let mut factor = None;
         for _ in 0..iterations {
             let (blocks, grad) = self.assemble(&x, &corr, &p);
             let e0 = self.energy(&x, &corr, &p);
             let mut next = None;
             for _ in 0..8 {
-                if let Ok(delta) = self.solve(&blocks, &grad, lambda) {
+                if let Ok(delta) = self.solve(&blocks, &grad, lambda, &mut factor) {
                     let xn = self.apply(&x, &delta);
                     if self.energy(&xn, &corr, &p) <= e0 {
                         lambda = (lambda / 3.0).max(1e-12);
@@ -1543,5 +1679,6 @@ pub fn register(r: &mut Registry) {
     r.register(Nicp);
 }
 
+pub mod synthetic;
 #[cfg(test)]
 mod tests;

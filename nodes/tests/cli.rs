@@ -157,6 +157,20 @@ fn overhead_bench_runs() {
 }
 
 #[test]
+fn nicp_bench_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let (code, out, err) = run(
+        &["bench", "nicp", "--frames", "1", "--reps", "1"],
+        dir.path(),
+    );
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("308 nodes") && out.contains("fps"), "{out}");
+    let (code, _, err) = run(&["bench", "nope"], dir.path());
+    assert_eq!(code, 2);
+    assert!(err.contains("available: overhead, nicp"), "{err}");
+}
+
+#[test]
 fn watch_re_evaluates_on_change_and_survives_a_bad_edit() {
     use std::io::{BufRead, BufReader};
     use std::sync::mpsc;

@@ -93,6 +93,36 @@ fn nicp_diag() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(worst);
+    {
+        let graph = r
+            .output("graph", "graph")
+            .and_then(|v| v.get::<t4d_nodes::types::DeformGraph>())
+            .unwrap();
+        let n = graph.nodes.len();
+        let mut comp: Vec<usize> = (0..n).collect();
+        fn find(c: &mut Vec<usize>, i: usize) -> usize {
+            let mut i = i;
+            while c[i] != i {
+                c[i] = c[c[i]];
+                i = c[i];
+            }
+            i
+        }
+        for (j, e) in graph.edges.iter().enumerate() {
+            for &(k, _) in e {
+                let (a, b) = (find(&mut comp, j), find(&mut comp, k as usize));
+                comp[a] = b;
+            }
+        }
+        let mut sizes = std::collections::HashMap::new();
+        for i in 0..n {
+            let r = find(&mut comp, i);
+            *sizes.entry(r).or_insert(0usize) += 1;
+        }
+        let mut sz: Vec<usize> = sizes.values().copied().collect();
+        sz.sort_unstable_by(|a, b| b.cmp(a));
+        eprintln!("graph: {n} nodes, components by node count {sz:?}");
+    }
     let (lo, hi) = t4d_nodes::geom::bbox(&mesh.positions).unwrap();
     eprintln!("bbox lo {lo:?} hi {hi:?}");
     // bands: height (y) quartiles x depth (x: near = larger x?) halves

@@ -72,16 +72,20 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Benchmarks: `overhead` (runtime cost of a cached 200-node graph).
+    /// Benchmarks: `overhead` (runtime cost of a cached 200-node graph) or `nicp` (NICP frames per second on a
+    /// synthetic 12k-vertex bend: ~300 nodes, 5000 samples, default params).
     Bench {
         #[arg(default_value = "overhead")]
         what: String,
         /// Number of nodes for `overhead`.
         #[arg(long, default_value_t = 200)]
         nodes: usize,
-        /// Repetitions.
+        /// Repetitions (default: 20 for `overhead`, 3 for `nicp`).
+        #[arg(long)]
+        reps: Option<usize>,
+        /// Frames registered per repetition for `nicp`.
         #[arg(long, default_value_t = 20)]
-        reps: usize,
+        frames: usize,
     },
 }
 
@@ -128,9 +132,15 @@ fn run(cli: Cli) -> Result<i32> {
             Ok(0)
         }
         Cmd::Compare { graphs, args, json } => compare(&graphs, &registry, &args, json),
-        Cmd::Bench { what, nodes, reps } => match what.as_str() {
-            "overhead" => bench_overhead(&registry, nodes, reps),
-            other => bail!("unknown benchmark `{other}` (available: overhead)"),
+        Cmd::Bench {
+            what,
+            nodes,
+            reps,
+            frames,
+        } => match what.as_str() {
+            "overhead" => bench_overhead(&registry, nodes, reps.unwrap_or(20)),
+            "nicp" => bench_nicp(frames, reps.unwrap_or(3)),
+            other => bail!("unknown benchmark `{other}` (available: overhead, nicp)"),
         },
     }
 }
@@ -522,6 +532,53 @@ fn compare(
         }
     }
     Ok(code)
+}
+
+/// NICP throughput: register `frames` frames of the synthetic bend (`t4d_nodes::nicp::synthetic::bench_sequence`)
+/// with the default params, `reps` times; frames per second of the median repetition (kd-trees, normals, solve and
+/// the output positions included; the deformation graph is built once, outside the timing).
+fn bench_nicp(frames: usize, reps: usize) -> Result<i32> {
+    use t4d_nodes::nicp::{synthetic::bench_sequence, track, NicpParams};
+    let (mesh, clouds) = bench_sequence(frames + 1);
+    let graph = t4d_nodes::deform_graph::build_deform_graph(&mesh, 0.05, 8, 4)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let p = NicpParams::default();
+    let mut secs = Vec::new();
+    let mut last = None;
+    for _ in 0..reps.max(1) {
+        let t0 = Instant::now();
+        let traj = track(&mesh, &graph, &clouds, &p).map_err(|e| anyhow::anyhow!("{e}"))?;
+        secs.push(t0.elapsed().as_secs_f64());
+        last = traj.stats.last().cloned();
+    }
+    secs.sort_by(f64::total_cmp);
+    let med = secs[secs.len() / 2];
+    let diag = t4d_nodes::geom::bbox_diagonal(&mesh.positions);
+    println!(
+        "nicp benchmark: {} vertices, {} nodes, {} samples, {} points/frame, {} threads, {} iterations/frame",
+        mesh.positions.len(),
+        graph.nodes.len(),
+        p.samples.min(mesh.positions.len()),
+        clouds.frames[1].points.len(),
+        rayon::current_num_threads(),
+        p.iterations
+    );
+    println!(
+        "  {frames} frames: median {med:.3} s = {:.1} fps (best {:.1} fps, {} repetitions)",
+        frames as f64 / med,
+        frames as f64 / secs[0],
+        secs.len()
+    );
+    if let Some(s) = last {
+        println!(
+            "  last frame: residual {:.2e} ({:.3} % of the diagonal), {} iterations, inliers {:.1} %",
+            s.residual,
+            100.0 * s.residual / diag,
+            s.iterations,
+            100.0 * s.inlier_fraction
+        );
+    }
+    Ok(0)
 }
 
 /// Runtime overhead: a graph of `n` trivial nodes (a binary tree of Add over Constants), all cached.
