@@ -67,7 +67,7 @@ t4d_runtime::params! {
         w_arap: f64 = 0.01, "weight of the ARAP term (per mean edge, relative to the mean data term) between nodes the frame sees", range(0.0, 1e6);
         w_arap_unseen: f64 = 3.0, "ARAP weight of edges at nodes without data (occluded parts keep their shape); edges blend by (1 − the less-seen node's support)²", range(0.0, 1e6);
         max_distance: f64 = 0.05, "correspondences farther than this are rejected", range(1e-9, 1e9), unit("scene units");
-        max_normal_angle_deg: f64 = 60.0, "correspondences whose normals differ more are rejected", range(0.0, 180.0), unit("deg");
+        max_normal_angle_deg: f64 = 45.0, "correspondences whose normals differ more are rejected", range(0.0, 180.0), unit("deg");
         huber: f64 = 0.01, "Huber threshold of the data residual", range(1e-9, 1e9), unit("scene units");
         rigid_trigger: f64 = 0.5, "run rigid ICP first when the 25th-percentile distance exceeds this × σ", range(0.0, 1e6);
         rigid_iterations: u32 = 20, "maximum rigid ICP iterations for large motion", range(0.0, 1000.0);
@@ -76,7 +76,7 @@ t4d_runtime::params! {
         backward_min_spacing: f64 = 3.0, "only frame points farther than this × the samples' median spacing from every deformed sample take part in the backward term (well-explained points would add nothing but sampling bias)", range(0.0, 1e6);
         backward_samples: usize = 3000, "frame points sampled for the backward term", range(1.0, 1e7);
         tolerance: f64 = 0.0, "a frame stops early when an iteration lowers the energy by less than this fraction of it (0: only when the steps vanish)", range(0.0, 1.0);
-        normal_search: f64 = 0.025, "closest points are searched in position + this × normal (6-D), so that on curved surfaces a sample matches where the normals agree and the surface cannot slide around its curvature (0: by position only)", range(0.0, 1e6), unit("scene units");
+        normal_search: f64 = 0.02, "closest points are searched in position + this × normal (6-D), so that on curved surfaces a sample matches where the normals agree and the surface cannot slide around its curvature (0: by position only)", range(0.0, 1e6), unit("scene units");
         predict: bool = false, "warm start by constant-velocity extrapolation of the two previous frames (else the previous frame)";
     }
 }
@@ -130,7 +130,7 @@ struct FrameRecord {
 }
 
 /// Bump when the registration result for the same inputs changes (part of the per-frame keys).
-const NODE_VERSION: u32 = 4;
+const NODE_VERSION: u32 = 5;
 
 /// Relative residual at which a preconditioned conjugate-gradient solve is accepted (an inexact Gauss–Newton
 /// step: the correspondences move more than this between iterations).

@@ -150,7 +150,7 @@ fn render_folder_roundtrip_reproduces_the_visible_surface() {
 }
 
 /// Issue 4 asks for ≤ 1 % of the bounding-box diagonal at every frame on the 60-frame Fox walk (measured 0.52 %
-/// mean, 0.97 % worst: see the issue notes); this 30-frame version (0.55 % mean, 1.19 % worst) guards that level:
+/// mean, 0.96 % worst: see the issue notes); this 30-frame version (0.49 % mean, 1.03 % worst) guards that level:
 /// mean ≤ 0.8 %, every frame ≤ 1.5 %.
 #[test]
 fn nicp_tracks_the_fox_walk() {
