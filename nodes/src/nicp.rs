@@ -1174,6 +1174,33 @@ impl<'a> Problem<'a> {
         }
     }
 
+    /// One Levenberg–Marquardt step for fixed correspondences: solve the damped normal equations, and accept the
+    /// step if the energy does not rise (λ ÷ 3), else retry with λ × 8 (up to 8 times). Returns the new transforms,
+    /// the step, and the energies before and after; None when no step lowers the energy.
+    fn lm_step(
+        &self,
+        x: &NodeTransforms,
+        corr: &Corrs,
+        p: &NicpParams,
+        lambda: &mut f64,
+        factor: &mut Option<Vec<f64>>,
+    ) -> Option<(NodeTransforms, Vec<f64>, f64, f64)> {
+        let (blocks, grad) = self.assemble(x, corr, p);
+        let e0 = self.energy(x, corr, p);
+        for _ in 0..8 {
+            if let Ok(delta) = self.solve(&blocks, &grad, *lambda, factor) {
+                let xn = self.apply(x, &delta);
+                let e1 = self.energy(&xn, corr, p);
+                if e1 <= e0 {
+                    *lambda = (*lambda / 3.0).max(1e-12);
+                    return Some((xn, delta, e0, e1));
+                }
+            }
+            *lambda *= 8.0;
+        }
+        None
+    }
+
     /// Register one frame starting from `init` (the previous frame's result).
     pub fn register_frame(
         &self,
@@ -1213,15 +1240,9 @@ impl<'a> Problem<'a> {
                 break;
             }
             iterations += 1;
-            let (blocks, grad) = self.assemble(&x, &corr, p);
-            let e0 = self.energy(&x, &corr, p);
-            let mut accepted = None;
-            for _ in 0..8 {
-                if let Ok(delta) = self.solve(&blocks, &grad, lambda, &mut factor) {
-                    let xn = self.apply(&x, &delta);
-                    let e1 = self.energy(&xn, &corr, p);
-                    if e1 <= e0 {
-                        lambda = (lambda / 3.0).max(1e-12);
+            let accepted =
+                self.lm_step(&x, &corr, p, &mut lambda, &mut factor)
+                    .map(|(xn, delta, e0, e1)| {
                         let (mut rot, mut tra) = (0.0f64, 0.0f64);
                         for (i, v) in delta.iter().enumerate() {
                             if i % 6 < 3 {
@@ -1231,12 +1252,8 @@ impl<'a> Problem<'a> {
                             }
                         }
                         let small = (rot < 1e-4 && tra < tol_t) || e0 - e1 < p.tolerance * e0;
-                        accepted = Some((xn, small));
-                        break;
-                    }
-                }
-                lambda *= 8.0;
-            }
+                        (xn, small)
+                    });
             last_corr = Some(corr.fwd);
             match accepted {
                 None => {
@@ -1311,20 +1328,9 @@ impl<'a> Problem<'a> {
         let mut lambda = p.lm_lambda;
         let mut factor = None;
         for _ in 0..iterations {
-            let (blocks, grad) = self.assemble(&x, &corr, &p);
-            let e0 = self.energy(&x, &corr, &p);
-            let mut next = None;
-            for _ in 0..8 {
-                if let Ok(delta) = self.solve(&blocks, &grad, lambda, &mut factor) {
-                    let xn = self.apply(&x, &delta);
-                    if self.energy(&xn, &corr, &p) <= e0 {
-                        lambda = (lambda / 3.0).max(1e-12);
-                        next = Some(xn);
-                        break;
-                    }
-                }
-                lambda *= 8.0;
-            }
+            let next = self
+                .lm_step(&x, &corr, &p, &mut lambda, &mut factor)
+                .map(|r| r.0);
             match next {
                 Some(xn) => x = xn,
                 None => break,
