@@ -699,6 +699,21 @@ impl<'a> Problem<'a> {
             .collect()
     }
 
+    /// Forward and backward correspondences at `x` (the samples deformed once, both searches in parallel) and the
+    /// per-edge ARAP weights they imply.
+    fn correspondences(&self, target: &Target, x: &NodeTransforms, p: &NicpParams) -> Corrs {
+        let def = self.deformed_samples(x);
+        let (fwd, back) = rayon::join(
+            || self.correspond_at(target, &def, p),
+            || self.correspond_backward(target, &def, p),
+        );
+        Corrs {
+            arap: self.arap_weights(&fwd, p),
+            back,
+            fwd,
+        }
+    }
+
     /// Backward correspondences: a strided subset of the frame's points, each matched to its closest deformed
     /// sample (same gates as the forward ones, the frame point's normal in the plane term). `psi` carries the
     /// term's weight relative to the forward term.
@@ -920,32 +935,30 @@ impl<'a> Problem<'a> {
             }
         }
         // ARAP edges.
-        {
-            for (e, w) in self.edges.iter().zip(&corr.arap) {
-                let c = w * e.c;
-                let (j, k) = (e.j as usize, e.k as usize);
-                let r = self.arap_residual(e, x);
-                let bj = x.rotations[j] * e.d;
-                let mut jj = M36::zeros();
-                jj.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&bj)));
-                jj.fixed_view_mut::<3, 3>(0, 3).copy_from(&M3::identity());
-                let mut jk = M36::zeros();
-                jk.fixed_view_mut::<3, 3>(0, 3)
-                    .copy_from(&(-M3::identity()));
-                let gj = c * (jj.transpose() * r);
-                let gk = c * (jk.transpose() * r);
-                for d in 0..6 {
-                    grad[6 * j + d] += gj[d];
-                    grad[6 * k + d] += gk[d];
-                }
-                blocks[e.jj as usize] += c * (jj.transpose() * jj);
-                blocks[e.kk as usize] += c * (jk.transpose() * jk);
-                let cross = c * (jj.transpose() * jk);
-                if j < k {
-                    blocks[e.jk as usize] += cross;
-                } else {
-                    blocks[e.jk as usize] += cross.transpose();
-                }
+        for (e, w) in self.edges.iter().zip(&corr.arap) {
+            let c = w * e.c;
+            let (j, k) = (e.j as usize, e.k as usize);
+            let r = self.arap_residual(e, x);
+            let bj = x.rotations[j] * e.d;
+            let mut jj = M36::zeros();
+            jj.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&bj)));
+            jj.fixed_view_mut::<3, 3>(0, 3).copy_from(&M3::identity());
+            let mut jk = M36::zeros();
+            jk.fixed_view_mut::<3, 3>(0, 3)
+                .copy_from(&(-M3::identity()));
+            let gj = c * (jj.transpose() * r);
+            let gk = c * (jk.transpose() * r);
+            for d in 0..6 {
+                grad[6 * j + d] += gj[d];
+                grad[6 * k + d] += gk[d];
+            }
+            blocks[e.jj as usize] += c * (jj.transpose() * jj);
+            blocks[e.kk as usize] += c * (jk.transpose() * jk);
+            let cross = c * (jj.transpose() * jk);
+            if j < k {
+                blocks[e.jk as usize] += cross;
+            } else {
+                blocks[e.jk as usize] += cross.transpose();
             }
         }
         (blocks, grad)
@@ -1011,16 +1024,18 @@ impl<'a> Problem<'a> {
         Ok(l_values)
     }
 
-    /// `rhs ← (L Lᵀ)⁻¹ rhs` with the factor values `l`.
-    fn solve_factor(&self, l: &[f64], rhs: &mut [f64]) -> Result<(), String> {
-        let sym = &self.llt_symbolic;
-        let mut mem = MemBuffer::try_new(sym.solve_in_place_scratch::<f64>(1, Par::Seq))
-            .map_err(|e| format!("{e:?}"))?;
-        let llt = LltRef::<usize, f64>::new(sym, l);
+    /// `rhs ← (L Lᵀ)⁻¹ rhs` with the factor values `l`, using the scratch `mem` (from [`Problem::solve_scratch`]).
+    fn solve_factor(&self, l: &[f64], rhs: &mut [f64], mem: &mut MemBuffer) {
+        let llt = LltRef::<usize, f64>::new(&self.llt_symbolic, l);
         let n = rhs.len();
         let mut m = faer::MatMut::from_column_major_slice_mut(rhs, n, 1);
-        llt.solve_in_place_with_conj(Conj::No, m.as_mut(), Par::Seq, MemStack::new(&mut mem));
-        Ok(())
+        llt.solve_in_place_with_conj(Conj::No, m.as_mut(), Par::Seq, MemStack::new(mem));
+    }
+
+    /// Scratch for [`Problem::solve_factor`].
+    fn solve_scratch(&self) -> Result<MemBuffer, String> {
+        MemBuffer::try_new(self.llt_symbolic.solve_in_place_scratch::<f64>(1, Par::Seq))
+            .map_err(|e| format!("{e:?}"))
     }
 
     /// `(A + diag(shift)) x` from the upper-triangle blocks.
@@ -1059,6 +1074,7 @@ impl<'a> Problem<'a> {
         factor: &mut Option<Vec<f64>>,
     ) -> Result<Vec<f64>, String> {
         let shift = self.damping(blocks, lambda);
+        let mut mem = self.solve_scratch()?;
         let b: Vec<f64> = grad.iter().map(|g| -g).collect();
         let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         let finite = |v: Vec<f64>| {
@@ -1074,7 +1090,7 @@ impl<'a> Problem<'a> {
             let mut x = vec![0.0; b.len()];
             let mut r = b.clone();
             let mut z = r.clone();
-            self.solve_factor(l, &mut z)?;
+            self.solve_factor(l, &mut z, &mut mem);
             let mut p = z.clone();
             let mut rz = dot(&r, &z);
             for _ in 0..PCG_MAX_ITERATIONS {
@@ -1092,7 +1108,7 @@ impl<'a> Problem<'a> {
                     return finite(x);
                 }
                 z.copy_from_slice(&r);
-                self.solve_factor(l, &mut z)?;
+                self.solve_factor(l, &mut z, &mut mem);
                 let rz_new = dot(&r, &z);
                 let beta = rz_new / rz;
                 rz = rz_new;
@@ -1103,7 +1119,7 @@ impl<'a> Problem<'a> {
         }
         let l = self.factorize(blocks, &shift)?;
         let mut x = b;
-        self.solve_factor(&l, &mut x)?;
+        self.solve_factor(&l, &mut x, &mut mem);
         *factor = Some(l);
         finite(x)
     }
@@ -1225,16 +1241,7 @@ impl<'a> Problem<'a> {
                 max_distance: p.max_distance * (3.0 - it as f64).max(1.0),
                 ..p.clone()
             };
-            let def = self.deformed_samples(&x);
-            let (fwd, back) = rayon::join(
-                || self.correspond_at(target, &def, &gate),
-                || self.correspond_backward(target, &def, &gate),
-            );
-            let corr = Corrs {
-                arap: self.arap_weights(&fwd, p),
-                back,
-                fwd,
-            };
+            let corr = self.correspondences(target, &x, &gate);
             if corr.fwd.iter().all(Option::is_none) && corr.back.is_empty() {
                 last_corr = Some(corr.fwd);
                 break;
@@ -1280,14 +1287,7 @@ impl<'a> Problem<'a> {
 
     /// Eq. 4 at `x` with correspondences found at `x` (diagnostics: compare the energy of two poses).
     pub fn icp_energy(&self, target: &Target, x: &NodeTransforms, p: &NicpParams) -> f64 {
-        let def = self.deformed_samples(x);
-        let fwd = self.correspond_at(target, &def, p);
-        let corr = Corrs {
-            arap: self.arap_weights(&fwd, p),
-            back: self.correspond_backward(target, &def, p),
-            fwd,
-        };
-        self.energy(x, &corr, p)
+        self.energy(x, &self.correspondences(target, x, p), p)
     }
 
     /// Fit the node transforms to known target positions of the mesh vertices (`targets[v]`, None: no target),
@@ -1444,27 +1444,6 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
     *m
 }
 
-fn hash_params(h: &mut KeyHasher, p: &NicpParams) {
-    h.u64(p.iterations as u64)
-        .u64(p.samples as u64)
-        .f64(p.w_point)
-        .f64(p.w_plane)
-        .f64(p.w_arap)
-        .f64(p.w_arap_unseen)
-        .f64(p.max_distance)
-        .f64(p.max_normal_angle_deg)
-        .f64(p.huber)
-        .f64(p.rigid_trigger)
-        .u64(p.rigid_iterations as u64)
-        .f64(p.lm_lambda)
-        .u64(p.predict as u64)
-        .f64(p.w_backward)
-        .u64(p.backward_samples as u64)
-        .f64(p.backward_min_spacing)
-        .f64(p.tolerance)
-        .f64(p.normal_search);
-}
-
 fn digest_of<T: Serialize>(v: &T) -> Result<Digest, NodeError> {
     bincode::serialize(v)
         .map(|b| Digest::of(&b))
@@ -1540,8 +1519,10 @@ pub fn track_memo(
     let nn = graph.nodes.len();
     let mut base = KeyHasher::new();
     base.str("t4d/NICP").u64(NODE_VERSION as u64);
-    hash_params(&mut base, p);
-    base.digest(&digest_of(mesh)?).digest(&digest_of(graph)?);
+    // Every param, by name: a new param can never be left out of the per-frame keys.
+    base.digest(&digest_of(&p.to_map())?)
+        .digest(&digest_of(mesh)?)
+        .digest(&digest_of(graph)?);
 
     let n_frames = clouds.frames.len();
     let mut problem: Option<Problem> = None;

@@ -281,6 +281,8 @@ impl ParamType for PathBuf {
 pub trait Params: Default + Sized {
     fn specs() -> Vec<ParamSpec>;
     fn from_map(map: &ParamMap) -> Result<Self, String>;
+    /// Every param's value by name (the inverse of [`Params::from_map`]; hash it to key on all params).
+    fn to_map(&self) -> ParamMap;
 }
 
 /// Parameters of a node with none.
@@ -293,6 +295,9 @@ impl Params for NoParams {
     }
     fn from_map(_: &ParamMap) -> Result<Self, String> {
         Ok(NoParams)
+    }
+    fn to_map(&self) -> ParamMap {
+        ParamMap::new()
     }
 }
 
@@ -359,6 +364,17 @@ macro_rules! params {
                 )*
                 Ok(p)
             }
+            fn to_map(&self) -> $crate::params::ParamMap {
+                #[allow(unused_mut)]
+                let mut m = $crate::params::ParamMap::new();
+                $(
+                    m.insert(
+                        stringify!($field).to_string(),
+                        $crate::params::ParamType::to_param(&self.$field),
+                    );
+                )*
+                m
+            }
         }
     };
 }
@@ -388,6 +404,9 @@ mod tests {
         assert_eq!(s[2].parse_cli("b"), Ok(ParamValue::Str("b".into())));
         let mut m = ParamMap::new();
         m.insert("n".into(), ParamValue::Int(7));
-        assert_eq!(P::from_map(&m).unwrap().n, 7);
+        let p = P::from_map(&m).unwrap();
+        assert_eq!(p.n, 7);
+        assert_eq!(P::from_map(&p.to_map()).unwrap(), p);
+        assert_eq!(p.to_map().len(), 3);
     }
 }

@@ -3,8 +3,9 @@
 //! `NICP_PARAMS='"w_arap": 0.005' FRAMES=60 FRAME=14 cargo test --release --workspace --test nicp_diag -- --ignored --nocapture`
 //!
 //! Env: `NICP_PARAMS`, `GRAPH_PARAMS`, `RENDER_PARAMS`, `BP_PARAMS` (RON param entries of those nodes), `FRAMES`,
-//! `FRAME` (the frame to analyse; default the worst). Prints the per-frame error, iterations, the mean error vector,
-//! errors by height band and side, and writes `/tmp/diag/frameN.png`: a side view with the true positions in grey,
+//! `FRAME` (the frame to analyse; default the worst), `ORACLE` (also fit the graph to the true positions and compare
+//! Eq. 4 there). Prints the per-frame error, iterations, the graph's components, the mean error vector, the error of
+//! visible and occluded vertices along and across the camera ray, errors by height band and side, and writes `/tmp/diag/frameN.png`: a side view with the true positions in grey,
 //! the tracked ones coloured by error, and green error vectors.
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -202,22 +203,34 @@ fn nicp_diag() {
             );
         }
     }
-    // Representation floor: fit the deformation graph to the true positions themselves (dense closest points,
-    // point-to-point), starting from the tracked result.
+    // Representation floor: fit the deformation graph to the true positions themselves (known correspondences),
+    // starting from the tracked result, and compare Eq. 4 (with the tracker's own params) at both poses.
     if std::env::var("ORACLE").is_ok() {
         use t4d_nodes::nicp::{NicpParams, NodeTransforms, Problem, Target};
+        use t4d_runtime::Params;
         let graph = r
             .output("graph", "graph")
             .and_then(|v| v.get::<t4d_nodes::types::DeformGraph>())
             .unwrap();
+        let clouds = r
+            .output("bp", "clouds")
+            .and_then(|v| v.get::<t4d_nodes::types::PointClouds>())
+            .unwrap();
+        let np = NicpParams::from_map(&g.nodes["nicp"].params).unwrap();
+        let c2w = video.camera.cam_to_world;
+        let cc = V3::new(c2w[(0, 3)], c2w[(1, 3)], c2w[(2, 3)]);
+        let mut pr = Problem::new(&mesh, &graph, np.samples).unwrap();
+        let t0 = Target::new(&clouds.frames[0], Some(cc), 0, 0.0).unwrap();
+        pr.orient_normals(&t0, np.max_distance);
+        let tg = Target::new(&clouds.frames[fr], Some(cc), fr, np.normal_search).unwrap();
         let targets: Vec<Option<V3>> = (0..mesh.positions.len())
             .map(|v| (!errs[v].is_nan()).then_some(truths[v]))
             .collect();
-        let pr = Problem::new(&mesh, &graph, 5000).unwrap();
         let x0 = NodeTransforms {
             rotations: traj.node_rotations[fr].clone(),
             translations: traj.node_translations[fr].clone(),
         };
+        let e_tracked = pr.icp_energy(&tg, &x0, &np);
         for w_arap in [0.01, 0.001] {
             let x = pr.fit_known(&x0, &targets, w_arap, 30);
             let pos = pr.deform_all(&x);
@@ -228,30 +241,10 @@ fn nicp_diag() {
                     n += 1.0;
                 }
             }
-            let clouds = r
-                .output("bp", "clouds")
-                .and_then(|v| v.get::<t4d_nodes::types::PointClouds>())
-                .unwrap();
-            let c2w = video.camera.cam_to_world;
-            let cc = V3::new(c2w[(0, 3)], c2w[(1, 3)], c2w[(2, 3)]);
-            // The default params, with `KAPPA` as `normal_search` (match NICP_PARAMS by hand).
-            let np = NicpParams {
-                normal_search: std::env::var("KAPPA")
-                    .ok()
-                    .and_then(|s| s.parse().ok())
-                    .unwrap_or(0.0),
-                ..Default::default()
-            };
-            let ks = np.normal_search;
-            let mut pr2 = Problem::new(&mesh, &graph, np.samples).unwrap();
-            let t0 = Target::new(&clouds.frames[0], Some(cc), 0, 0.0).unwrap();
-            pr2.orient_normals(&t0, np.max_distance);
-            let tg = Target::new(&clouds.frames[fr], Some(cc), fr, ks).unwrap();
             eprintln!(
-                "oracle fit (w_arap {w_arap}): mean error {:.4} m; Eq. 4 energy at the tracked pose {:.4e}, at the oracle pose {:.4e}",
+                "oracle fit (w_arap {w_arap}): mean error {:.4} m; Eq. 4 energy at the tracked pose {e_tracked:.4e}, at the oracle pose {:.4e}",
                 s / n,
-                pr2.icp_energy(&tg, &x0, &np),
-                pr2.icp_energy(&tg, &x, &np)
+                pr.icp_energy(&tg, &x, &np)
             );
         }
     }
