@@ -10,6 +10,8 @@ use clap::{Parser, Subcommand};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use t4d_runtime::{Cache, EvalResult, Evaluator, Event, EventSink, Graph, NodeStatus, Registry};
 
+mod suite;
+
 #[derive(Parser)]
 #[command(
     name = "t4d-graph",
@@ -72,6 +74,29 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// The quality suite: every case of SUITE (a RON file, e.g. suites/quality.ron) through every method's graph,
+    /// one shared cache; prints the table and writes OUT/table.md, OUT/results.json and OUT/plot.png.
+    Suite {
+        suite: PathBuf,
+        /// Only this half (`tuning` or `check`).
+        #[arg(long, value_parser = ["tuning", "check"])]
+        half: Option<String>,
+        /// Only these cases (repeatable).
+        #[arg(long = "case")]
+        cases: Vec<String>,
+        /// Only these methods (repeatable).
+        #[arg(long = "method")]
+        methods: Vec<String>,
+        /// Output folder (default: out/suite/<suite name>/).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Disk cache folder (default: `.t4d-cache/` beside the suite file).
+        #[arg(long, conflicts_with = "no_cache")]
+        cache_dir: Option<PathBuf>,
+        /// Do not read or write the disk cache.
+        #[arg(long)]
+        no_cache: bool,
+    },
     /// Benchmarks: `overhead` (runtime cost of a cached 200-node graph) or `nicp` (NICP frames per second on a
     /// synthetic 12k-vertex bend: ~300 nodes, 5000 samples, default params).
     Bench {
@@ -132,6 +157,49 @@ fn run(cli: Cli) -> Result<i32> {
             Ok(0)
         }
         Cmd::Compare { graphs, args, json } => compare(&graphs, &registry, &args, json),
+        Cmd::Suite {
+            suite,
+            half,
+            cases,
+            methods,
+            out,
+            cache_dir,
+            no_cache,
+        } => {
+            let out = out.unwrap_or_else(|| {
+                let stem = suite.file_stem().map(|s| s.to_string_lossy().into_owned());
+                PathBuf::from("out/suite").join(stem.unwrap_or_else(|| "suite".into()))
+            });
+            let out = std::env::current_dir().unwrap_or_default().join(out);
+            let s = suite::Suite::load(&suite, &registry, &out)?;
+            let cache = if no_cache {
+                Cache::memory_only()
+            } else {
+                Cache::with_disk(cache_dir.unwrap_or_else(|| s.dir.join(".t4d-cache")))
+            };
+            let sel = suite::Selection {
+                half: half.map(|h| if h == "check" { suite::Half::Check } else { suite::Half::Tuning }),
+                cases,
+                methods,
+            };
+            let rows = s.run(&registry, Arc::new(cache), &sel)?;
+            let table = suite::markdown(&s.file, &rows);
+            println!("{table}");
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let md = format!(
+                "# {}\n\n{}\n## Cases\n\n{}\n## Results\n{table}",
+                suite.display(),
+                s.file.description,
+                suite::case_table(&s.file)
+            );
+            t4d_runtime::write_atomic(&out.join("table.md"), md.as_bytes())?;
+            t4d_runtime::write_atomic(
+                &out.join("results.json"),
+                serde_json::to_string_pretty(&rows)?.as_bytes(),
+            )?;
+            println!("wrote {}/table.md and results.json", out.display());
+            Ok(if rows.iter().all(|r| r.ok) { 0 } else { 1 })
+        }
         Cmd::Bench {
             what,
             nodes,

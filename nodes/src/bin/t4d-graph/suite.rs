@@ -1,0 +1,495 @@
+//! `t4d-graph suite SUITE.ron`: the quality suite. Every case (a model, a clip, a camera, a sensor, optionally a
+//! re-proportioned target) runs through every method's graph (ours, Zhang 2013, Le 2014) with one shared cache,
+//! and one table reports, per case and method: tracking error, PJE, RE and LPE as ratios to the no-motion floor,
+//! the target's edge strain and the time; then the means over the *tuning* and the *check* half.
+//!
+//! A case is turned into `--set` overrides of the method graphs, which must have the node ids of
+//! `graphs/eval.ron`: `source` and `target` (LoadAnimatedMesh), `render` (RenderDepth), `tracking`
+//! (TrackingError) and `evaluate` (Evaluate). Paths in the suite file resolve against its folder.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use t4d_nodes::types::Metrics;
+use t4d_runtime::{Cache, Evaluator, Graph, NodeStatus, Registry};
+
+/// Which half of the suite a case belongs to. Tune on `Tuning` only; `Check` measures generalisation.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Half {
+    Tuning,
+    Check,
+}
+
+impl Half {
+    fn name(self) -> &'static str {
+        match self {
+            Half::Tuning => "tuning",
+            Half::Check => "check",
+        }
+    }
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn thirty() -> f64 {
+    30.0
+}
+
+/// An animated model the cases refer to by name.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Model {
+    pub path: PathBuf,
+    /// LoadAnimatedMesh's `scale` (RobotExpressive: 100).
+    #[serde(default = "one")]
+    pub scale: f64,
+}
+
+/// One case of the suite.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Case {
+    pub id: String,
+    pub half: Half,
+    pub model: String,
+    /// glTF animation name or index ("" = the first).
+    #[serde(default)]
+    pub clip: String,
+    pub frames: usize,
+    #[serde(default = "thirty")]
+    pub fps: f64,
+    pub azimuth: f64,
+    pub elevation: f64,
+    #[serde(default)]
+    pub noise_mm: f64,
+    /// Re-proportion the target (LoadAnimatedMesh `bone_scale`): a cross-character case. "" = self-transfer.
+    #[serde(default)]
+    pub target_bone_scale: String,
+    /// Further `ID.PARAM=VALUE` overrides for every method's graph.
+    #[serde(default)]
+    pub set: Vec<String>,
+}
+
+/// The suite file (RON).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SuiteFile {
+    #[serde(default)]
+    pub description: String,
+    /// (name, graph) in table order; the first is "ours", compared against the others.
+    pub methods: Vec<(String, PathBuf)>,
+    pub models: BTreeMap<String, Model>,
+    /// Overrides applied to every case before its own `set`.
+    #[serde(default)]
+    pub set: Vec<String>,
+    pub cases: Vec<Case>,
+}
+
+/// A loaded, validated suite: every case's graph per method, ready to evaluate.
+pub struct Suite {
+    pub file: SuiteFile,
+    pub dir: PathBuf,
+    /// graphs[case][method]
+    graphs: Vec<Vec<Graph>>,
+}
+
+/// Which cases to run.
+#[derive(Clone, Debug, Default)]
+pub struct Selection {
+    pub half: Option<Half>,
+    pub cases: Vec<String>,
+    pub methods: Vec<String>,
+}
+
+/// The result of one (case, method).
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    pub case: String,
+    pub half: Half,
+    pub method: String,
+    pub ok: bool,
+    pub error: Option<String>,
+    pub ms: f64,
+    /// Evaluate's metrics (pje, re, lpe, re_static, …) and TrackingError's (`track_mean_pct`, `track_worst_pct`).
+    pub values: BTreeMap<String, f64>,
+}
+
+fn case_sets(case: &Case, model: &Model, dir: &Path, index: usize) -> Vec<String> {
+    let path = dir.join(&model.path);
+    let mut sets = Vec::new();
+    for node in ["source", "target"] {
+        sets.push(format!("{node}.path={}", path.display()));
+        if !case.clip.is_empty() {
+            sets.push(format!("{node}.clip={}", case.clip));
+        }
+        sets.push(format!("{node}.frames={}", case.frames));
+        sets.push(format!("{node}.fps={}", case.fps));
+        sets.push(format!("{node}.scale={}", model.scale));
+    }
+    if !case.target_bone_scale.is_empty() {
+        sets.push(format!("target.bone_scale={}", case.target_bone_scale));
+    }
+    sets.push(format!("render.azimuth_deg={}", case.azimuth));
+    sets.push(format!("render.elevation_deg={}", case.elevation));
+    sets.push(format!("render.noise_mm={}", case.noise_mm));
+    sets.push(format!("render.seed={}", index + 1));
+    sets
+}
+
+impl Suite {
+    /// Parse and validate the whole suite before anything runs: unique ids, known models, existing files, and
+    /// every case's overrides applied to every method's graph and validated. Errors name the case.
+    pub fn load(path: &Path, registry: &Registry, out: &Path) -> Result<Suite> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading suite {}", path.display()))?;
+        let file: SuiteFile = ron::Options::default()
+            .from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}:{e}", path.display()))?;
+        let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        if file.methods.is_empty() {
+            bail!("{}: `methods` is empty", path.display());
+        }
+        let mut ids = BTreeSet::new();
+        for c in &file.cases {
+            if !ids.insert(c.id.as_str()) {
+                bail!("{}: case `{}` appears twice", path.display(), c.id);
+            }
+            if c.id.is_empty() || c.id.contains(['/', '\\']) {
+                bail!("{}: case id `{}` must be non-empty and have no slashes", path.display(), c.id);
+            }
+        }
+        for (name, m) in &file.models {
+            let p = dir.join(&m.path);
+            if !p.is_file() {
+                bail!(
+                    "{}: model `{name}`: file {} does not exist",
+                    path.display(),
+                    p.display()
+                );
+            }
+        }
+        let mut methods = BTreeSet::new();
+        for (name, _) in &file.methods {
+            if !methods.insert(name.as_str()) {
+                bail!("{}: method `{name}` appears twice", path.display());
+            }
+        }
+        let mut graphs = Vec::new();
+        for (i, c) in file.cases.iter().enumerate() {
+            let model = file.models.get(&c.model).with_context(|| {
+                format!(
+                    "{}: case `{}`: unknown model `{}` (models: {})",
+                    path.display(),
+                    c.id,
+                    c.model,
+                    file.models.keys().cloned().collect::<Vec<_>>().join(", ")
+                )
+            })?;
+            let mut per = Vec::new();
+            for (name, gpath) in &file.methods {
+                let gpath = dir.join(gpath);
+                let mut g = Graph::load(&gpath)
+                    .map_err(|e| anyhow::anyhow!("suite {} method `{name}`: {e}", path.display()))?;
+                let json = out.join(&c.id).join(format!("{name}.json"));
+                let mut sets = case_sets(c, model, &dir, i);
+                sets.extend(file.set.iter().cloned());
+                sets.extend(c.set.iter().cloned());
+                sets.push(format!("evaluate.out={}", json.display()));
+                for s in &sets {
+                    g.set_param_cli(registry, s, &dir).map_err(|e| {
+                        anyhow::anyhow!(
+                            "{}: case `{}`, method `{name}` ({}): {e}",
+                            path.display(),
+                            c.id,
+                            gpath.display()
+                        )
+                    })?;
+                }
+                g.validate(registry).map_err(|e| {
+                    anyhow::anyhow!("{}: case `{}`, method `{name}`: {e}", path.display(), c.id)
+                })?;
+                for node in ["evaluate", "tracking"] {
+                    if !g.nodes.contains_key(node) {
+                        bail!(
+                            "{}: method `{name}`: graph {} has no node `{node}`",
+                            path.display(),
+                            gpath.display()
+                        );
+                    }
+                }
+                per.push(g);
+            }
+            graphs.push(per);
+        }
+        Ok(Suite { file, dir, graphs })
+    }
+
+    fn selected(&self, sel: &Selection) -> Result<Vec<usize>> {
+        for c in &sel.cases {
+            if !self.file.cases.iter().any(|k| &k.id == c) {
+                bail!("--case {c}: no such case");
+            }
+        }
+        for m in &sel.methods {
+            if !self.file.methods.iter().any(|(k, _)| k == m) {
+                bail!("--method {m}: no such method");
+            }
+        }
+        Ok((0..self.file.cases.len())
+            .filter(|&i| {
+                let c = &self.file.cases[i];
+                sel.half.is_none_or(|h| h == c.half)
+                    && (sel.cases.is_empty() || sel.cases.contains(&c.id))
+            })
+            .collect())
+    }
+
+    /// Evaluate the selected cases (sequentially; each evaluation is parallel inside), one shared cache.
+    pub fn run(&self, registry: &Arc<Registry>, cache: Arc<Cache>, sel: &Selection) -> Result<Vec<Row>> {
+        let cases = self.selected(sel)?;
+        let methods: Vec<usize> = (0..self.file.methods.len())
+            .filter(|&m| sel.methods.is_empty() || sel.methods.contains(&self.file.methods[m].0))
+            .collect();
+        let total = (cases.len() * methods.len()) as u64;
+        let pb = ProgressBar::new(total);
+        pb.set_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} cases×methods, {elapsed} elapsed, ETA {eta} {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        let ev = Evaluator::new(registry.clone(), cache);
+        let targets = vec!["evaluate".to_string(), "tracking".to_string()];
+        let mut rows = Vec::new();
+        for &ci in &cases {
+            let case = &self.file.cases[ci];
+            for &mi in &methods {
+                let method = &self.file.methods[mi].0;
+                pb.set_message(format!("{} / {method}", case.id));
+                let t0 = Instant::now();
+                let res = ev.evaluate(&self.graphs[ci][mi], &targets);
+                let ms = t0.elapsed().as_secs_f64() * 1e3;
+                let mut row = Row {
+                    case: case.id.clone(),
+                    half: case.half,
+                    method: method.clone(),
+                    ok: false,
+                    error: None,
+                    ms,
+                    values: BTreeMap::new(),
+                };
+                match res {
+                    Err(e) => row.error = Some(e.to_string()),
+                    Ok(res) => {
+                        let failed: Vec<String> = res
+                            .nodes
+                            .iter()
+                            .filter_map(|(id, n)| match &n.status {
+                                NodeStatus::Failed { error } => Some(format!("node `{id}`: {error}")),
+                                _ => None,
+                            })
+                            .collect();
+                        let metrics = |id: &str| {
+                            res.output(id, "metrics")
+                                .and_then(|v| v.get::<Metrics>())
+                                .cloned()
+                        };
+                        if let Some(m) = metrics("evaluate") {
+                            row.values.extend(m.values);
+                        }
+                        if let Some(m) = metrics("tracking") {
+                            for (k, out) in [
+                                ("mean_error_pct", "track_mean_pct"),
+                                ("worst_frame_error_pct", "track_worst_pct"),
+                            ] {
+                                if let Some(v) = m.values.get(k) {
+                                    row.values.insert(out.into(), *v);
+                                }
+                            }
+                        }
+                        row.ok = failed.is_empty();
+                        if !failed.is_empty() {
+                            row.error = Some(failed.join("; "));
+                        }
+                    }
+                }
+                if let Some(e) = &row.error {
+                    pb.suspend(|| eprintln!("error: case `{}`, method `{method}`: {e}", case.id));
+                }
+                rows.push(row);
+                pb.inc(1);
+            }
+        }
+        pb.finish_and_clear();
+        Ok(rows)
+    }
+}
+
+fn fmt(v: Option<f64>, digits: usize) -> String {
+    match v {
+        Some(x) if x.is_finite() => format!("{x:.digits$}"),
+        _ => "–".into(),
+    }
+}
+
+fn mean(xs: impl Iterator<Item = f64>) -> Option<f64> {
+    let v: Vec<f64> = xs.filter(|x| x.is_finite()).collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// Metric keys of a row that the table shows per method.
+const PER_METHOD: [(&str, &str, usize); 4] = [
+    ("pje", "PJE", 2),
+    ("re_ratio", "RE×", 2),
+    ("lpe_ratio", "LPE×", 2),
+    ("strain_p99_mean", "strain", 2),
+];
+
+/// Markdown: per half, a row per case (tracking, then per method PJE, RE and LPE over the floor, strain), the
+/// mean over the half, and how often the first method beats all others on both RE and LPE.
+pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
+    let methods: Vec<&str> = file
+        .methods
+        .iter()
+        .map(|(m, _)| m.as_str())
+        .filter(|m| rows.iter().any(|r| r.method == *m))
+        .collect();
+    let get = |case: &str, method: &str, key: &str| -> Option<f64> {
+        rows.iter()
+            .find(|r| r.case == case && r.method == method && r.ok)
+            .and_then(|r| r.values.get(key).copied())
+    };
+    let mut s = String::new();
+    for half in [Half::Tuning, Half::Check] {
+        let cases: Vec<&Case> = file
+            .cases
+            .iter()
+            .filter(|c| c.half == half && rows.iter().any(|r| r.case == c.id))
+            .collect();
+        if cases.is_empty() {
+            continue;
+        }
+        s += &format!("\n### {} half ({} cases)\n\n", half.name(), cases.len());
+        s += "| case | track mean / worst % |";
+        for m in &methods {
+            for (_, h, _) in PER_METHOD {
+                s += &format!(" {m} {h} |");
+            }
+        }
+        s += " time s |\n|---|---|";
+        for _ in &methods {
+            s += &"---|".repeat(PER_METHOD.len());
+        }
+        s += "---|\n";
+        let first = methods.first().copied().unwrap_or("");
+        for c in &cases {
+            let track = rows
+                .iter()
+                .find(|r| r.case == c.id && r.values.contains_key("track_mean_pct"))
+                .map(|r| {
+                    format!(
+                        "{} / {}",
+                        fmt(r.values.get("track_mean_pct").copied(), 2),
+                        fmt(r.values.get("track_worst_pct").copied(), 2)
+                    )
+                })
+                .unwrap_or_else(|| "–".into());
+            s += &format!("| {} | {track} |", c.id);
+            for m in &methods {
+                for (k, _, d) in PER_METHOD {
+                    s += &format!(" {} |", fmt(get(&c.id, m, k), d));
+                }
+            }
+            let secs: f64 = rows.iter().filter(|r| r.case == c.id).map(|r| r.ms).sum::<f64>() / 1e3;
+            s += &format!(" {secs:.1} |\n");
+        }
+        // mean row
+        let track_mean = mean(cases.iter().filter_map(|c| get(&c.id, first, "track_mean_pct")));
+        let track_worst = cases
+            .iter()
+            .filter_map(|c| get(&c.id, first, "track_worst_pct"))
+            .fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b))));
+        s += &format!(
+            "| **mean** (track: mean / max of worst) | {} / {} |",
+            fmt(track_mean, 2),
+            fmt(track_worst, 2)
+        );
+        for m in &methods {
+            for (k, _, d) in PER_METHOD {
+                s += &format!(" **{}** |", fmt(mean(cases.iter().filter_map(|c| get(&c.id, m, k))), d));
+            }
+        }
+        let secs: f64 = rows
+            .iter()
+            .filter(|r| cases.iter().any(|c| c.id == r.case))
+            .map(|r| r.ms)
+            .sum::<f64>()
+            / 1e3;
+        s += &format!(" {secs:.0} |\n");
+        let failed: Vec<String> = rows
+            .iter()
+            .filter(|r| !r.ok && cases.iter().any(|c| c.id == r.case))
+            .map(|r| format!("{}/{}", r.case, r.method))
+            .collect();
+        if methods.len() > 1 {
+            let wins = cases
+                .iter()
+                .filter(|c| {
+                    let (Some(re), Some(lpe)) = (get(&c.id, first, "re"), get(&c.id, first, "lpe")) else {
+                        return false;
+                    };
+                    methods[1..].iter().all(|m| {
+                        get(&c.id, m, "re").is_none_or(|x| re < x) && get(&c.id, m, "lpe").is_none_or(|x| lpe < x)
+                    })
+                })
+                .count();
+            s += &format!(
+                "\n{first} beats {} on both RE and LPE in {wins} of {} cases ({:.0} %).",
+                methods[1..].join(" and "),
+                cases.len(),
+                100.0 * wins as f64 / cases.len() as f64
+            );
+        }
+        let track_ok = cases
+            .iter()
+            .filter(|c| get(&c.id, first, "track_worst_pct").is_some_and(|w| w <= 1.5))
+            .count();
+        s += &format!(" Tracking ≤ 1.5 % at every frame in {track_ok} of {} cases.", cases.len());
+        if !failed.is_empty() {
+            s += &format!(" Failed: {}.", failed.join(", "));
+        }
+        s += "\n";
+    }
+    s
+}
+
+/// Case descriptions (model, clip, camera, sensor) as a markdown table.
+pub fn case_table(file: &SuiteFile) -> String {
+    let mut s = String::from(
+        "| case | half | model | clip | frames @ fps | azimuth / elevation ° | noise mm | target |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for c in &file.cases {
+        s += &format!(
+            "| {} | {} | {} | {} | {} @ {} | {} / {} | {} | {} |\n",
+            c.id,
+            c.half.name(),
+            c.model,
+            if c.clip.is_empty() { "(first)" } else { &c.clip },
+            c.frames,
+            c.fps,
+            c.azimuth,
+            c.elevation,
+            c.noise_mm,
+            if c.target_bone_scale.is_empty() {
+                "self".to_string()
+            } else {
+                format!("`{}`", c.target_bone_scale)
+            }
+        );
+    }
+    s
+}
