@@ -13,7 +13,11 @@
 //! glTF stores split vertices (per-face normals/UVs); with `weld` they are merged by their rest position
 //! ([`geom::weld`]) so the topology is a proper mesh graph, and every frame takes the position of each welded
 //! vertex's first original vertex.
+//!
+//! `bone_scale` re-proportions a skinned glTF character (longer legs, a shorter tail, …): the variant performs
+//! the clip with the same local rotations, a different character with its true motion (see [`bone_scale`]).
 
+pub mod bone_scale;
 pub mod gltf_scene;
 
 use std::path::Path;
@@ -82,8 +86,28 @@ pub fn load_gltf(
     fps: f64,
     frames: usize,
 ) -> Result<RawSequence, NodeError> {
+    load_gltf_variant(path, clip, fps, frames, "")
+}
+
+/// [`load_gltf`] of the character re-proportioned by a `bone_scale` string (`""` = the file as it is; see
+/// [`bone_scale`]). The weld keys (`rest`) stay the original rest positions, so the topology is the original's.
+pub fn load_gltf_variant(
+    path: &Path,
+    clip: &str,
+    fps: f64,
+    frames: usize,
+    bone_scale: &str,
+) -> Result<RawSequence, NodeError> {
     let asset = gltf_scene::open(path)?;
     let scene = gltf_scene::read_scene(&asset)?;
+    let variant = if bone_scale.trim().is_empty() {
+        None
+    } else {
+        let names = bone_scale::node_names(&asset);
+        Some(bone_scale::Variant::from_spec(
+            &scene, &names, bone_scale, path,
+        )?)
+    };
     let clips = gltf_scene::clips(&asset)?;
     let ci = resolve_clip(&clips, clip, path)?;
     let c = &clips[ci];
@@ -103,7 +127,10 @@ pub fn load_gltf(
                 local %= d;
             }
             let t = c.start + local;
-            gltf_scene::evaluate(&scene, &gltf_scene::sample_clip(c, &scene.rest, t))
+            match &variant {
+                None => gltf_scene::evaluate(&scene, &gltf_scene::sample_clip(c, &scene.rest, t)),
+                Some(v) => v.evaluate(&v.sample(c, t)),
+            }
         })
         .collect();
     Ok(RawSequence {
@@ -294,6 +321,20 @@ pub fn load_animated_mesh(
     scale: f64,
     weld: bool,
 ) -> Result<MeshSequence, NodeError> {
+    load_animated_mesh_variant(path, clip, fps, frames, scale, weld, "")
+}
+
+/// [`load_animated_mesh`] of the character re-proportioned by a `bone_scale` string (`""` = off; a skinned
+/// glTF is needed otherwise, see [`bone_scale`]).
+pub fn load_animated_mesh_variant(
+    path: &Path,
+    clip: &str,
+    fps: f64,
+    frames: usize,
+    scale: f64,
+    weld: bool,
+    bone_scale: &str,
+) -> Result<MeshSequence, NodeError> {
     if !(fps.is_finite() && fps > 0.0) {
         return Err(NodeError::invalid(format!(
             "param `fps`: {fps} must be > 0"
@@ -305,9 +346,16 @@ pub fn load_animated_mesh(
         )));
     }
     let raw = if is_anime(path) {
+        if !bone_scale.trim().is_empty() {
+            return Err(NodeError::invalid(format!(
+                "param `{}`: {} is a .anime vertex animation and has no skin; bone_scale needs a skinned glTF",
+                bone_scale::PARAM,
+                path.display()
+            )));
+        }
         load_anime(path, fps, frames)?
     } else {
-        load_gltf(path, clip, fps, frames)?
+        load_gltf_variant(path, clip, fps, frames, bone_scale)?
     };
     Ok(finish_sequence(&raw, fps, scale, weld))
 }
@@ -321,6 +369,7 @@ t4d_runtime::params! {
         frames: u32 = 0, "frames to sample (0 = the clip's whole length; more frames loop the clip)", range(0.0, 100000.0);
         scale: f64 = 1.0, "multiplies all positions (RobotExpressive: 100)", range(1e-6, 1e6);
         weld: bool = true, "weld split glTF vertices by position so the topology is a proper mesh graph";
+        bone_scale: String = String::new(), "re-proportion a skinned glTF (\"\" = off): comma-separated KEY=FACTOR, e.g. `Leg=1.5,Tail=0.6`; KEY selects the skin joints whose node name contains it (case-sensitive) or, as `#N`, node index N; the bone from each to its child joints is FACTOR (> 0) times longer, its mesh part stretched along it, the descendants moved rigidly; the clip plays with the same local rotations; the last entry selecting a joint wins";
     }
 }
 
@@ -331,7 +380,7 @@ impl Node for LoadAnimatedMesh {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "LoadAnimatedMesh",
-            1,
+            2,
             "Sources",
             "An animated character (glTF skin or morph animation, DeformingThings4D .anime) sampled as a \
              fixed-topology mesh sequence.",
@@ -347,7 +396,15 @@ impl Node for LoadAnimatedMesh {
     fn cook(&self, ctx: &CookCtx, _inputs: &Inputs) -> Result<Outputs, NodeError> {
         let p: LoadAnimatedMeshParams = ctx.params()?;
         ctx.progress(0.0, "loading");
-        let seq = load_animated_mesh(&p.path, &p.clip, p.fps, p.frames as usize, p.scale, p.weld)?;
+        let seq = load_animated_mesh_variant(
+            &p.path,
+            &p.clip,
+            p.fps,
+            p.frames as usize,
+            p.scale,
+            p.weld,
+            &p.bone_scale,
+        )?;
         let frame0 = seq.mesh.clone();
         ctx.progress(1.0, "loaded");
         Outputs::new().with("sequence", seq)?.with("frame0", frame0)
@@ -654,7 +711,7 @@ mod tests {
 
     /// A two-joint skinned triangle with a rotating child joint (LINEAR) and a stepping root (STEP); the skinned
     /// mesh node's own translation must be ignored (glTF spec).
-    fn two_joint_gltf(dir: &Path) -> PathBuf {
+    pub(super) fn two_joint_gltf(dir: &Path) -> PathBuf {
         let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
         let mut buf = Vec::new();
         buf.extend(f32s(&[0.0, 0.5, 0.0, 0.0, 2.0, 0.0, 1.0, 1.0, 0.0])); // 0: positions

@@ -1,0 +1,961 @@
+//! Re-proportioning a skinned glTF character (`LoadAnimatedMesh`'s `bone_scale` param): stretch chosen bones of
+//! the skin to get a *different* character that performs the same motion — cross-character ground truth.
+//!
+//! # The param
+//!
+//! `bone_scale` is a comma-separated list of `KEY=FACTOR` entries (spaces around items are ignored, empty
+//! items are skipped; `""` = off):
+//! - `KEY` selects every skin joint (a joint of any skin of the file) whose glTF node *name* contains `KEY`
+//!   (case-sensitive substring; unnamed nodes have no name to match), or, when `KEY` is `#N`, the node with
+//!   index `N` (which must be a skin joint) — CesiumMan and RiggedFigure have unnamed joints;
+//! - `FACTOR` is a finite number > 0; 1 leaves the joint as it is;
+//! - when several entries select the same joint, **the last one wins** (`"Leg=1.5,LeftLeg02=1"` stretches every
+//!   leg joint but `LeftLeg02`);
+//! - a key that selects no joint, a malformed entry, or a bad factor is an error naming the param (the error
+//!   lists the joints); so is a non-empty `bone_scale` on a file without a skin (morph animation, `.anime`).
+//!
+//! # What a factor does
+//!
+//! Stretching joint `J` by `f` (its *bone* is the segment from `J` to its child joints):
+//! - in the rest pose **every child node of `J`** (joints and any other node) has its local translation
+//!   multiplied by `f`, so `J`'s segment is `f` times longer and the descendants move rigidly along; in every
+//!   frame the children's animated (or rest) local translations are multiplied by `f` in the same way. Local
+//!   rotations and scales are never changed, and neither is the translation of a node whose parent is not
+//!   stretched (the root's motion stays);
+//! - the mesh part `J` carries is stretched by `f` along the bone axis `a_J` in `J`'s local frame, about `J`'s
+//!   origin: `S_J = I + (f − 1) a_J a_Jᵀ`. `a_J` is the direction of the child joint's rest local translation,
+//!   or, with several child joints, the normalised mean of their unit directions (when those cancel out, the
+//!   mesh is not stretched, only the children move). A **leaf joint** (no child joint) is stretched along the
+//!   direction from its parent node's origin to its own origin (its segment is taken as continuing its
+//!   parent's); with no parent, or a parent at the same place, it is not stretched.
+//!
+//! With `W_j` / `W'_j` the original / stretched rest world matrices and `IBM_j` the inverse bind matrices, the
+//! new rest vertex is `x' = Σ_j w_j · W'_j · S_j · IBM_j · v` (the skin's own blend, `S_j = I` for unstretched
+//! joints): each joint's part is deformed by `D_j = W'_j · S_j · W_j⁻¹`. That stretched pose is the character's
+//! **new rest pose**: the new inverse bind matrices are `W'_j⁻¹ · (W_j · IBM_j)` and the bind-space vertex is
+//! moved by `δ = L_v⁻¹ (x' − x)` (`L_v` the blended linear part of `W_j · IBM_j`), so that a frame with the
+//! stretched world matrices `W'_j(t)` is `Σ_j w_j W'_j(t) W'_j⁻¹ x'` — standard linear blend skinning of the
+//! new rest mesh — whenever the file's bind pose is its rest pose (`W_j · IBM_j` the same for all joints, as in
+//! every sample file up to float rounding). Keeping the factor `W_j · IBM_j` in the new bind matrices keeps a
+//! file's own bind offsets, and makes an all-ones `bone_scale` reproduce the original sequence bit for bit.
+//! Morph-target displacements of skinned meshes are kept as stored.
+//!
+//! Mesh nodes that are *not* skinned but hang below a joint (RobotExpressive's arms and legs are rigid parts
+//! parented to the joints) are carried by their nearest joint ancestor `J` (the node itself when it is a
+//! joint): when `J` is stretched, such a part becomes skinned to `J` alone with the rest vertex
+//! `x' = D_J · W_node · v` (its morph displacements mapped by the linear part), so it stretches with the bone;
+//! parts below unstretched joints keep being placed by their node's world matrix, which follows the stretched
+//! hierarchy rigidly. Skinned vertices whose weights are all zero also keep following their mesh node.
+
+use std::path::Path;
+
+use nalgebra::Point3;
+use t4d_runtime::NodeError;
+
+use super::gltf_scene::{self, Clip, Pose, Scene, Skin};
+use crate::types::{M3, M4, V3};
+
+/// The param's name, used in every error message.
+pub const PARAM: &str = "bone_scale";
+
+fn param_err(msg: impl std::fmt::Display) -> NodeError {
+    NodeError::invalid(format!("param `{PARAM}`: {msg}"))
+}
+
+/// How an entry selects joints.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum JointKey {
+    /// Every skin joint whose node name contains this (case-sensitive).
+    Name(String),
+    /// The node with this index (`#N`).
+    Index(usize),
+}
+
+/// One `KEY=FACTOR` entry.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Entry {
+    pub key: JointKey,
+    pub factor: f64,
+}
+
+/// Parse a `bone_scale` string (see the module docs). `""` (or only spaces and commas) gives no entries.
+pub fn parse(spec: &str) -> Result<Vec<Entry>, NodeError> {
+    let mut out = Vec::new();
+    for item in spec.split(',') {
+        let item = item.trim();
+        if item.is_empty() {
+            continue;
+        }
+        let Some((k, f)) = item.rsplit_once('=') else {
+            return Err(param_err(format!(
+                "entry `{item}` is not KEY=FACTOR (e.g. `Leg=1.5` or `#12=0.8`)"
+            )));
+        };
+        let (k, f) = (k.trim(), f.trim());
+        if k.is_empty() {
+            return Err(param_err(format!("entry `{item}` has an empty key")));
+        }
+        let factor: f64 = f
+            .parse()
+            .map_err(|_| param_err(format!("entry `{item}`: factor `{f}` is not a number")))?;
+        if !(factor.is_finite() && factor > 0.0) {
+            return Err(param_err(format!(
+                "entry `{item}`: factor {factor} must be finite and > 0"
+            )));
+        }
+        let key = match k.strip_prefix('#') {
+            Some(n) => JointKey::Index(n.trim().parse().map_err(|_| {
+                param_err(format!(
+                    "entry `{item}`: `#` must be followed by a node index (e.g. `#12`)"
+                ))
+            })?),
+            None => JointKey::Name(k.to_string()),
+        };
+        out.push(Entry { key, factor });
+    }
+    Ok(out)
+}
+
+/// Every joint of every skin, sorted and deduplicated.
+pub fn skin_joints(scene: &Scene) -> Vec<usize> {
+    let n = scene.parents.len();
+    let mut j: Vec<usize> = scene
+        .skins
+        .iter()
+        .flat_map(|s| s.joints.iter().copied())
+        .filter(|&j| j < n)
+        .collect();
+    j.sort_unstable();
+    j.dedup();
+    j
+}
+
+/// `#index name` of every skin joint (`#index (unnamed)` for unnamed ones), for error messages and reports.
+pub fn joint_list(scene: &Scene, names: &[Option<String>]) -> String {
+    skin_joints(scene)
+        .iter()
+        .map(|&j| match names.get(j).and_then(|n| n.as_deref()) {
+            Some(n) => format!("#{j} {n}"),
+            None => format!("#{j} (unnamed)"),
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Per node: the factor its bone is stretched by (1 = not stretched). `names` are the glTF node names (`None`
+/// when unnamed), indexed like the scene's nodes.
+pub fn resolve(
+    entries: &[Entry],
+    scene: &Scene,
+    names: &[Option<String>],
+    file: &Path,
+) -> Result<Vec<f64>, NodeError> {
+    let joints = skin_joints(scene);
+    let mut factor = vec![1.0; scene.parents.len()];
+    for e in entries {
+        let matched: Vec<usize> = joints
+            .iter()
+            .copied()
+            .filter(|&j| match &e.key {
+                JointKey::Index(i) => j == *i,
+                JointKey::Name(k) => names
+                    .get(j)
+                    .and_then(|n| n.as_deref())
+                    .is_some_and(|n| n.contains(k.as_str())),
+            })
+            .collect();
+        if matched.is_empty() {
+            let key = match &e.key {
+                JointKey::Index(i) => format!("#{i}"),
+                JointKey::Name(k) => k.clone(),
+            };
+            return Err(param_err(format!(
+                "`{key}` matches no skin joint of {}; its joints: {}",
+                file.display(),
+                joint_list(scene, names)
+            )));
+        }
+        // The last entry that selects a joint wins.
+        for j in matched {
+            factor[j] = e.factor;
+        }
+    }
+    Ok(factor)
+}
+
+/// Multiply the local translation of every child of a stretched node by its parent's factor.
+pub fn scale_pose(parents: &[Option<usize>], factor: &[f64], pose: &Pose) -> Pose {
+    let mut out = pose.clone();
+    for (c, l) in out.local.iter_mut().enumerate() {
+        if let Some(f) = parents
+            .get(c)
+            .copied()
+            .flatten()
+            .and_then(|p| factor.get(p).copied())
+        {
+            if f != 1.0 {
+                l.t *= f;
+            }
+        }
+    }
+    out
+}
+
+fn transform_point(m: &M4, p: &V3) -> V3 {
+    m.transform_point(&Point3::from(*p)).coords
+}
+
+fn linear(m: &M4) -> M3 {
+    m.fixed_view::<3, 3>(0, 0).into_owned()
+}
+
+fn origin(m: &M4) -> V3 {
+    V3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)])
+}
+
+/// A re-proportioned character: its scene (new rest pose, bind-space vertices, inverse bind matrices) and the
+/// per-node factors that map the original clip's poses onto it.
+#[derive(Clone, Debug)]
+pub struct Variant {
+    /// The stretched scene; `scene.rest` is the new rest pose.
+    pub scene: Scene,
+    /// Per node: its bone's factor (1 = not stretched).
+    pub factor: Vec<f64>,
+    /// The original file's rest pose (clips are sampled from it).
+    pub original_rest: Pose,
+}
+
+impl Variant {
+    /// Build the variant of a skinned scene from a `bone_scale` string. Errors (naming the param) when the scene
+    /// has no skinned mesh, on a malformed string, an unknown key, or a degenerate joint matrix.
+    pub fn from_spec(
+        scene: &Scene,
+        names: &[Option<String>],
+        spec: &str,
+        file: &Path,
+    ) -> Result<Variant, NodeError> {
+        let skinned = scene
+            .primitives
+            .iter()
+            .any(|p| p.skin.is_some_and(|s| s < scene.skins.len()));
+        if !skinned {
+            return Err(param_err(format!(
+                "{} has no skin (a morph-target animation or a rigid scene); bone_scale needs a skinned glTF",
+                file.display()
+            )));
+        }
+        let entries = parse(spec)?;
+        let factor = resolve(&entries, scene, names, file)?;
+        Variant::new(scene, factor)
+    }
+
+    /// Build the variant for per-node factors (see the module docs for the construction).
+    pub fn new(scene: &Scene, factor: Vec<f64>) -> Result<Variant, NodeError> {
+        let n = scene.parents.len();
+        if factor.len() != n || factor.iter().any(|f| !(f.is_finite() && *f > 0.0)) {
+            return Err(param_err(format!(
+                "needs one finite factor > 0 per node ({n} nodes)"
+            )));
+        }
+        let stretched = |j: usize| factor[j] != 1.0;
+        let parents = &scene.parents;
+        let original_rest = scene.rest.clone();
+        let new_rest = scale_pose(parents, &factor, &scene.rest);
+        let w = gltf_scene::world_matrices(parents, &scene.rest);
+        let w2 = gltf_scene::world_matrices(parents, &new_rest);
+        let mut is_joint = vec![false; n];
+        for j in skin_joints(scene) {
+            is_joint[j] = true;
+        }
+        let mut child_joints = vec![Vec::new(); n];
+        for (c, p) in parents.iter().enumerate() {
+            if let Some(p) = *p {
+                if p < n && is_joint[c] {
+                    child_joints[p].push(c);
+                }
+            }
+        }
+        let inverse = |m: &M4, j: usize| -> Result<M4, NodeError> {
+            m.try_inverse().ok_or_else(|| {
+                param_err(format!(
+                    "the rest world matrix of node {j} is not invertible (a zero scale?)"
+                ))
+            })
+        };
+        // Per node: the stretch along its bone axis in its local frame (None = identity).
+        let mut stretch: Vec<Option<M4>> = vec![None; n];
+        for j in 0..n {
+            if !(stretched(j) && is_joint[j]) {
+                continue;
+            }
+            let axis = if child_joints[j].is_empty() {
+                match parents[j] {
+                    Some(p) if p < n => {
+                        // Parent's origin in j's local frame; the bone continues away from it.
+                        let q = transform_point(&inverse(&w[j], j)?, &origin(&w[p]));
+                        (q.norm() > 0.0 && q.norm().is_finite()).then(|| -q.normalize())
+                    }
+                    _ => None,
+                }
+            } else {
+                let units: Vec<V3> = child_joints[j]
+                    .iter()
+                    .map(|&c| scene.rest.local.get(c).map_or(V3::zeros(), |l| l.t))
+                    .filter(|t| t.norm() > 0.0)
+                    .map(|t| t.normalize())
+                    .collect();
+                let sum: V3 = units.iter().sum();
+                (!units.is_empty() && sum.norm() > 1e-6 * units.len() as f64)
+                    .then(|| sum.normalize())
+            };
+            if let Some(a) = axis {
+                let s3 = M3::identity() + (a * a.transpose()) * (factor[j] - 1.0);
+                let mut s = M4::identity();
+                s.fixed_view_mut::<3, 3>(0, 0).copy_from(&s3);
+                stretch[j] = Some(s);
+            }
+        }
+        let world_of = |m: &[M4], j: usize| m.get(j).copied().unwrap_or_else(M4::identity);
+        // Rest deformation of joint-local coordinates: W'_j · S_j (W'_j alone when not stretched).
+        let deform = |j: usize| -> M4 {
+            match &stretch[j] {
+                Some(s) => world_of(&w2, j) * s,
+                None => world_of(&w2, j),
+            }
+        };
+        let mut out = scene.clone();
+        out.rest = new_rest;
+        // Skins: B_k = W_j IBM_k (original rest), E_k = W'_j S_j IBM_k (stretched rest), new IBMs.
+        let mut bind: Vec<Vec<M4>> = Vec::new();
+        let mut rest_def: Vec<Vec<M4>> = Vec::new();
+        for (si, skin) in scene.skins.iter().enumerate() {
+            let mut b = Vec::new();
+            let mut e = Vec::new();
+            for (k, (&j, ibm)) in skin.joints.iter().zip(&skin.inverse_bind).enumerate() {
+                let (wj, w2j) = (world_of(&w, j), world_of(&w2, j));
+                b.push(wj * ibm);
+                e.push(deform(j) * ibm);
+                if w2j != wj {
+                    out.skins[si].inverse_bind[k] = inverse(&w2j, j)? * (wj * ibm);
+                }
+            }
+            bind.push(b);
+            rest_def.push(e);
+        }
+        // Nearest joint ancestor of a node (itself when it is a joint).
+        let carrier = |mut m: usize| -> Option<usize> {
+            for _ in 0..=n {
+                if m >= n {
+                    return None;
+                }
+                if is_joint[m] {
+                    return Some(m);
+                }
+                m = parents[m]?;
+            }
+            None
+        };
+        let mut rigid_skin: Vec<(usize, usize)> = Vec::new(); // (joint, skin index in out.skins)
+        for (pi, p) in scene.primitives.iter().enumerate() {
+            let rest_weights: &[f64] = match scene.rest.weights.get(p.node) {
+                Some(wt) if !wt.is_empty() => wt,
+                _ => &p.default_weights,
+            };
+            let morphed = |v: usize| -> V3 {
+                let mut x = p.positions[v];
+                for (k, t) in p.targets.iter().enumerate() {
+                    let wk = rest_weights.get(k).copied().unwrap_or(0.0);
+                    if wk != 0.0 {
+                        x += t[v] * wk;
+                    }
+                }
+                x
+            };
+            match p.skin {
+                Some(si) if si < scene.skins.len() => {
+                    let (b, e) = (&bind[si], &rest_def[si]);
+                    for v in 0..p.positions.len() {
+                        let x = morphed(v);
+                        let (mut xr, mut xn, mut lin, mut used) =
+                            (V3::zeros(), V3::zeros(), M3::zeros(), 0.0);
+                        for &(j, wt) in p.skin_weights.get(v).map_or(&[][..], |s| &s[..]) {
+                            if let (Some(bj), Some(ej)) = (b.get(j as usize), e.get(j as usize)) {
+                                xr += transform_point(bj, &x) * wt;
+                                xn += transform_point(ej, &x) * wt;
+                                lin += linear(bj) * wt;
+                                used += wt;
+                            }
+                        }
+                        if used > 0.0 && xn != xr {
+                            let l = lin / used;
+                            let li = l.try_inverse().ok_or_else(|| {
+                                param_err(format!(
+                                    "primitive {pi} vertex {v}: the blended bind matrix is singular"
+                                ))
+                            })?;
+                            out.primitives[pi].positions[v] += li * ((xn - xr) / used);
+                        }
+                    }
+                }
+                _ => {
+                    let Some(j) = carrier(p.node) else { continue };
+                    if !stretched(j) {
+                        continue;
+                    }
+                    // Rigid part carried by j: x' = W'_j S_j W_j⁻¹ W_node x, skinned to j alone.
+                    let a = deform(j) * inverse(&world_of(&w, j), j)? * world_of(&w, p.node);
+                    let la = linear(&a);
+                    let skin_index = match rigid_skin.iter().find(|(jj, _)| *jj == j) {
+                        Some(&(_, s)) => s,
+                        None => {
+                            out.skins.push(Skin {
+                                joints: vec![j],
+                                inverse_bind: vec![inverse(&world_of(&w2, j), j)?],
+                            });
+                            rigid_skin.push((j, out.skins.len() - 1));
+                            out.skins.len() - 1
+                        }
+                    };
+                    let q = &mut out.primitives[pi];
+                    for x in q.positions.iter_mut() {
+                        *x = transform_point(&a, x);
+                    }
+                    for t in q.targets.iter_mut() {
+                        for d in t.iter_mut() {
+                            *d = la * *d;
+                        }
+                    }
+                    q.skin = Some(skin_index);
+                    q.skin_weights = vec![vec![(0u16, 1.0)]; q.positions.len()];
+                }
+            }
+        }
+        if out
+            .primitives
+            .iter()
+            .flat_map(|p| p.positions.iter())
+            .any(|x| !x.iter().all(|c| c.is_finite()))
+        {
+            return Err(param_err(
+                "the stretched rest mesh has non-finite positions",
+            ));
+        }
+        Ok(Variant {
+            scene: out,
+            factor,
+            original_rest,
+        })
+    }
+
+    /// The variant's pose for an original pose (children of stretched joints get scaled translations).
+    pub fn pose(&self, original: &Pose) -> Pose {
+        scale_pose(&self.scene.parents, &self.factor, original)
+    }
+
+    /// The variant's pose at absolute time `t` of a clip of the original file.
+    pub fn sample(&self, clip: &Clip, t: f64) -> Pose {
+        self.pose(&gltf_scene::sample_clip(clip, &self.original_rest, t))
+    }
+
+    /// World-space vertices of the variant for one of its poses (from [`Variant::pose`] / [`Variant::sample`]).
+    pub fn evaluate(&self, pose: &Pose) -> Vec<V3> {
+        gltf_scene::evaluate(&self.scene, pose)
+    }
+
+    /// World matrices of every node for one of the variant's poses.
+    pub fn world(&self, pose: &Pose) -> Vec<M4> {
+        gltf_scene::world_matrices(&self.scene.parents, pose)
+    }
+}
+
+/// The glTF node names of a file (`None` for unnamed nodes), indexed like [`Scene`]'s nodes.
+pub fn node_names(asset: &gltf_scene::GltfAsset) -> Vec<Option<String>> {
+    asset
+        .doc
+        .nodes()
+        .map(|n| n.name().map(str::to_string))
+        .collect()
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::super::gltf_scene::{clips, open, read_scene, sample_clip, world_matrices};
+    use super::super::{load_animated_mesh, load_animated_mesh_variant, open_edge_count};
+    use super::*;
+    use crate::geom;
+    use crate::test_data::shared;
+    use crate::types::MeshSequence;
+    use std::path::PathBuf;
+    use t4d_runtime::prelude::*;
+
+    fn fox() -> PathBuf {
+        PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/fox/Fox.glb"))
+    }
+    fn horse() -> PathBuf {
+        PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../data/horse/Horse.glb"
+        ))
+    }
+    fn load_variant(path: &Path, spec: &str) -> (Scene, Variant, Vec<Clip>) {
+        let asset = open(path).unwrap();
+        let scene = read_scene(&asset).unwrap();
+        let v = Variant::from_spec(&scene, &node_names(&asset), spec, path).unwrap();
+        (scene, v, clips(&asset).unwrap())
+    }
+    fn node_index(path: &Path, name: &str) -> usize {
+        let asset = open(path).unwrap();
+        node_names(&asset)
+            .iter()
+            .position(|n| n.as_deref() == Some(name))
+            .unwrap()
+    }
+    /// Nodes of the subtree rooted at `root` (inclusive).
+    fn subtree(parents: &[Option<usize>], root: usize) -> Vec<bool> {
+        (0..parents.len())
+            .map(|mut j| loop {
+                if j == root {
+                    break true;
+                }
+                match parents[j] {
+                    Some(p) => j = p,
+                    None => break false,
+                }
+            })
+            .collect()
+    }
+    /// Per stored vertex (primitives concatenated, as the unwelded sequence): its (joint node, weight) pairs.
+    fn vertex_joints(scene: &Scene) -> Vec<Vec<(usize, f64)>> {
+        scene
+            .primitives
+            .iter()
+            .flat_map(|p| {
+                p.skin_weights.iter().map(move |sw| {
+                    sw.iter()
+                        .filter_map(|&(k, w)| {
+                            let s = &scene.skins[p.skin?];
+                            Some((*s.joints.get(k as usize)?, w))
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect()
+    }
+    fn origin_of(m: &M4) -> V3 {
+        origin(m)
+    }
+    fn assert_finite(seq: &MeshSequence) {
+        assert!(seq
+            .frames
+            .iter()
+            .flatten()
+            .all(|p| p.iter().all(|c| c.is_finite())));
+    }
+
+    #[test]
+    fn parse_entries_and_last_entry_wins() {
+        let e = parse(" Leg = 1.5, ,#12=0.8,Tail=2e-1,").unwrap();
+        assert_eq!(
+            e,
+            vec![
+                Entry {
+                    key: JointKey::Name("Leg".into()),
+                    factor: 1.5
+                },
+                Entry {
+                    key: JointKey::Index(12),
+                    factor: 0.8
+                },
+                Entry {
+                    key: JointKey::Name("Tail".into()),
+                    factor: 0.2
+                },
+            ]
+        );
+        assert!(parse("").unwrap().is_empty() && parse(" , ").unwrap().is_empty());
+        let asset = open(&fox()).unwrap();
+        let scene = read_scene(&asset).unwrap();
+        let names = node_names(&asset);
+        let f = resolve(
+            &parse("Leg=1.5,LeftLeg02=1,#4=0.9").unwrap(),
+            &scene,
+            &names,
+            &fox(),
+        )
+        .unwrap();
+        let at = |n: &str| f[node_index(&fox(), n)];
+        assert_eq!(at("b_LeftLeg01_015"), 1.5);
+        assert_eq!(at("b_RightLeg02_020"), 1.5);
+        assert_eq!(at("b_LeftLeg02_016"), 1.0);
+        assert_eq!(at("b_Hip_01"), 0.9);
+        assert_eq!(at("b_LeftFoot01_017"), 1.0);
+        // Case-sensitive.
+        assert!(resolve(&parse("leg=2").unwrap(), &scene, &names, &fox()).is_err());
+    }
+
+    #[test]
+    fn all_ones_reproduces_the_original_exactly() {
+        let a = load_animated_mesh(&fox(), "Walk", 30.0, 0, 1.0, true).unwrap();
+        let b = load_animated_mesh_variant(&fox(), "Walk", 30.0, 0, 1.0, true, "Leg=1.0").unwrap();
+        assert_eq!(a, b);
+        let a = load_animated_mesh(&fox(), "Run", 30.0, 8, 2.0, false).unwrap();
+        let b = load_animated_mesh_variant(
+            &fox(),
+            "Run",
+            30.0,
+            8,
+            2.0,
+            false,
+            "b_LeftLeg01=1, Tail=1.0, #4=1",
+        )
+        .unwrap();
+        assert_eq!(a, b);
+        // A factor a hair from 1 stays a hair from the original.
+        let c = load_animated_mesh_variant(&fox(), "Run", 30.0, 8, 2.0, false, "Leg=1.000000001")
+            .unwrap();
+        let ext = geom::bbox_diagonal(&a.mesh.positions);
+        for (fa, fc) in a.frames.iter().zip(&c.frames) {
+            let d = fa
+                .iter()
+                .zip(fc)
+                .map(|(x, y)| (x - y).norm())
+                .fold(0.0, f64::max);
+            assert!(d < 1e-6 * ext, "{d}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = super::super::tests::two_joint_gltf(dir.path());
+        let a = load_animated_mesh(&path, "bend", 4.0, 5, 1.0, false).unwrap();
+        let b = load_animated_mesh_variant(&path, "bend", 4.0, 5, 1.0, false, "#0=1,#1=1").unwrap();
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn analytic_two_joint_root_and_leaf_stretch() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = super::super::tests::two_joint_gltf(dir.path());
+        let close = |a: &V3, b: V3| (a - b).norm() < 1e-6;
+        // Root joint 0 × 2: its child joint 1 moves from y = 1 to y = 2, the mesh part of joint 0 stretches 2× in y.
+        let s = load_animated_mesh_variant(&path, "bend", 4.0, 5, 1.0, false, "#0=2").unwrap();
+        let f0 = &s.frames[0];
+        assert!(close(&f0[0], V3::new(0.0, 1.0, 0.0)), "{:?}", f0[0]);
+        assert!(close(&f0[1], V3::new(0.0, 3.0, 0.0)), "{:?}", f0[1]);
+        assert!(close(&f0[2], V3::new(1.0, 2.0, 0.0)), "{:?}", f0[2]);
+        // t = 0.25: joint 1 (now at y = 2) rotated 22.5° about z.
+        let a = std::f64::consts::PI / 8.0;
+        assert!(close(
+            &s.frames[1][1],
+            V3::new(-a.sin(), 2.0 + a.cos(), 0.0)
+        ));
+        // t = 1: joint 1 at 90°, the root stepped to z = 3 (root translation unchanged).
+        let f4 = &s.frames[4];
+        assert!(close(&f4[0], V3::new(0.0, 1.0, 3.0)), "{:?}", f4[0]);
+        assert!(close(&f4[1], V3::new(-1.0, 2.0, 3.0)), "{:?}", f4[1]);
+        assert!(close(&f4[2], V3::new(0.5, 2.5, 3.0)), "{:?}", f4[2]);
+        // Leaf joint 1 × 2: stretched along the direction from its parent (y), about its own origin y = 1.
+        let s = load_animated_mesh_variant(&path, "bend", 4.0, 5, 1.0, false, "#1=2").unwrap();
+        let f0 = &s.frames[0];
+        assert!(close(&f0[0], V3::new(0.0, 0.5, 0.0)) && close(&f0[1], V3::new(0.0, 3.0, 0.0)));
+        assert!(close(&f0[2], V3::new(1.0, 1.0, 0.0)), "{:?}", f0[2]);
+        let f4 = &s.frames[4];
+        assert!(close(&f4[1], V3::new(-2.0, 1.0, 3.0)), "{:?}", f4[1]);
+        assert!(close(&f4[0], V3::new(0.0, 0.5, 3.0)), "{:?}", f4[0]);
+    }
+
+    #[test]
+    fn fox_stretched_leg_is_longer_with_the_same_local_rotations() {
+        let (scene, v, clips) = load_variant(&fox(), "b_LeftLeg01=1.5");
+        let c = clips.iter().find(|c| c.name == "Walk").unwrap();
+        let leg = node_index(&fox(), "b_LeftLeg01_015");
+        let knee = node_index(&fox(), "b_LeftLeg02_016");
+        assert_eq!(scene.parents[knee], Some(leg));
+        let below = subtree(&scene.parents, knee);
+        let vj = vertex_joints(&scene);
+        let carried: Vec<usize> = (0..vj.len())
+            .filter(|&i| !vj[i].is_empty() && vj[i].iter().all(|&(j, _)| below[j]))
+            .collect();
+        assert!(carried.len() > 10, "{}", carried.len());
+        let ext = geom::bbox_diagonal(&scene.stored_positions());
+        let n = super::super::clip_frame_count(c.duration(), 30.0);
+        for i in 0..n {
+            let t = c.start + i as f64 / 30.0;
+            let pose = sample_clip(c, &scene.rest, t);
+            let w = world_matrices(&scene.parents, &pose);
+            let vpose = v.sample(c, t);
+            let w2 = v.world(&vpose);
+            let d = (origin_of(&w[knee]) - origin_of(&w[leg])).norm();
+            let d2 = (origin_of(&w2[knee]) - origin_of(&w2[leg])).norm();
+            assert!(
+                (d2 - 1.5 * d).abs() < 1e-9 * d,
+                "frame {i}: {d2} vs 1.5 × {d}"
+            );
+            // Every joint's rotation relative to its parent is the original's.
+            for j in skin_joints(&scene) {
+                let Some(p) = scene.parents[j] else { continue };
+                let r = linear(&(w[p].try_inverse().unwrap() * w[j]));
+                let r2 = linear(&(w2[p].try_inverse().unwrap() * w2[j]));
+                assert!((r - r2).norm() < 1e-9, "frame {i} joint {j}");
+            }
+            // The leg's descendants (and the mesh they carry) moved rigidly along: shifted by the knee's shift.
+            let shift = origin_of(&w2[knee]) - origin_of(&w[knee]);
+            assert!(shift.norm() > 0.1 * d, "{shift:?}");
+            let x = gltf_scene::evaluate(&scene, &pose);
+            let x2 = v.evaluate(&vpose);
+            for &k in &carried {
+                assert!(
+                    (x2[k] - x[k] - shift).norm() < 1e-5 * ext,
+                    "frame {i} vertex {k}"
+                );
+            }
+        }
+        // Rest mesh: relative to the leg's bone line (joint origin, axis towards the knee), every vertex keeps its
+        // perpendicular offset, and its axial coordinate `s` grows by Σ_j w_j c_j with c = 0.5 s for the leg joint
+        // (stretched about its origin), 0.5 L for the joints below the knee (shifted by the longer segment), 0 else.
+        let w = world_matrices(&scene.parents, &scene.rest);
+        let o = origin_of(&w[leg]);
+        let bone = origin_of(&w[knee]) - o;
+        let (len, axis) = (bone.norm(), bone.normalize());
+        let x = gltf_scene::evaluate(&scene, &scene.rest);
+        let x2 = v.evaluate(&v.scene.rest);
+        let perp = |p: V3| p - axis * p.dot(&axis);
+        let (mut on_leg, mut grown) = (0, 0.0f64);
+        for k in 0..vj.len() {
+            let (a, b) = (x[k] - o, x2[k] - o);
+            assert!((perp(b) - perp(a)).norm() < 1e-4 * ext, "vertex {k}");
+            let total: f64 = vj[k].iter().map(|&(_, wt)| wt).sum();
+            let expected: f64 = vj[k]
+                .iter()
+                .map(|&(j, wt)| {
+                    wt / total
+                        * if j == leg {
+                            0.5 * a.dot(&axis)
+                        } else if below[j] {
+                            0.5 * len
+                        } else {
+                            0.0
+                        }
+                })
+                .sum();
+            assert!(
+                (b.dot(&axis) - a.dot(&axis) - expected).abs() < 1e-4 * ext,
+                "vertex {k}"
+            );
+            // (The low-poly Fox gives the leg joint at most half of a vertex.)
+            if vj[k].iter().any(|&(j, wt)| j == leg && wt >= 0.4 * total) {
+                on_leg += 1;
+                grown = grown.max(b.dot(&axis) - a.dot(&axis));
+            }
+        }
+        assert!(on_leg > 5 && grown > 0.1 * len, "{on_leg} {grown}");
+    }
+
+    #[test]
+    fn fox_leg_stretch_keeps_topology_and_the_unscaled_body() {
+        let a = load_animated_mesh(&fox(), "Walk", 30.0, 0, 1.0, true).unwrap();
+        let b = load_animated_mesh_variant(&fox(), "Walk", 30.0, 0, 1.0, true, "b_LeftLeg01=1.5")
+            .unwrap();
+        assert_finite(&b);
+        assert_eq!(a.mesh.triangles, b.mesh.triangles);
+        assert_eq!(a.frames.len(), b.frames.len());
+        assert_eq!(b.mesh.positions.len(), 290);
+        assert_eq!(b.frames[0], b.mesh.positions);
+        assert_eq!(open_edge_count(&b.mesh.triangles), 0);
+        assert_eq!(geom::components(290, &b.mesh.triangles).1, 1);
+        let (ea, eb) = (
+            geom::bbox_diagonal(&a.mesh.positions),
+            geom::bbox_diagonal(&b.mesh.positions),
+        );
+        assert!(eb > ea && eb < 1.5 * ea, "{ea} {eb}");
+        // Unwelded, vertex by vertex: everything not skinned to the leg subtree is untouched (so the head keeps its
+        // shape and place); the leg moved.
+        let (scene, v, clips) = load_variant(&fox(), "b_LeftLeg01=1.5");
+        let c = clips.iter().find(|c| c.name == "Walk").unwrap();
+        let leg = node_index(&fox(), "b_LeftLeg01_015");
+        let head = node_index(&fox(), "b_Head_05");
+        let legs = subtree(&scene.parents, leg);
+        let vj = vertex_joints(&scene);
+        let outside: Vec<usize> = (0..vj.len())
+            .filter(|&i| vj[i].iter().all(|&(j, _)| !legs[j]))
+            .collect();
+        let head_v: Vec<usize> = (0..vj.len())
+            .filter(|&i| vj[i].iter().all(|&(j, _)| j == head))
+            .collect();
+        assert!(head_v.len() > 5, "{}", head_v.len());
+        let mut moved = 0.0f64;
+        for i in 0..10 {
+            let t = c.start + i as f64 / 15.0;
+            let x = gltf_scene::evaluate(&scene, &sample_clip(c, &scene.rest, t));
+            let x2 = v.evaluate(&v.sample(c, t));
+            for &k in &outside {
+                assert_eq!(x[k], x2[k], "frame {i} vertex {k}");
+            }
+            for (p, q) in head_v.iter().zip(head_v.iter().skip(1)) {
+                assert_eq!((x[*p] - x[*q]).norm(), (x2[*p] - x2[*q]).norm());
+            }
+            moved = moved.max(
+                x.iter()
+                    .zip(&x2)
+                    .map(|(p, q)| (p - q).norm())
+                    .fold(0.0, f64::max),
+            );
+        }
+        assert!(moved > 0.05 * ea, "{moved}");
+    }
+
+    #[test]
+    fn bone_scale_errors_name_the_param() {
+        let e = |path: &Path, spec: &str| {
+            load_animated_mesh_variant(path, "0", 30.0, 2, 1.0, true, spec)
+                .unwrap_err()
+                .to_string()
+        };
+        let m = e(&fox(), "Wing=1.5");
+        assert!(
+            m.contains("bone_scale") && m.contains("Wing") && m.contains("#4 b_Hip_01"),
+            "{m}"
+        );
+        assert!(m.contains("b_LeftLeg01_015"), "{m}");
+        for bad in [
+            "Leg=0", "Leg=-1", "Leg=abc", "Leg=inf", "Leg=NaN", "Leg", "=2", "#x=2",
+        ] {
+            let m = e(&fox(), bad);
+            assert!(m.contains("param `bone_scale`"), "{bad}: {m}");
+        }
+        // #1 is the mesh node, #99 no node: neither is a skin joint.
+        for bad in ["#1=2", "#99=2"] {
+            let m = e(&fox(), bad);
+            assert!(m.contains("matches no skin joint"), "{bad}: {m}");
+        }
+        let m = e(&horse(), "Leg=1.5");
+        assert!(m.contains("bone_scale") && m.contains("no skin"), "{m}");
+        // .anime
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("tet.anime");
+        let a = super::super::Anime {
+            triangles: vec![[0, 1, 2]],
+            frames: vec![vec![V3::zeros(), V3::x(), V3::y()]; 2],
+        };
+        std::fs::write(&path, super::super::encode_anime(&a).unwrap()).unwrap();
+        let m = e(&path, "Leg=1.5");
+        assert!(m.contains("bone_scale") && m.contains("no skin"), "{m}");
+        assert!(load_animated_mesh_variant(&path, "0", 30.0, 2, 1.0, true, " ").is_ok());
+        // Through the node.
+        let mut pm = t4d_runtime::ParamMap::new();
+        pm.insert(
+            "path".into(),
+            t4d_runtime::ParamValue::Str(fox().to_string_lossy().into()),
+        );
+        pm.insert("frames".into(), t4d_runtime::ParamValue::Int(2));
+        pm.insert(
+            "bone_scale".into(),
+            t4d_runtime::ParamValue::Str("Leg=1.5,Tail=0.6".into()),
+        );
+        let node = super::super::LoadAnimatedMesh;
+        assert!(node
+            .cook(&CookCtx::standalone("load", pm.clone()), &Inputs::default())
+            .is_ok());
+        pm.insert(
+            "bone_scale".into(),
+            t4d_runtime::ParamValue::Str("Leg=0".into()),
+        );
+        let m = node
+            .cook(&CookCtx::standalone("load", pm), &Inputs::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(m.contains("bone_scale"), "{m}");
+        assert!(node.info().params.iter().any(|p| p.name == "bone_scale"));
+    }
+
+    /// The unnamed skeletons of CesiumMan and RiggedFigure: pelvis #2; legs #3→#4→#5→#6 and #7→#8→#9→#10 (upper
+    /// leg, lower leg, foot, toes); spine #11→#12 (chest) → neck #19→#20; arms from the chest #13→#14→#15 and
+    /// #16→#17→#18 (upper arm, forearm, hand).
+    #[test]
+    fn cesium_man_and_rigged_figure_limb_joints() {
+        for rel in [
+            "khronos-cesiumman/CesiumMan.glb",
+            "khronos-riggedfigure/RiggedFigure.glb",
+        ] {
+            let Some(p) = shared(rel) else { continue };
+            let asset = open(&p).unwrap();
+            let scene = read_scene(&asset).unwrap();
+            let par = |j: usize| scene.parents[j];
+            for (chain, from) in [
+                ([3usize, 4, 5, 6], 2usize),
+                ([7, 8, 9, 10], 2),
+                ([13, 14, 15, 15], 12),
+                ([16, 17, 18, 18], 12),
+            ] {
+                assert_eq!(par(chain[0]), Some(from), "{rel}");
+                for k in 1..3 {
+                    assert_eq!(par(chain[k]), Some(chain[k - 1]), "{rel}");
+                }
+            }
+            assert_eq!(par(11), Some(2));
+            assert_eq!(par(12), Some(11));
+            let w = world_matrices(&scene.parents, &scene.rest);
+            let y = |j: usize| origin_of(&w[j]).y;
+            // Hip above knee above ankle; shoulder above elbow above wrist.
+            for (a, b, c) in [(3, 4, 5), (7, 8, 9), (13, 14, 15), (16, 17, 18)] {
+                assert!(y(a) > y(b) && y(b) > y(c), "{rel}: {a} {b} {c}");
+            }
+            let len = |a: usize, b: usize| (origin_of(&w[a]) - origin_of(&w[b])).norm();
+            eprintln!(
+                "{rel}: upper leg {:.3} lower leg {:.3} upper arm {:.3} forearm {:.3}",
+                len(3, 4),
+                len(4, 5),
+                len(13, 14),
+                len(14, 15)
+            );
+        }
+    }
+
+    /// Suggested cross-character variants: each loads, stays finite, and changes the bbox plausibly.
+    #[test]
+    fn suggested_variants_load_sane() {
+        let mut cases: Vec<(PathBuf, &str, &str, f64)> = vec![
+            (fox(), "Walk", "Leg=1.4,Foot01=1.4,Arm=1.4,Tail=0.6", 1.0),
+            (fox(), "Walk", "Leg=0.7,Foot01=0.7,Arm=0.7", 1.0),
+        ];
+        if let Some(p) = shared("khronos-cesiumman/CesiumMan.glb") {
+            cases.push((p, "0", "#3=1.3,#4=1.3,#7=1.3,#8=1.3", 1.0));
+        }
+        if let Some(p) = shared("khronos-riggedfigure/RiggedFigure.glb") {
+            cases.push((p, "0", "#13=1.4,#14=1.4,#16=1.4,#17=1.4", 1.0));
+        }
+        if let Some(p) = shared("threejs-robotexpressive/RobotExpressive.glb") {
+            cases.push((p, "Walking", "UpperArm=1.4,LowerArm=1.4", 1.0));
+        }
+        for (path, clip, spec, scale) in cases {
+            let a = load_animated_mesh(&path, clip, 30.0, 20, scale, true).unwrap();
+            let b = load_animated_mesh_variant(&path, clip, 30.0, 20, scale, true, spec).unwrap();
+            assert_finite(&b);
+            assert_eq!(a.mesh.triangles, b.mesh.triangles);
+            let (lo, hi) = geom::bbox(&a.mesh.positions).unwrap();
+            let (lo2, hi2) = geom::bbox(&b.mesh.positions).unwrap();
+            let (ea, eb) = ((hi - lo).norm(), (hi2 - lo2).norm());
+            let rms = a
+                .frames
+                .iter()
+                .zip(&b.frames)
+                .map(|(x, y)| geom::rms(x, y))
+                .fold(0.0, f64::max);
+            let (ca, nc) = geom::components(a.mesh.positions.len(), &a.mesh.triangles);
+            let _ = ca;
+            eprintln!(
+                "{} `{spec}`: bbox {:.3?} → {:.3?} (diag {ea:.3} → {eb:.3}), max rms change {rms:.3}, {} vertices, {nc} components",
+                path.file_name().unwrap().to_string_lossy(),
+                hi - lo,
+                hi2 - lo2,
+                b.mesh.positions.len()
+            );
+            assert!(eb > 0.6 * ea && eb < 1.6 * ea, "{spec}: {ea} → {eb}");
+            assert!(rms > 0.01 * ea, "{spec}: the variant should differ ({rms})");
+            // Any single frame's extent stays within the same plausible range.
+            for f in &b.frames {
+                let e = geom::bbox_diagonal(f);
+                assert!(e > 0.5 * ea && e < 2.0 * ea, "{spec}: frame extent {e}");
+            }
+        }
+    }
+}
