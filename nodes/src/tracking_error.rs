@@ -183,7 +183,126 @@ impl Node for TrackingError {
     }
 }
 
+/// The true trajectory of a back-projected source mesh: each vertex follows the model surface point it was
+/// back-projected from (the render's truth). It stands in for NICP to split a transfer's error into what
+/// tracking costs and what the skeleton, embedding and retargeting cost (an oracle, for evaluation only).
+/// Vertices without a truth point (none, in a noiseless render) follow the displacement of their nearest
+/// vertex that has one.
+pub fn true_trajectory(
+    mesh: &Mesh,
+    video: &DepthVideo,
+    seq: &MeshSequence,
+    source_frame: usize,
+    world_frame: bool,
+) -> Result<Trajectory, NodeError> {
+    let truth = video.truth.as_ref().ok_or_else(|| {
+        NodeError::invalid("the depth video has no render ground truth (connect a RenderDepth video)")
+    })?;
+    if mesh.pixel.len() != mesh.positions.len() {
+        return Err(NodeError::invalid(
+            "the source mesh has no pixel indices (it must come from BackProject)",
+        ));
+    }
+    let n_frames = video.frames.len().min(seq.frames.len()).saturating_sub(source_frame);
+    if n_frames == 0 {
+        return Err(NodeError::invalid("no frames: the video or the truth is shorter than source_frame"));
+    }
+    let to_scene = |p: V3| {
+        if world_frame {
+            transform_point(&video.camera.cam_to_world, &p)
+        } else {
+            p
+        }
+    };
+    let has: Vec<bool> = (0..mesh.positions.len())
+        .map(|v| truth_point(&seq.frames[source_frame], truth, source_frame, mesh.pixel[v] as usize).is_some())
+        .collect();
+    let valid: Vec<usize> = (0..has.len()).filter(|&v| has[v]).collect();
+    if valid.is_empty() {
+        return Err(NodeError::invalid("no source vertex has a ground-truth surface point"));
+    }
+    // nearest vertex with a truth point, for the others
+    let donor: Vec<usize> = if valid.len() == has.len() {
+        (0..has.len()).collect()
+    } else {
+        let pts: Vec<[f64; 3]> = valid
+            .iter()
+            .map(|&v| [mesh.positions[v].x, mesh.positions[v].y, mesh.positions[v].z])
+            .collect();
+        let tree: kiddo::ImmutableKdTree<f64, 3> = kiddo::ImmutableKdTree::new_from_slice(&pts)
+            .map_err(|e| NodeError::Other(format!("TrueTrajectory: kd-tree: {e:?}")))?;
+        (0..has.len())
+            .map(|v| {
+                if has[v] {
+                    v
+                } else {
+                    let p = mesh.positions[v];
+                    let r = tree
+                        .query(&[p.x, p.y, p.z])
+                        .nearest_one::<kiddo::SquaredEuclidean<f64>>()
+                        .execute();
+                    valid[r.item as usize]
+                }
+            })
+            .collect()
+    };
+    let mut positions = Vec::with_capacity(n_frames);
+    for t in 0..n_frames {
+        let frame = &seq.frames[source_frame + t];
+        let point = |v: usize| {
+            truth_point(frame, truth, source_frame, mesh.pixel[v] as usize).map(to_scene)
+        };
+        let pos: Vec<V3> = (0..has.len())
+            .map(|v| {
+                let d = donor[v];
+                match point(d) {
+                    Some(p) if d == v => p,
+                    Some(p) => mesh.positions[v] + (p - mesh.positions[d]),
+                    None => mesh.positions[v],
+                }
+            })
+            .collect();
+        positions.push(pos);
+    }
+    Ok(Trajectory {
+        stats: vec![Default::default(); positions.len()],
+        positions,
+        node_rotations: Vec::new(),
+        node_translations: Vec::new(),
+        fps: video.fps,
+    })
+}
+
+/// The render's true trajectory of the source mesh, in place of NICP (an oracle for evaluation).
+pub struct TrueTrajectory;
+
+impl Node for TrueTrajectory {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new(
+            "TrueTrajectory",
+            1,
+            "Evaluation",
+            "Oracle tracking: every back-projected source vertex follows its true surface point (render ground truth), in place of NICP, to tell tracking error from skeleton/retarget error.",
+        )
+        .input("mesh", PortType::Mesh, "the source mesh (BackProject)")
+        .input("video", PortType::DepthVideo, "the rendered depth video with ground truth (RenderDepth)")
+        .input("truth", PortType::MeshSequence, "the rendered MeshSequence")
+        .output("trajectory", PortType::Trajectory, "true source-vertex positions per frame")
+        .params::<TrackingErrorParams>()
+    }
+
+    fn cook(&self, ctx: &CookCtx, inputs: &Inputs) -> Result<Outputs, NodeError> {
+        let p: TrackingErrorParams = ctx.params()?;
+        let mesh = inputs.get::<Mesh>("mesh")?;
+        let video = inputs.get::<DepthVideo>("video")?;
+        let seq = inputs.get::<MeshSequence>("truth")?;
+        let traj = true_trajectory(&mesh, &video, &seq, p.source_frame as usize, p.world_frame)?;
+        Outputs::new().with("trajectory", traj)
+    }
+}
+
 /// Register this module's node types.
 pub fn register(r: &mut Registry) {
     r.register(TrackingError);
+    r.register(TrueTrajectory);
 }

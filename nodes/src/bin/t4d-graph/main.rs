@@ -87,6 +87,10 @@ enum Cmd {
         /// Only these methods (repeatable).
         #[arg(long = "method")]
         methods: Vec<String>,
+        /// Add a method NAME=GRAPH (path from the working directory), e.g. `oracle=graphs/eval_oracle.ron`
+        /// (repeatable; a variant's graph must keep eval.ron's node ids).
+        #[arg(long = "with", value_name = "NAME=GRAPH")]
+        with: Vec<String>,
         /// Output folder (default: out/suite/<suite name>/).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -162,6 +166,7 @@ fn run(cli: Cli) -> Result<i32> {
             half,
             cases,
             methods,
+            with,
             out,
             cache_dir,
             no_cache,
@@ -171,7 +176,15 @@ fn run(cli: Cli) -> Result<i32> {
                 PathBuf::from("out/suite").join(stem.unwrap_or_else(|| "suite".into()))
             });
             let out = std::env::current_dir().unwrap_or_default().join(out);
-            let s = suite::Suite::load(&suite, &registry, &out)?;
+            let mut extra = Vec::new();
+            for w in &with {
+                let (name, g) = w
+                    .split_once('=')
+                    .with_context(|| format!("--with {w:?}: expected NAME=GRAPH"))?;
+                let g = std::path::absolute(g).with_context(|| format!("--with {w:?}"))?;
+                extra.push((name.to_string(), g));
+            }
+            let s = suite::Suite::load(&suite, &registry, &out, &extra)?;
             let cache = if no_cache {
                 Cache::memory_only()
             } else {

@@ -145,13 +145,16 @@ fn case_sets(case: &Case, model: &Model, dir: &Path, index: usize) -> Vec<String
 impl Suite {
     /// Parse and validate the whole suite before anything runs: unique ids, known models, existing files, and
     /// every case's overrides applied to every method's graph and validated. Errors name the case.
-    pub fn load(path: &Path, registry: &Registry, out: &Path) -> Result<Suite> {
+    pub fn load(path: &Path, registry: &Registry, out: &Path, extra: &[(String, PathBuf)]) -> Result<Suite> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading suite {}", path.display()))?;
-        let file: SuiteFile = ron::Options::default()
+        let mut file: SuiteFile = ron::Options::default()
             .from_str(&text)
             .map_err(|e| anyhow::anyhow!("{}:{e}", path.display()))?;
-        let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        file.methods.extend(extra.iter().cloned());
+        // Absolute, so that the paths given to the graphs do not resolve against the graphs' own folders.
+        let dir = std::path::absolute(path.parent().unwrap_or(Path::new(".")))
+            .with_context(|| format!("resolving the folder of {}", path.display()))?;
         if file.methods.is_empty() {
             bail!("{}: `methods` is empty", path.display());
         }
