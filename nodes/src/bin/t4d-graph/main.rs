@@ -199,18 +199,30 @@ fn run(cli: Cli) -> Result<i32> {
             let table = suite::markdown(&s.file, &rows);
             println!("{table}");
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let mut legend = String::new();
+            for ((m, _), (_, colour)) in s.file.methods.iter().zip(suite::COLOURS.iter().cycle()) {
+                legend += &format!("{m} {colour}, ");
+            }
+            for (key, name) in [("re_ratio", "plot_re.png"), ("lpe_ratio", "plot_lpe.png")] {
+                let png = suite::plot(&s.file, &rows, key, 2.0)?;
+                t4d_runtime::write_atomic(&out.join(name), &png)?;
+            }
             let md = format!(
-                "# {}\n\n{}\n## Cases\n\n{}\n## Results\n{table}",
+                "# {}\n\n{}\n\n## Cases\n\n{}\n## Results\n{table}\n## Plots\n\nRE and LPE over the no-motion floor \
+                 per case (numbered in table order; tuning half, then check half) and method ({}): the dashed lines \
+                 are the floor (1) and the goal (0.5); bars are clipped at 2.\n\n![RE / floor](plot_re.png)\n\n\
+                 ![LPE / floor](plot_lpe.png)\n",
                 suite.display(),
                 s.file.description,
-                suite::case_table(&s.file)
+                suite::case_table(&s.file),
+                legend.trim_end_matches(", ")
             );
             t4d_runtime::write_atomic(&out.join("table.md"), md.as_bytes())?;
             t4d_runtime::write_atomic(
                 &out.join("results.json"),
                 serde_json::to_string_pretty(&rows)?.as_bytes(),
             )?;
-            println!("wrote {}/table.md and results.json", out.display());
+            println!("wrote {}/table.md, results.json, plot_re.png and plot_lpe.png", out.display());
             Ok(if rows.iter().all(|r| r.ok) { 0 } else { 1 })
         }
         Cmd::Bench {

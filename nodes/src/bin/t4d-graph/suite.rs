@@ -496,3 +496,152 @@ pub fn case_table(file: &SuiteFile) -> String {
     }
     s
 }
+
+/// 3×5 pixel digits (and '.') for the plot's axis labels: each row is 3 bits, most significant = left.
+fn digit(c: char) -> Option<[u8; 5]> {
+    Some(match c {
+        '0' => [7, 5, 5, 5, 7],
+        '1' => [2, 6, 2, 2, 7],
+        '2' => [7, 1, 7, 4, 7],
+        '3' => [7, 1, 3, 1, 7],
+        '4' => [5, 5, 7, 1, 1],
+        '5' => [7, 4, 7, 1, 7],
+        '6' => [7, 4, 7, 5, 7],
+        '7' => [7, 1, 1, 1, 1],
+        '8' => [7, 5, 7, 5, 7],
+        '9' => [7, 5, 7, 1, 7],
+        '.' => [0, 0, 0, 0, 2],
+        _ => return None,
+    })
+}
+
+struct Canvas {
+    w: usize,
+    h: usize,
+    px: Vec<[u8; 3]>,
+}
+
+impl Canvas {
+    fn new(w: usize, h: usize) -> Canvas {
+        Canvas { w, h, px: vec![[255, 255, 255]; w * h] }
+    }
+    fn rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: [u8; 3]) {
+        let (xa, xb) = (x0.min(x1).max(0), x0.max(x1).min(self.w as i64 - 1));
+        let (ya, yb) = (y0.min(y1).max(0), y0.max(y1).min(self.h as i64 - 1));
+        for y in ya..=yb {
+            for x in xa..=xb {
+                self.px[y as usize * self.w + x as usize] = c;
+            }
+        }
+    }
+    fn text(&mut self, x: i64, y: i64, s: &str, k: i64, c: [u8; 3]) {
+        let mut cx = x;
+        for ch in s.chars() {
+            if let Some(g) = digit(ch) {
+                for (r, bits) in g.iter().enumerate() {
+                    for b in 0..3 {
+                        if bits >> (2 - b) & 1 == 1 {
+                            let (px, py) = (cx + b * k, y + r as i64 * k);
+                            self.rect(px, py, px + k - 1, py + k - 1, c);
+                        }
+                    }
+                }
+            }
+            cx += 4 * k;
+        }
+    }
+    fn png(&self) -> Result<Vec<u8>> {
+        let mut out = Vec::new();
+        {
+            let mut enc = png::Encoder::new(&mut out, self.w as u32, self.h as u32);
+            enc.set_color(png::ColorType::Rgb);
+            enc.set_depth(png::BitDepth::Eight);
+            let mut wr = enc.write_header()?;
+            let data: Vec<u8> = self.px.iter().flatten().copied().collect();
+            wr.write_image_data(&data)?;
+        }
+        Ok(out)
+    }
+}
+
+/// Colours of the methods in the plot, in table order (blue, orange, green, grey, purple).
+pub const COLOURS: [([u8; 3], &str); 5] = [
+    ([31, 119, 180], "blue"),
+    ([255, 127, 14], "orange"),
+    ([44, 160, 44], "green"),
+    ([127, 127, 127], "grey"),
+    ([148, 103, 189], "purple"),
+];
+
+/// A bar chart of one metric (e.g. `re_ratio`) per case (numbered 1… in table order, tuning half then check
+/// half, the halves separated by a gap) and method (coloured bars), with dashed lines at 1 (the no-motion
+/// floor) and 0.5 (the goal). Bars are clipped at `ymax` (a clipped bar gets a black cap).
+pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<u8>> {
+    let methods: Vec<&str> = file
+        .methods
+        .iter()
+        .map(|(m, _)| m.as_str())
+        .filter(|m| rows.iter().any(|r| r.method == *m))
+        .collect();
+    let mut cases: Vec<(&Case, bool)> = Vec::new();
+    for half in [Half::Tuning, Half::Check] {
+        let mut first = true;
+        for c in file.cases.iter().filter(|c| c.half == half && rows.iter().any(|r| r.case == c.id)) {
+            cases.push((c, first && half == Half::Check && !cases.is_empty()));
+            first = false;
+        }
+    }
+    let nm = methods.len().max(1) as i64;
+    let bar = 6i64;
+    let group = nm * bar + 6;
+    let gap = 24i64;
+    let (left, right, top, bottom) = (50i64, 16i64, 16i64, 40i64);
+    let n = cases.len() as i64;
+    let w = (left + right + n * group + gap).max(200);
+    let h = 360i64;
+    let mut cv = Canvas::new(w as usize, h as usize);
+    let plot_h = h - top - bottom;
+    let y_of = |v: f64| top + plot_h - ((v / ymax).clamp(0.0, 1.0) * plot_h as f64).round() as i64;
+    // grid and labels every 0.5
+    let mut g = 0.0;
+    while g <= ymax + 1e-9 {
+        let y = y_of(g);
+        let c = if (g - 1.0).abs() < 1e-9 || (g - 0.5).abs() < 1e-9 { [90, 90, 90] } else { [225, 225, 225] };
+        let mut x = left;
+        while x < w - right {
+            let dash = (g - 1.0).abs() < 1e-9 || (g - 0.5).abs() < 1e-9;
+            let len = if dash { 6 } else { w };
+            cv.rect(x, y, (x + len - 1).min(w - right), y, c);
+            x += if dash { 10 } else { w };
+        }
+        cv.text(6, y - 5, &format!("{g:.1}"), 2, [0, 0, 0]);
+        g += 0.5;
+    }
+    cv.rect(left, top, left, top + plot_h, [0, 0, 0]);
+    cv.rect(left, top + plot_h, w - right, top + plot_h, [0, 0, 0]);
+    let mut x = left + 4;
+    for (i, (c, gap_before)) in cases.iter().enumerate() {
+        if *gap_before {
+            cv.rect(x + gap / 2 - 1, top, x + gap / 2, top + plot_h, [160, 160, 160]);
+            x += gap;
+        }
+        for (k, m) in methods.iter().enumerate() {
+            let v = rows
+                .iter()
+                .find(|r| r.case == c.id && r.method == *m && r.ok)
+                .and_then(|r| r.values.get(key).copied());
+            if let Some(v) = v.filter(|v| v.is_finite()) {
+                let x0 = x + k as i64 * bar;
+                cv.rect(x0, y_of(v), x0 + bar - 2, top + plot_h - 1, COLOURS[k % COLOURS.len()].0);
+                if v > ymax {
+                    cv.rect(x0, top, x0 + bar - 2, top + 2, [0, 0, 0]);
+                }
+            }
+        }
+        let label = format!("{}", i + 1);
+        let tw = label.len() as i64 * 4 * 2;
+        cv.text(x + (nm * bar - tw) / 2, top + plot_h + 8, &label, 2, [0, 0, 0]);
+        x += group;
+    }
+    cv.png()
+}
