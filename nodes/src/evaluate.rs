@@ -15,6 +15,16 @@
 //! - Frames: when both sequences have an fps and they differ, the truth is resampled at the animation's frame
 //!   times by linear interpolation between its frames; animation frames past the end of the truth are dropped.
 //!   With equal (or unknown) fps the first `min(len)` frames are compared index by index.
+//! - Floors (issue 12): `re_static` and `lpe_static` are RE and LPE of a result that never moves, the target
+//!   frozen in the truth's frame-0 pose (prediction = truth frame 0 for every compared frame, same frame
+//!   pairing and scale). `re_ratio = re / re_static` and `lpe_ratio = lpe / lpe_static` say how much of the
+//!   motion a transfer explains (1 = no better than standing still). When a floor is 0 (the truth never
+//!   moves; at most [`ZERO_FLOOR`], which absorbs round-off) the ratio is undefined and left out of the
+//!   metrics and the JSON report (never NaN / ∞).
+//! - Distortion (issue 12): the edge strain of [`crate::distortion`], per frame the 99th percentile of
+//!   `|ℓ_t/ℓ_0 − 1|` over the welded edges, for the animation (`anim.vertices` over `anim.rig.mesh`'s
+//!   triangles, all its frames) and, as a reference, for the truth (all its frames; its own triangles, or the
+//!   rig mesh's when it has none and the vertex counts match). Left out when there are no edges.
 //!
 //! The `Evaluate` node writes a JSON report and a PNG plot of the per-frame RE and LPE (drawn here: axes,
 //! grid, two polylines, a legend, and small digit glyphs for the axis labels).
@@ -24,6 +34,7 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
+use crate::distortion::{self, StrainSummary};
 use crate::geom;
 use crate::types::{Animation, MeshSequence, Metrics, MotionSkeleton, V3};
 
@@ -38,6 +49,28 @@ pub struct EvalReport {
     pub joints_embedded: usize,
     pub per_frame_re: Vec<f64>,
     pub per_frame_lpe: Vec<f64>,
+    /// RE and LPE of the target frozen in the truth's frame-0 pose (module docs).
+    pub re_static: f64,
+    pub lpe_static: f64,
+    pub per_frame_re_static: Vec<f64>,
+    pub per_frame_lpe_static: Vec<f64>,
+    /// `re / re_static`, `lpe / lpe_static`; `None` when the floor is 0 (undefined ratio).
+    pub re_ratio: Option<f64>,
+    pub lpe_ratio: Option<f64>,
+    /// Edge strain of the animation (`None` without edges).
+    pub strain: Option<StrainSummary>,
+    /// Edge strain of the truth, for reference (`None` without edges).
+    pub truth_strain: Option<StrainSummary>,
+}
+
+/// A floor at most this (normalised units: truth frame 0 has bbox diagonal 2) counts as zero: a truth that
+/// never moves still leaves ~1e-16 of round-off in the Procrustes alignment, and a ratio over that is noise.
+pub const ZERO_FLOOR: f64 = 1e-12;
+
+/// `num / den`, or `None` when the floor `den` is (numerically) zero and the ratio undefined.
+fn ratio(num: f64, den: f64) -> Option<f64> {
+    let r = num / den;
+    (den > ZERO_FLOOR && r.is_finite()).then_some(r)
 }
 
 /// RMS distance after aligning `pred` to `truth` by a similarity (`with_scale`) or rigid transform.
@@ -151,7 +184,9 @@ pub fn evaluate(
     if pairs.is_empty() {
         return Err(NodeError::invalid("no frames to compare"));
     }
-    let per: Vec<(f64, f64)> = pairs
+    // Per compared frame: (RE, LPE) of the animation, then of the frozen frame-0 pose.
+    let frozen = &truth.frames[0];
+    let per: Vec<[f64; 4]> = pairs
         .par_iter()
         .enumerate()
         .map(|(k, &(i0, i1, w))| {
@@ -161,23 +196,52 @@ pub fn evaluate(
                 .map(|(a, b)| a * (1.0 - w) + b * w)
                 .collect();
             let pred = &anim.vertices[k];
-            (
+            [
                 s * geom::rms(pred, &gt),
                 s * procrustes_rms(pred, &gt, procrustes_scale),
-            )
+                s * geom::rms(frozen, &gt),
+                s * procrustes_rms(frozen, &gt, procrustes_scale),
+            ]
         })
         .collect();
     if let Some(k) = per
         .iter()
-        .position(|(a, b)| !a.is_finite() || !b.is_finite())
+        .position(|p| !p[2].is_finite() || !p[3].is_finite())
+    {
+        return Err(NodeError::invalid(format!(
+            "truth frame {k} (as compared) has non-finite vertices"
+        )));
+    }
+    if let Some(k) = per
+        .iter()
+        .position(|p| !p[0].is_finite() || !p[1].is_finite())
     {
         return Err(NodeError::invalid(format!(
             "animation frame {k} has non-finite vertices"
         )));
     }
-    let mean_sq = |f: &dyn Fn(&(f64, f64)) -> f64| -> f64 {
-        (per.iter().map(|p| f(p).powi(2)).sum::<f64>() / per.len() as f64).sqrt()
+    let mean_sq = |i: usize| -> f64 {
+        (per.iter().map(|p| p[i].powi(2)).sum::<f64>() / per.len() as f64).sqrt()
     };
+    let column = |i: usize| -> Vec<f64> { per.iter().map(|p| p[i]).collect() };
+    let (re, lpe, re_static, lpe_static) = (mean_sq(0), mean_sq(1), mean_sq(2), mean_sq(3));
+    // Edge strain of the animation and of the truth (module docs).
+    let strain = distortion::sequence_strain(
+        &anim.vertices,
+        &anim.rig.mesh.triangles,
+        distortion::WELD_TOL,
+    )
+    .map_err(|e| NodeError::invalid(format!("strain of the animation's rig mesh: {e}")))?;
+    let truth_triangles = if !truth.mesh.triangles.is_empty() {
+        &truth.mesh.triangles
+    } else if anim.rig.mesh.positions.len() == nv {
+        &anim.rig.mesh.triangles
+    } else {
+        &truth.mesh.triangles
+    };
+    let truth_strain =
+        distortion::sequence_strain(&truth.frames, truth_triangles, distortion::WELD_TOL)
+            .map_err(|e| NodeError::invalid(format!("strain of the truth: {e}")))?;
     let rig = &anim.rig;
     let joints_embedded = if rig.embedded.is_empty() {
         let mut s: Vec<u32> = rig.source_joint.clone();
@@ -190,13 +254,21 @@ pub fn evaluate(
     let joints_source = skel.joints.len();
     Ok(EvalReport {
         pje: joints_embedded as f64 / joints_source as f64,
-        re: mean_sq(&|p| p.0),
-        lpe: mean_sq(&|p| p.1),
+        re,
+        lpe,
         frames: per.len(),
         joints_source,
         joints_embedded,
-        per_frame_re: per.iter().map(|p| p.0).collect(),
-        per_frame_lpe: per.iter().map(|p| p.1).collect(),
+        per_frame_re: column(0),
+        per_frame_lpe: column(1),
+        re_static,
+        lpe_static,
+        per_frame_re_static: column(2),
+        per_frame_lpe_static: column(3),
+        re_ratio: ratio(re, re_static),
+        lpe_ratio: ratio(lpe, lpe_static),
+        strain,
+        truth_strain,
     })
 }
 
@@ -210,30 +282,69 @@ impl EvalReport {
             ("frames", self.frames as f64),
             ("joints_source", self.joints_source as f64),
             ("joints_embedded", self.joints_embedded as f64),
+            ("re_static", self.re_static),
+            ("lpe_static", self.lpe_static),
         ] {
             m.values.insert(k.to_string(), v);
         }
+        for (k, v) in [("re_ratio", self.re_ratio), ("lpe_ratio", self.lpe_ratio)] {
+            if let Some(v) = v {
+                m.values.insert(k.to_string(), v);
+            }
+        }
         m.series.insert("re".into(), self.per_frame_re.clone());
         m.series.insert("lpe".into(), self.per_frame_lpe.clone());
+        m.series
+            .insert("re_static".into(), self.per_frame_re_static.clone());
+        m.series
+            .insert("lpe_static".into(), self.per_frame_lpe_static.clone());
+        if let Some(st) = &self.strain {
+            st.insert_into(&mut m, "");
+        }
+        if let Some(st) = &self.truth_strain {
+            st.insert_into(&mut m, "truth_");
+        }
         m
     }
 
     pub fn to_json(&self) -> serde_json::Value {
-        let per_frame: Vec<serde_json::Value> = self
-            .per_frame_re
-            .iter()
-            .zip(&self.per_frame_lpe)
-            .map(|(re, lpe)| serde_json::json!({ "re": re, "lpe": lpe }))
+        let per_frame: Vec<serde_json::Value> = (0..self.per_frame_re.len())
+            .map(|k| {
+                let at = |v: &[f64]| v.get(k).copied();
+                serde_json::json!({
+                    "re": at(&self.per_frame_re),
+                    "lpe": at(&self.per_frame_lpe),
+                    "re_static": at(&self.per_frame_re_static),
+                    "lpe_static": at(&self.per_frame_lpe_static),
+                })
+            })
             .collect();
-        serde_json::json!({
-            "pje": self.pje,
-            "re": self.re,
-            "lpe": self.lpe,
-            "frames": self.frames,
-            "joints_source": self.joints_source,
-            "joints_embedded": self.joints_embedded,
-            "per_frame": per_frame,
-        })
+        let mut obj = serde_json::Map::new();
+        for (k, v) in [
+            ("pje", self.pje.into()),
+            ("re", self.re.into()),
+            ("lpe", self.lpe.into()),
+            ("frames", self.frames.into()),
+            ("joints_source", self.joints_source.into()),
+            ("joints_embedded", self.joints_embedded.into()),
+            ("re_static", self.re_static.into()),
+            ("lpe_static", self.lpe_static.into()),
+        ] {
+            obj.insert(k.to_string(), v);
+        }
+        for (k, v) in [("re_ratio", self.re_ratio), ("lpe_ratio", self.lpe_ratio)] {
+            if let Some(v) = v {
+                obj.insert(k.to_string(), v.into());
+            }
+        }
+        if let Some(st) = &self.strain {
+            st.insert_json(&mut obj, "");
+        }
+        if let Some(st) = &self.truth_strain {
+            st.insert_json(&mut obj, "truth_");
+        }
+        obj.insert("per_frame".into(), per_frame.into());
+        serde_json::Value::Object(obj)
     }
 }
 
@@ -480,21 +591,22 @@ t4d_runtime::params! {
     }
 }
 
-/// PJE, RE and LPE of a self-transfer (paper Table 1), with a JSON report and a PNG plot.
+/// PJE, RE and LPE of a self-transfer (paper Table 1), floors, ratios and strain, with a JSON report and a PNG
+/// plot.
 pub struct Evaluate;
 
 impl Node for Evaluate {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Evaluate",
-            1,
+            2,
             "Evaluation",
-            "PJE, RE and LPE (Transfer4D Table 1) of a retargeted self-transfer against the true motion; writes a JSON report and a PNG plot.",
+            "PJE, RE and LPE (Transfer4D Table 1) of a retargeted self-transfer against the true motion, their frozen-pose floors and ratios, and the edge strain of animation and truth; writes a JSON report and a PNG plot.",
         )
         .input("animation", PortType::Animation, "retargeted motion of the target (= the source model at frame 0)")
         .input("truth", PortType::MeshSequence, "true motion of the source model (same vertices and frame as the target)")
         .input("skeleton", PortType::MotionSkeleton, "the source motion skeleton (its joint count is PJE's denominator)")
-        .output("metrics", PortType::Metrics, "pje, re, lpe, frames, joint counts; per-frame re and lpe series")
+        .output("metrics", PortType::Metrics, "pje, re, lpe, re_static, lpe_static, re_ratio, lpe_ratio, strain_p99_* and truth_strain_p99_* (when there are edges), frames, joint counts; per-frame re, lpe, re_static, lpe_static, strain_p99, truth_strain_p99 series")
         .output("files", PortType::Files, "the JSON report and the PNG plot")
         .params::<EvaluateParams>()
     }
@@ -661,6 +773,145 @@ mod tests {
         assert_eq!(pairs[1], (1, 2, 0.5));
     }
 
+    /// Triangles over the 50 points of `truth_seq` (a strip).
+    fn strip() -> Vec<[u32; 3]> {
+        (0..48).map(|i| [i, i + 1, i + 2]).collect()
+    }
+
+    #[test]
+    fn frozen_result_has_floor_ratio_one() {
+        let truth = truth_seq(7);
+        let frozen = vec![truth.frames[0].clone(); 7];
+        let r = evaluate(&anim_of(frozen, vec![]), &truth, &skel(3), true).unwrap();
+        assert!(r.re_static > 0.01 && r.lpe_static > 0.0, "{r:?}");
+        assert_eq!((r.re, r.lpe), (r.re_static, r.lpe_static));
+        assert_eq!((r.re_ratio, r.lpe_ratio), (Some(1.0), Some(1.0)));
+        let m = r.metrics();
+        assert_eq!((m.values["re_ratio"], m.values["lpe_ratio"]), (1.0, 1.0));
+        assert_eq!(m.series["re_static"], r.per_frame_re);
+        assert_eq!(r.per_frame_re_static[0], 0.0);
+        // The perfect prediction is far below the floor.
+        let perfect = evaluate(
+            &anim_of(truth.frames.clone(), vec![]),
+            &truth,
+            &skel(3),
+            true,
+        )
+        .unwrap();
+        assert_eq!(perfect.re_static, r.re_static);
+        assert!(perfect.re_ratio.unwrap() < 1e-9 && perfect.lpe_ratio.unwrap() < 1e-6);
+        // With resampling the floor uses the same frame pairs: 15 fps animation of a 30 fps truth.
+        let mut half = anim_of(vec![truth.frames[0].clone(); 4], vec![]);
+        half.fps = 15.0;
+        let h = evaluate(&half, &truth, &skel(3), true).unwrap();
+        assert_eq!(h.frames, 4);
+        assert_eq!((h.re_ratio, h.lpe_ratio), (Some(1.0), Some(1.0)));
+    }
+
+    #[test]
+    fn still_truth_has_no_ratio() {
+        let mut truth = truth_seq(4);
+        truth.frames = vec![truth.frames[0].clone(); 4];
+        let moved: Vec<Vec<V3>> = truth
+            .frames
+            .iter()
+            .map(|f| f.iter().map(|p| p + V3::new(0.1, 0.0, 0.0)).collect())
+            .collect();
+        for anim in [
+            anim_of(truth.frames.clone(), vec![]),
+            anim_of(moved, vec![]),
+        ] {
+            let r = evaluate(&anim, &truth, &skel(2), true).unwrap();
+            assert_eq!(r.re_static, 0.0);
+            assert!(r.lpe_static <= ZERO_FLOOR, "{}", r.lpe_static); // Procrustes round-off
+            assert_eq!((r.re_ratio, r.lpe_ratio), (None, None));
+            let m = r.metrics();
+            assert!(!m.values.contains_key("re_ratio") && !m.values.contains_key("lpe_ratio"));
+            assert!(m.values.values().all(|v| v.is_finite()));
+            let json = r.to_json();
+            assert!(json.get("re_ratio").is_none() && json.get("lpe_ratio").is_none());
+            assert_eq!(json["re_static"], 0.0);
+        }
+    }
+
+    #[test]
+    fn strain_of_animation_and_truth() {
+        let truth = truth_seq(6);
+        // No triangles anywhere: no strain keys.
+        let r = evaluate(
+            &anim_of(truth.frames.clone(), vec![]),
+            &truth,
+            &skel(2),
+            true,
+        )
+        .unwrap();
+        assert!(r.strain.is_none() && r.truth_strain.is_none());
+        let m = r.metrics();
+        assert!(!m.values.keys().any(|k| k.contains("strain")), "{m:?}");
+        assert!(r.to_json().get("strain_p99_mean").is_none());
+
+        // The rig mesh's triangles: the truth (which has none) is measured over them too.
+        let mut anim = anim_of(truth.frames.clone(), vec![]);
+        anim.rig.mesh = Mesh {
+            positions: truth.frames[0].clone(),
+            triangles: strip(),
+            ..Default::default()
+        };
+        let r = evaluate(&anim, &truth, &skel(2), true).unwrap();
+        let (a, t) = (r.strain.clone().unwrap(), r.truth_strain.clone().unwrap());
+        assert_eq!(a, t);
+        assert_eq!(a.per_frame.len(), 6);
+        assert_eq!(a.edges, 48 * 2 + 1);
+        assert!(
+            a.max > 0.0 && a.worst_frame == 5 && a.per_frame[0] == 0.0,
+            "{a:?}"
+        );
+        let m = r.metrics();
+        for k in [
+            "strain_p99_mean",
+            "strain_p99_max",
+            "strain_p99_worst_frame",
+            "strain_edges",
+            "truth_strain_p99_mean",
+            "truth_strain_p99_max",
+            "truth_strain_p99_worst_frame",
+            "truth_strain_edges",
+        ] {
+            assert!(m.values.contains_key(k), "missing {k}");
+        }
+        assert_eq!(m.series["strain_p99"], a.per_frame);
+        assert_eq!(m.series["truth_strain_p99"], t.per_frame);
+        let json = r.to_json();
+        assert_eq!(json["strain_p99_max"], a.max);
+        assert_eq!(json["truth_strain_p99"].as_array().unwrap().len(), 6);
+
+        // A rigidly moved animation has no strain; the truth keeps its own.
+        let rigid: Vec<Vec<V3>> = (0..6)
+            .map(|k| {
+                let q = Quat::from_axis_angle(&V3::z_axis(), 0.3 * k as f64);
+                truth.frames[0]
+                    .iter()
+                    .map(|p| q * p + V3::new(0.0, 0.1 * k as f64, 0.0))
+                    .collect()
+            })
+            .collect();
+        anim.vertices = rigid;
+        let r = evaluate(&anim, &truth, &skel(2), true).unwrap();
+        assert!(r.strain.unwrap().max < 1e-12);
+        assert_eq!(r.truth_strain.unwrap(), t);
+
+        // The truth's own triangles take precedence; out-of-range rig triangles are an error.
+        let mut truth2 = truth.clone();
+        truth2.mesh.triangles = vec![[0, 1, 2]];
+        let r = evaluate(&anim, &truth2, &skel(2), true).unwrap();
+        assert_eq!(r.truth_strain.unwrap().edges, 3);
+        anim.rig.mesh.triangles.push([0, 1, 50]);
+        let e = evaluate(&anim, &truth, &skel(2), true)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rig mesh") && e.contains("50"), "{e}");
+    }
+
     #[test]
     fn mismatches_and_empty_inputs_are_errors() {
         let truth = truth_seq(3);
@@ -735,6 +986,10 @@ mod tests {
             "frames",
             "joints_source",
             "joints_embedded",
+            "re_static",
+            "lpe_static",
+            "re_ratio",
+            "lpe_ratio",
             "per_frame",
         ] {
             assert!(json.get(key).is_some(), "missing {key}");
@@ -742,6 +997,7 @@ mod tests {
         assert_eq!(json["frames"], 12);
         assert_eq!(json["per_frame"].as_array().unwrap().len(), 12);
         assert!(json["per_frame"][0].get("lpe").is_some());
+        assert!(json["per_frame"][0].get("re_static").is_some());
         assert!((json["pje"].as_f64().unwrap() - 2.0 / 3.0).abs() < 1e-12);
 
         let bytes = std::fs::read(dir.path().join("sub").join("eval.png")).unwrap();

@@ -29,6 +29,7 @@ pub mod zhang;
 
 // Embedding, retargeting, evaluation.
 pub mod bone_heat;
+pub mod distortion;
 pub mod embed;
 pub mod evaluate;
 pub mod retarget;
@@ -79,6 +80,7 @@ pub fn registry() -> t4d_runtime::Registry {
     bone_heat::register(&mut r);
     retarget::register(&mut r);
     evaluate::register(&mut r);
+    distortion::register(&mut r);
     tracking_error::register(&mut r);
     r
 }
