@@ -645,3 +645,108 @@ pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<
     }
     cv.png()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn repo() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+    }
+
+    /// A suite over the bundled Fox, written into `dir`, with the given cases.
+    fn write_suite(dir: &Path, cases: &str) -> PathBuf {
+        let text = format!(
+            r#"(
+                methods: [("ours", "{g}/eval.ron"), ("zhang", "{g}/zhang.ron")],
+                models: {{ "fox": (path: "{fox}") }},
+                cases: [{cases}],
+            )"#,
+            g = repo().join("graphs").display(),
+            fox = repo().join("data/fox/Fox.glb").display(),
+        );
+        let p = dir.join("s.ron");
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn load_validates_every_case_and_names_it() {
+        let reg = t4d_nodes::registry();
+        let dir = tempfile::tempdir().unwrap();
+        let ok = r#"(id: "a", half: Tuning, model: "fox", clip: "Walk", frames: 10, azimuth: 90.0, elevation: 10.0),
+                    (id: "b", half: Check, model: "fox", clip: "Run", frames: 10, azimuth: 0.0, elevation: 0.0,
+                     target_bone_scale: "Leg=1.2")"#;
+        let s = Suite::load(&write_suite(dir.path(), ok), &reg, dir.path(), &[]).unwrap();
+        assert_eq!(s.graphs.len(), 2);
+        assert_eq!(s.graphs[0].len(), 2);
+        let bad = [
+            (r#"(id: "a", half: Tuning, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0),
+                (id: "a", half: Check, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0)"#, "appears twice"),
+            (r#"(id: "a", half: Tuning, model: "cow", frames: 10, azimuth: 0.0, elevation: 0.0)"#, "unknown model `cow`"),
+            (r#"(id: "a", half: Tuning, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0, set: ["render.nope=1"])"#, "case `a`"),
+            (r#"(id: "a", half: Tuning, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0, noise_mm: 1e9)"#, "case `a`"),
+            (r#"(id: "a", half: Middle, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0)"#, "s.ron"),
+        ];
+        for (cases, want) in bad {
+            let e = Suite::load(&write_suite(dir.path(), cases), &reg, dir.path(), &[])
+                .err()
+                .map(|e| format!("{e:#}"))
+                .unwrap_or_default();
+            assert!(e.contains(want), "{cases}: {e}");
+        }
+    }
+
+    fn row(case: &str, half: Half, method: &str, re: f64, lpe: f64) -> Row {
+        let mut values = BTreeMap::new();
+        for (k, v) in [("re", re), ("lpe", lpe), ("re_ratio", re / 0.2), ("lpe_ratio", lpe / 0.2), ("pje", 1.0)] {
+            values.insert(k.to_string(), v);
+        }
+        values.insert("track_mean_pct".into(), 0.5);
+        values.insert("track_worst_pct".into(), if case == "c2" { 2.0 } else { 1.0 });
+        Row { case: case.into(), half, method: method.into(), ok: true, error: None, ms: 1000.0, values }
+    }
+
+    #[test]
+    fn markdown_means_and_wins_per_half() {
+        let file = SuiteFile {
+            description: String::new(),
+            methods: vec![("ours".into(), "a.ron".into()), ("zhang".into(), "b.ron".into())],
+            models: BTreeMap::new(),
+            set: vec![],
+            cases: ["c1", "c2", "c3"]
+                .iter()
+                .map(|id| Case {
+                    id: id.to_string(),
+                    half: if *id == "c3" { Half::Check } else { Half::Tuning },
+                    model: "fox".into(),
+                    clip: String::new(),
+                    frames: 10,
+                    fps: 30.0,
+                    azimuth: 0.0,
+                    elevation: 0.0,
+                    noise_mm: 0.0,
+                    target_bone_scale: String::new(),
+                    set: vec![],
+                })
+                .collect(),
+        };
+        let rows = vec![
+            row("c1", Half::Tuning, "ours", 0.1, 0.1),
+            row("c1", Half::Tuning, "zhang", 0.2, 0.2),
+            row("c2", Half::Tuning, "ours", 0.1, 0.3),
+            row("c2", Half::Tuning, "zhang", 0.2, 0.2),
+            row("c3", Half::Check, "ours", 0.3, 0.3),
+            row("c3", Half::Check, "zhang", 0.2, 0.2),
+        ];
+        let md = markdown(&file, &rows);
+        assert!(md.contains("### tuning half (2 cases)"), "{md}");
+        assert!(md.contains("ours beats zhang on both RE and LPE in 1 of 2 cases (50 %)"), "{md}");
+        assert!(md.contains("ours beats zhang on both RE and LPE in 0 of 1 cases (0 %)"), "{md}");
+        assert!(md.contains("Tracking ≤ 1.5 % at every frame in 1 of 2 cases"), "{md}");
+        // tuning mean of ours: RE× (0.5 + 0.5) / 2 = 0.50, LPE× (0.5 + 1.5) / 2 = 1.00
+        assert!(md.contains("| **1.00** | **0.50** | **1.00** |"), "{md}");
+        let png = plot(&file, &rows, "re_ratio", 2.0).unwrap();
+        assert!(png.starts_with(&[0x89, b'P', b'N', b'G']));
+    }
+}
