@@ -87,4 +87,4 @@ fn fox_walk_side_and_a_long_legged_fox_beat_the_floor() {
 
 const GUARD_RATIO: f64 = 0.75;
 const GUARD_STRAIN: f64 = 1.0;
-const GUARD_CROSS_RATIO: f64 = 1.5;
+const GUARD_CROSS_RATIO: f64 = 1.0;
