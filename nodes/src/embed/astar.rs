@@ -24,6 +24,12 @@ const W_DUP: f64 = 0.012;
 const W_DOT: f64 = 0.072;
 const W_EXTREM: f64 = 0.005;
 const W_DISJOINT: f64 = 0.033;
+/// Weight of the bone-offset prior (not in Pinocchio, whose skeleton is a generic template): the squared
+/// difference between a placed bone vector and the oriented, scaled source bone, in units of the medial extent.
+/// Transfer4D's source skeleton comes from a shape like the target's (paper §5.2: similar shape and global
+/// orientation), so its joint positions are evidence the topology-only terms lack: without it, similar limbs
+/// (front/hind legs, head/tail chains) can swap, which no later step repairs.
+pub const W_POS: f64 = 2.0;
 
 /// A skeleton with degree-2 joints removed.
 #[derive(Clone, Debug)]
@@ -128,6 +134,8 @@ pub struct Problem<'a> {
     pub skel: &'a CompressedSkeleton,
     pub full_pos: &'a [V3],
     pub possibilities: Vec<Vec<usize>>,
+    /// Largest side of the sphere centres' bounding box (the unit of the position prior).
+    extent: f64,
     memo: RefCell<HashMap<(usize, usize), f64>>,
 }
 
@@ -224,6 +232,9 @@ impl<'a> Problem<'a> {
                 }
             })
             .collect();
+        let extent = crate::geom::bbox(&spheres.iter().map(|s| s.center).collect::<Vec<_>>())
+            .map_or(1.0, |(lo, hi)| (hi - lo).max())
+            .max(1e-12);
         Problem {
             spheres,
             adj,
@@ -231,6 +242,7 @@ impl<'a> Problem<'a> {
             skel,
             full_pos,
             possibilities,
+            extent,
             memo: RefCell::new(HashMap::new()),
         }
     }
@@ -290,6 +302,17 @@ impl<'a> Problem<'a> {
             return NOMATCH;
         }
         smooth_interp(opt / (d + play), 0.5, 0.0, 2.0, 3.0).powi(3)
+    }
+
+    /// Offset prior: squared difference between the placed bone (parent's sphere → sphere `next`) and the given
+    /// bone (parent's given position → joint `idx`'s), in units of the medial extent. Relative to the parent, so
+    /// an overall shift or an extra part of the source skeleton (which changes its bounding box) costs nothing.
+    fn pos_pf(&self, m: &[u16], next: usize, idx: usize) -> f64 {
+        let prev = self.skel.prev[idx];
+        let pm = m[prev] as usize;
+        let placed = self.c(next) - self.c(pm);
+        let given = self.skel.pos[idx] - self.skel.pos[prev];
+        ((placed - given).norm() / self.extent).powi(2)
     }
 
     fn dot_pf(&self, m: &[u16], next: usize, idx: usize) -> f64 {
@@ -435,6 +458,7 @@ impl<'a> Problem<'a> {
             (W_DIST, self.dist_pf(m, next, idx)),
             (W_DUP, self.dup_pf(m, next, idx)),
             (W_EXTREM, self.extrem_pf(m, next, idx)),
+            (W_POS, self.pos_pf(m, next, idx)),
         ] {
             let p = w * v;
             if p > 1.0 {

@@ -500,7 +500,7 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            1,
+            3,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )

@@ -1,0 +1,188 @@
+//! Diagnostic (ignored): where the self-transfer error is lost in the downstream chain (issue 12).
+//! Evaluates an eval graph (default `graphs/eval_oracle.ron`) with its disk cache and prints RE ratios (RE over
+//! the frozen-frame-0 floor, as `Evaluate`) of:
+//!   1. the SSDR motion skeleton's own LBS reconstruction of the source trajectory;
+//!   2. "nearest": every target vertex moved by the SSDR LBS transform of its nearest source rest vertex
+//!      (the skeleton's motion without Embed/Retarget, identity frame);
+//!   3. "rigid": every target vertex moved by the rigid transforms of the source bones its rig joints stand for
+//!      (Embed's joint mapping + bone heat weights, no hierarchy, identity frame);
+//!   4. Retarget as configured, and with frame = identity / bone_twist = false.
+//!
+//!   GRAPH=graphs/eval_oracle.ron SETS='render.azimuth_deg=90;render.elevation_deg=10' TRAJ=oracle \
+//!   cargo test --release -p t4d-tests --test chain_diag -- --ignored --nocapture
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use t4d_nodes::geom;
+use t4d_nodes::retarget::{self, FrameAlign, RetargetOptions};
+use t4d_nodes::types::{Animation, MeshSequence, MotionSkeleton, Rig, Trajectory, V3};
+use t4d_runtime::{Cache, Evaluator, Graph};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn ratio(pred: &[Vec<V3>], truth: &[Vec<V3>], s: f64) -> (f64, f64) {
+    let n = pred.len().min(truth.len());
+    let (mut e, mut f) = (0.0, 0.0);
+    for t in 0..n {
+        e += (s * geom::rms(&pred[t], &truth[t])).powi(2);
+        f += (s * geom::rms(&truth[0], &truth[t])).powi(2);
+    }
+    ((e / n as f64).sqrt(), (e / f.max(1e-300)).sqrt())
+}
+
+#[test]
+#[ignore]
+fn chain_decomposition() {
+    let graph = std::env::var("GRAPH")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| repo().join("graphs/eval_oracle.ron"));
+    let traj_node = std::env::var("TRAJ").unwrap_or_else(|_| "oracle".into());
+    let reg = Arc::new(t4d_nodes::registry());
+    let mut g = Graph::load(&graph).unwrap_or_else(|e| panic!("{e}"));
+    let cwd = std::env::current_dir().unwrap();
+    if let Ok(sets) = std::env::var("SETS") {
+        for a in sets.split(';').filter(|s| !s.is_empty()) {
+            g.set_param_cli(&reg, a, &cwd).unwrap_or_else(|e| panic!("{e}"));
+        }
+    }
+    let cache_dir = std::env::var("CACHE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| graph.parent().unwrap().join(".t4d-cache"));
+    let ev = Evaluator::new(reg, Arc::new(Cache::with_disk(cache_dir)));
+    let targets: Vec<String> = ["retarget", "ssdr", "embed", "target", traj_node.as_str()]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let r = ev.evaluate(&g, &targets).unwrap_or_else(|e| panic!("{e}"));
+    let anim = r.output("retarget", "animation").and_then(|v| v.get::<Animation>()).cloned().unwrap();
+    let skel = r.output("ssdr", "skeleton").and_then(|v| v.get::<MotionSkeleton>()).cloned().unwrap();
+    let rig = r.output("embed", "rig").and_then(|v| v.get::<Rig>()).cloned().unwrap();
+    let truth = r.output("target", "sequence").and_then(|v| v.get::<MeshSequence>()).cloned().unwrap();
+    let traj = r.output(&traj_node, "trajectory").and_then(|v| v.get::<Trajectory>()).cloned().unwrap();
+    let s = 2.0 / geom::bbox_diagonal(&truth.frames[0]);
+    let nf = skel.frames().min(truth.frames.len());
+
+    // 1. SSDR reconstruction of the source trajectory.
+    let lbs = |t: usize, i: usize, u: &V3| -> V3 {
+        skel.weights[i]
+            .iter()
+            .map(|&(b, w)| w * { let m = &skel.bone_transforms[t][b as usize]; m.rotation * u + m.translation.vector })
+            .sum()
+    };
+    let recon: Vec<Vec<V3>> = (0..nf)
+        .map(|t| skel.rest_vertices.iter().enumerate().map(|(i, u)| lbs(t, i, u)).collect())
+        .collect();
+    let (re, rr) = ratio(&recon, &traj.positions[..nf], s);
+    println!("1. SSDR LBS vs trajectory:   RE {re:.4}  ratio {rr:.3}   ({} bones, {} joints)", skel.bones.len(), skel.joints.len());
+
+    // The render's world frame: (model − c) / diag over the clip (object_size_m = 1).
+    let all: Vec<V3> = truth.frames.iter().flatten().copied().collect();
+    let (lo, hi) = geom::bbox(&all).unwrap();
+    let (cc, dd) = ((lo + hi) / 2.0, geom::bbox_diagonal(&all));
+    let to_s = |p: &V3| (p - cc) / dd;
+    let to_t = |x: V3| x * dd + cc;
+    // 2. nearest source vertex transfer.
+    let tgt0: Vec<V3> = truth.frames[0].iter().map(to_s).collect();
+    let tgt0 = &tgt0;
+    let nearest: Vec<usize> = tgt0
+        .iter()
+        .map(|p| {
+            (0..skel.rest_vertices.len())
+                .min_by(|&a, &b| (skel.rest_vertices[a] - p).norm_squared().total_cmp(&(skel.rest_vertices[b] - p).norm_squared()))
+                .unwrap()
+        })
+        .collect();
+    let near: Vec<Vec<V3>> = (0..nf)
+        .map(|t| tgt0.iter().zip(&nearest).map(|(p, &i)| to_t(lbs(t, i, p))).collect())
+        .collect();
+    let (re, rr) = ratio(&near, &truth.frames[..nf], s);
+    println!("2. nearest-source LBS:       RE {re:.4}  ratio {rr:.3}");
+
+    // 3. rigid transforms through the rig mapping.
+    let bone_of = |j: usize| -> Option<usize> {
+        let c = rig.source_joint[j] as usize;
+        match rig.parents[j] {
+            None => skel.bones.iter().position(|b| b[0] as usize == c),
+            Some(p) => {
+                let a = rig.source_joint[p as usize] as usize;
+                skel.bones
+                    .iter()
+                    .position(|b| b[0] as usize == a && b[1] as usize == c)
+                    .or_else(|| skel.bones.iter().position(|b| b[1] as usize == c))
+            }
+        }
+    };
+    let jb: Vec<Option<usize>> = (0..rig.joints.len()).map(bone_of).collect();
+    let rigid: Vec<Vec<V3>> = (0..nf)
+        .map(|t| {
+            rig.mesh
+                .positions
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    let p = &to_s(p);
+                    to_t(rig.weights[i]
+                        .iter()
+                        .map(|&(j, w)| match jb[j as usize] {
+                            Some(b) => w * { let m = &skel.bone_transforms[t][b]; m.rotation * p + m.translation.vector },
+                            None => w * p,
+                        })
+                        .sum())
+                })
+                .collect()
+        })
+        .collect();
+    let (re, rr) = ratio(&rigid, &truth.frames[..nf], s);
+    // per dominant rig joint: count, RMS error of rigid and nearest; the nearest source vertex's dominant bone.
+    let nj = rig.joints.len();
+    let mut acc = vec![(0usize, 0.0f64, 0.0f64, std::collections::BTreeMap::<u32, usize>::new()); nj];
+    for i in 0..rig.mesh.positions.len() {
+        let Some(&(j, _)) = rig.weights[i].iter().max_by(|a, b| a.1.total_cmp(&b.1)) else { continue };
+        let e = &mut acc[j as usize];
+        e.0 += 1;
+        for t in 0..nf {
+            e.1 += (s * (rigid[t][i] - truth.frames[t][i]).norm()).powi(2) / nf as f64;
+            e.2 += (s * (near[t][i] - truth.frames[t][i]).norm()).powi(2) / nf as f64;
+        }
+        if let Some(&(b, _)) = skel.weights[nearest[i]].iter().max_by(|a, b| a.1.total_cmp(&b.1)) {
+            *e.3.entry(b).or_default() += 1;
+        }
+    }
+    for (j, e) in acc.iter().enumerate() {
+        let top: Vec<_> = { let mut v: Vec<_> = e.3.iter().map(|(b, n)| (*n, *b)).collect(); v.sort(); v.reverse(); v.truncate(3); v };
+        println!("   joint {j}: {} verts, rigid {:.3} nearest {:.3}, nearest's bones (count, bone) {:?}", e.0, (e.1 / e.0.max(1) as f64).sqrt(), (e.2 / e.0.max(1) as f64).sqrt(), top);
+    }
+    println!("   skel bones {:?} parents {:?}", skel.bones, skel.parents);
+    println!("3. rigid via rig mapping:    RE {re:.4}  ratio {rr:.3}  (unmapped joints: {})", jb.iter().filter(|b| b.is_none()).count());
+
+    // 4. Retarget variants.
+    let (re, rr) = ratio(&anim.vertices, &truth.frames[..nf], s);
+    println!("4. retarget (graph):         RE {re:.4}  ratio {rr:.3}");
+    let rest = &skel.joint_positions[0];
+    let a = retarget::fit_frame(&rig, rest);
+    println!("   fit frame angle {:.2}°, size ratio {:.3}, embedded {}/{}", a.angle().to_degrees(), retarget::size_ratio(&rig, rest), rig.embedded.iter().filter(|&&e| e).count(), rig.embedded.len());
+    for (name, opts) in [
+        ("identity", RetargetOptions { frame: FrameAlign::Identity, ..Default::default() }),
+        ("no twist", RetargetOptions { bone_twist: false, ..Default::default() }),
+        ("fit", RetargetOptions::default()),
+    ] {
+        let an = retarget::retarget(&rig, &skel, &opts).unwrap();
+        let (re, rr) = ratio(&an.vertices, &truth.frames[..nf], s);
+        println!("   {name:9}                 RE {re:.4}  ratio {rr:.3}");
+    }
+    // Root motion: truth centroid vs animation centroid.
+    let c = |f: &[V3]| f.iter().sum::<V3>() / f.len() as f64;
+    let mut dc = 0.0;
+    for t in 0..nf {
+        let e = (c(&anim.vertices[t]) - c(&anim.vertices[0])) - (c(&truth.frames[t]) - c(&truth.frames[0]));
+        dc += (s * e.norm()).powi(2);
+    }
+    println!("   centroid-motion error RMS {:.4}", (dc / nf as f64).sqrt());
+    for j in 0..rig.joints.len() {
+        let sj = rig.source_joint[j] as usize;
+        println!("   rig {j} parent {:?} src {sj} bone {:?} d={:.3}", rig.parents[j], jb[j], s * (rig.joints[j] - to_t(rest[sj])).norm());
+    }
+}
