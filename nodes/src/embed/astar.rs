@@ -29,7 +29,7 @@ const W_DISJOINT: f64 = 0.033;
 /// Transfer4D's source skeleton comes from a shape like the target's (paper §5.2: similar shape and global
 /// orientation), so its joint positions are evidence the topology-only terms lack: without it, similar limbs
 /// (front/hind legs, head/tail chains) can swap, which no later step repairs.
-pub const W_POS: f64 = 2.0;
+pub const W_POS: f64 = 1.0;
 
 /// A skeleton with degree-2 joints removed.
 #[derive(Clone, Debug)]
@@ -136,6 +136,8 @@ pub struct Problem<'a> {
     pub possibilities: Vec<Vec<usize>>,
     /// Largest side of the sphere centres' bounding box (the unit of the position prior).
     extent: f64,
+    /// Weight of the bone-offset prior (default [`W_POS`]).
+    pub w_pos: f64,
     memo: RefCell<HashMap<(usize, usize), f64>>,
 }
 
@@ -243,6 +245,7 @@ impl<'a> Problem<'a> {
             full_pos,
             possibilities,
             extent,
+            w_pos: W_POS,
             memo: RefCell::new(HashMap::new()),
         }
     }
@@ -458,7 +461,7 @@ impl<'a> Problem<'a> {
             (W_DIST, self.dist_pf(m, next, idx)),
             (W_DUP, self.dup_pf(m, next, idx)),
             (W_EXTREM, self.extrem_pf(m, next, idx)),
-            (W_POS, self.pos_pf(m, next, idx)),
+            (self.w_pos, self.pos_pf(m, next, idx)),
         ] {
             let p = w * v;
             if p > 1.0 {
@@ -661,5 +664,37 @@ impl<'a> Problem<'a> {
             out[self.skel.full[i]] = self.c(matched[i]);
         }
         out
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+
+    /// Five spheres on a line at x = 0, 0.5, …, 2 (extent 2) and a two-joint skeleton whose bone is +1 along x:
+    /// the offset prior is 0 where the placed bone equals the given one and ((placed − given) / extent)²
+    /// elsewhere (placing the bone's end at x = 1.5 costs (0.5 / 2)², at x = 2 costs (1 / 2)²).
+    #[test]
+    fn offset_prior_is_the_squared_bone_mismatch() {
+        let centers: Vec<V3> = (0..5).map(|i| V3::new(0.5 * i as f64, 0.0, 0.0)).collect();
+        let spheres: Vec<Sphere> = centers.iter().map(|&c| Sphere { center: c, radius: 0.05 }).collect();
+        let adj: Vec<Vec<u32>> = (0..5u32)
+            .map(|i| [i.checked_sub(1), (i < 4).then_some(i + 1)].into_iter().flatten().collect())
+            .collect();
+        let paths = ShortestPaths::new(&centers, &adj);
+        let given = vec![V3::new(0.0, 0.0, 0.0), V3::new(1.0, 0.0, 0.0)];
+        let parents = vec![None, Some(0)];
+        let cs = CompressedSkeleton::new(&given, &parents, &[true, true], false).unwrap();
+        let prob = Problem::new(&spheres, &adj, &paths, &cs, &given);
+        let root = cs.full.iter().position(|&f| f == 0).unwrap();
+        let child = 1 - root;
+        let mut m = vec![0u16; 2];
+        m[root] = 0;
+        for (s, want) in [(2usize, 0.0), (3, 0.0625), (4, 0.25), (1, 0.0625)] {
+            let got = prob.pos_pf(&m, s, child);
+            assert!((got - want).abs() < 1e-12, "sphere {s}: {got} ≠ {want}");
+        }
+        assert_eq!(prob.extent, 2.0);
     }
 }
