@@ -125,9 +125,9 @@ fn case_sets(case: &Case, model: &Model, dir: &Path, index: usize) -> Vec<String
     let mut sets = Vec::new();
     for node in ["source", "target"] {
         sets.push(format!("{node}.path={}", path.display()));
-        if !case.clip.is_empty() {
-            sets.push(format!("{node}.clip={}", case.clip));
-        }
+        // "" = the first clip (the method graphs may name another one)
+        let clip = if case.clip.is_empty() { "0" } else { case.clip.as_str() };
+        sets.push(format!("{node}.clip={clip}"));
         sets.push(format!("{node}.frames={}", case.frames));
         sets.push(format!("{node}.fps={}", case.fps));
         sets.push(format!("{node}.scale={}", model.scale));
