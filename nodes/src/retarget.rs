@@ -31,8 +31,14 @@
 //!   `frame = "fit"` the source→target rotation `A` is the Kabsch rotation of the embedded joints (source rest
 //!   positions onto rig joints); rotations are conjugated, `A G A⁻¹`. `frame = "identity"` assumes the two frames
 //!   agree (the self-transfer of the paper's evaluation).
-//! - Root translation: `A · (x_root(t) − x_root(0)) · k`, with the size ratio `k` = Σ rig bone lengths / Σ lengths
-//!   of the same source bones at rest (over embedded rig bones; bbox diagonals of the same joints as fallback).
+//! - Root translation (`root_motion = "joint"`, default): `A · (x_root(t) − x_root(0)) · k`, with the size ratio
+//!   `k` = Σ rig bone lengths / Σ lengths of the same source bones at rest (over embedded rig bones; bbox
+//!   diagonals of the same joints as fallback). With `root_motion = "bones"` (and bone transforms):
+//!   `A · (M(t) p − p) · k`, `M(t)` the mean rigid motion (frame 0 → t) of the source bones starting at the
+//!   source root and `p = c_s + A⁻¹ (r − c_t) / k` the rig root's counterpart in the source frame (centroids of
+//!   the embedded joints), so the rig root moves as the source body moves at that place even when the embedding
+//!   put it away from the source root. Measured on the quality suite's tuning half (issue 12) it is neutral
+//!   (oracle RE ratio 0.78 → 0.79, NICP 0.90 → 0.90), hence not the default.
 //! - Optional temporal smoothing (`smooth` = Gaussian σ in frames) of the local rotations and root translation;
 //!   frame 0 stays the rest pose.
 //!
@@ -71,6 +77,9 @@ pub struct RetargetOptions {
     pub frame: FrameAlign,
     /// Use the per-bone rigid transforms (swing + twist) when the skeleton has them.
     pub bone_twist: bool,
+    /// Root translation from the rigid motion of the root's bones applied to the rig root's source-frame
+    /// counterpart (else from the source root joint's position alone).
+    pub root_from_bones: bool,
 }
 
 impl Default for RetargetOptions {
@@ -79,6 +88,7 @@ impl Default for RetargetOptions {
             smooth: 0.0,
             frame: FrameAlign::Fit,
             bone_twist: true,
+            root_from_bones: false,
         }
     }
 }
@@ -199,6 +209,26 @@ pub fn size_ratio(rig: &Rig, source_rest: &[V3]) -> f64 {
     } else {
         1.0
     }
+}
+
+/// The source-frame point standing for target point `x` under the rest similarity of the embedding:
+/// `c_s + A⁻¹ (x − c_t) / k`, with `c_s`, `c_t` the centroids of the embedded joints (source rest / rig) and `A`,
+/// `k` the frame rotation and size ratio.
+pub fn source_point(rig: &Rig, source_rest: &[V3], align: &Quat, ratio: f64, x: &V3) -> V3 {
+    let (mut cs, mut ct, mut n) = (V3::zeros(), V3::zeros(), 0usize);
+    for j in 0..rig.joints.len() {
+        let sj = rig.source_joint[j] as usize;
+        if is_embedded(rig, sj) && sj < source_rest.len() {
+            cs += source_rest[sj];
+            ct += rig.joints[j];
+            n += 1;
+        }
+    }
+    if n == 0 || !(ratio > 0.0) {
+        return *x;
+    }
+    let (cs, ct) = (cs / n as f64, ct / n as f64);
+    cs + align.inverse() * (x - ct) / ratio
 }
 
 fn finite(v: &V3) -> bool {
@@ -473,9 +503,36 @@ pub fn retarget(
         .first()
         .map(|&r| rig.source_joint[r] as usize)
         .unwrap_or(0);
-    let mut root_translation: Vec<V3> = (0..nf)
-        .map(|t| align * ((skel.joint_positions[t][root_src] - rest[root_src]) * ratio))
-        .collect();
+    let root_bones: Vec<usize> = if use_bones && opts.root_from_bones {
+        (0..skel.bones.len())
+            .filter(|&b| skel.bones[b][0] as usize == root_src)
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let mut root_translation: Vec<V3> = if root_bones.is_empty() {
+        (0..nf)
+            .map(|t| align * ((skel.joint_positions[t][root_src] - rest[root_src]) * ratio))
+            .collect()
+    } else {
+        // The rig root's counterpart in the source frame (inverse of the rest similarity fitted to the embedded
+        // joints), moved by the mean rigid motion of the root's bones.
+        let root_rig = order.first().copied().unwrap_or(0);
+        let p = source_point(rig, rest, &align, ratio, &rig.joints[root_rig]);
+        (0..nf)
+            .map(|t| {
+                let moved = root_bones
+                    .iter()
+                    .map(|&b| {
+                        let m = skel.bone_transforms[t][b] * skel.bone_transforms[0][b].inverse();
+                        (m * nalgebra::Point3::from(p)).coords
+                    })
+                    .sum::<V3>()
+                    / root_bones.len() as f64;
+                align * ((moved - p) * ratio)
+            })
+            .collect()
+    };
 
     smooth_tracks(&mut local, &mut root_translation, opts.smooth);
     for j in 0..nj {
@@ -507,6 +564,7 @@ t4d_runtime::params! {
         smooth: f64 = 0.0, "Gaussian σ (frames) of temporal smoothing of rotations and root translation; 0 = off", range(0.0, 30.0);
         frame: String = "fit".to_string(), "source→target frame: Kabsch of the embedded joints, or identity (same frame)", choices(&["fit", "identity"]);
         bone_twist: bool = true, "use the per-bone rigid transforms for swing + twist (else swing only)";
+        root_motion: String = "joint".to_string(), "root translation: rigid motion of the root's bones at the rig root's source counterpart, or the source root joint's displacement", choices(&["bones", "joint"]);
     }
 }
 
@@ -517,7 +575,7 @@ impl Node for Retarget {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Retarget",
-            1,
+            2,
             "Retarget",
             "Per-bone rotations of the source motion (swing + twist, relative to the source rest pose) applied to the embedded rig (Eq. 5–6).",
         )
@@ -538,6 +596,7 @@ impl Node for Retarget {
                 FrameAlign::Fit
             },
             bone_twist: p.bone_twist,
+            root_from_bones: p.root_motion == "bones",
         };
         let anim = retarget(&rig, &skel, &opts)
             .map_err(|e| NodeError::invalid(format!("node `{}`: {e}", ctx.node_id())))?;
@@ -755,6 +814,47 @@ mod tests {
             assert!((anim.joint_positions[t][2] - skel.joint_positions[t][2]).norm() < 1e-9);
         }
         assert!(anim.local_rotations[n - 1][2].angle() < 1e-9);
+    }
+
+    /// A whole-body rigid motion M(t) of the source, retargeted onto the rig scaled by 2, rotated by A and moved
+    /// by c: every rig vertex x (source counterpart x_s = `source_point(x)`) must move to c + 2A·M(t)·x_s exactly,
+    /// including the translation that the rotation about the rig root implies.
+    #[test]
+    fn whole_body_rigid_motion_is_reproduced_in_a_similar_frame() {
+        let mut skel = base_skeleton();
+        let motions: Vec<(Quat, V3)> = (0..6)
+            .map(|t| {
+                let a = 0.2 * t as f64;
+                (
+                    Quat::from_axis_angle(&Unit::new_normalize(V3::new(0.3, 1.0, -0.2)), a),
+                    V3::new(0.5 * a, -0.1 * a, 0.3 * a),
+                )
+            })
+            .collect();
+        // Whole-body motion x ↦ R x + T, i.e. about the root at the origin: root displacement T, all bones R.
+        animate(&mut skel, motions.len(), |t| (motions[t].1, vec![motions[t].0; 4]));
+        let a = Quat::from_axis_angle(&Unit::new_normalize(V3::new(1.0, -0.5, 0.4)), 0.9);
+        let c = V3::new(3.0, -2.0, 7.0);
+        let mut rig = rig_of(&skel, 1.0);
+        for p in rig.joints.iter_mut().chain(rig.mesh.positions.iter_mut()) {
+            *p = c + a * (*p * 2.0);
+        }
+        let opts = RetargetOptions {
+            root_from_bones: true,
+            ..Default::default()
+        };
+        let anim = retarget(&rig, &skel, &opts).unwrap();
+        let rest = &skel.joint_positions[0];
+        let (fa, k) = (fit_frame(&rig, rest), size_ratio(&rig, rest));
+        assert!(fa.angle_to(&a) < 1e-9 && (k - 2.0).abs() < 1e-9);
+        for (t, (r, tr)) in motions.iter().enumerate() {
+            for (i, x) in rig.mesh.positions.iter().enumerate() {
+                let xs = source_point(&rig, rest, &fa, k, x);
+                let want = c + a * ((r * xs + tr) * 2.0);
+                let got = anim.vertices[t][i];
+                assert!((got - want).norm() < 1e-9, "frame {t} vertex {i}: {got} ≠ {want}");
+            }
+        }
     }
 
     #[test]
