@@ -29,7 +29,11 @@ const W_DISJOINT: f64 = 0.033;
 /// Transfer4D's source skeleton comes from a shape like the target's (paper §5.2: similar shape and global
 /// orientation), so its joint positions are evidence the topology-only terms lack: without it, similar limbs
 /// (front/hind legs, head/tail chains) can swap, which no later step repairs.
-pub const W_POS: f64 = 1.0;
+///
+/// Off by default (0): at 1.0 it improved the quality suite's tuning half (RE/LPE over the floor 1.04/0.93 →
+/// 0.90/0.86) but made its check half worse (1.23/1.10 → 1.39/1.13, 7 of 12 cases worse), so it does not
+/// generalise yet (docs/quality.md). `Embed`'s `offset_prior` turns it on.
+pub const W_POS: f64 = 0.0;
 
 /// A skeleton with degree-2 joints removed.
 #[derive(Clone, Debug)]

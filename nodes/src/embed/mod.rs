@@ -49,7 +49,7 @@ t4d_runtime::params! {
         budget: f64 = 0.0, "total penalty budget of a branch (0 = auto: max(1, (compressed joints − 1)/12))", range(0.0, 100.0);
         fat_root: bool = true, "restrict the root to the 50 largest spheres (Pinocchio's fat joints)";
         refine_iterations: usize = 10, "outer iterations of the continuous refinement", range(0.0, 100.0);
-        offset_prior: f64 = astar::W_POS, "weight of the bone-offset prior (placed bone vs the oriented, scaled source bone, squared, per medial extent²; 0 = Pinocchio's terms only)", range(0.0, 20.0);
+        offset_prior: f64 = astar::W_POS, "weight of the bone-offset prior (placed bone vs the oriented, scaled source bone, squared, per medial extent²; 0 = Pinocchio's terms only, the default: 1 helps the suite's tuning half but not its check half)", range(0.0, 20.0);
         skeleton_fill: f64 = 1.0, "skeleton extent relative to the medial structure's extent", range(0.1, 2.0);
     }
 }
@@ -502,7 +502,7 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            4,
+            5,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )
