@@ -832,7 +832,9 @@ mod tests {
             })
             .collect();
         // Whole-body motion x ↦ R x + T, i.e. about the root at the origin: root displacement T, all bones R.
-        animate(&mut skel, motions.len(), |t| (motions[t].1, vec![motions[t].0; 4]));
+        animate(&mut skel, motions.len(), |t| {
+            (motions[t].1, vec![motions[t].0; 4])
+        });
         let a = Quat::from_axis_angle(&Unit::new_normalize(V3::new(1.0, -0.5, 0.4)), 0.9);
         let c = V3::new(3.0, -2.0, 7.0);
         let mut rig = rig_of(&skel, 1.0);
@@ -852,7 +854,10 @@ mod tests {
                 let xs = source_point(&rig, rest, &fa, k, x);
                 let want = c + a * ((r * xs + tr) * 2.0);
                 let got = anim.vertices[t][i];
-                assert!((got - want).norm() < 1e-9, "frame {t} vertex {i}: {got} ≠ {want}");
+                assert!(
+                    (got - want).norm() < 1e-9,
+                    "frame {t} vertex {i}: {got} ≠ {want}"
+                );
             }
         }
     }

@@ -196,16 +196,24 @@ pub fn true_trajectory(
     world_frame: bool,
 ) -> Result<Trajectory, NodeError> {
     let truth = video.truth.as_ref().ok_or_else(|| {
-        NodeError::invalid("the depth video has no render ground truth (connect a RenderDepth video)")
+        NodeError::invalid(
+            "the depth video has no render ground truth (connect a RenderDepth video)",
+        )
     })?;
     if mesh.pixel.len() != mesh.positions.len() {
         return Err(NodeError::invalid(
             "the source mesh has no pixel indices (it must come from BackProject)",
         ));
     }
-    let n_frames = video.frames.len().min(seq.frames.len()).saturating_sub(source_frame);
+    let n_frames = video
+        .frames
+        .len()
+        .min(seq.frames.len())
+        .saturating_sub(source_frame);
     if n_frames == 0 {
-        return Err(NodeError::invalid("no frames: the video or the truth is shorter than source_frame"));
+        return Err(NodeError::invalid(
+            "no frames: the video or the truth is shorter than source_frame",
+        ));
     }
     let to_scene = |p: V3| {
         if world_frame {
@@ -215,11 +223,21 @@ pub fn true_trajectory(
         }
     };
     let has: Vec<bool> = (0..mesh.positions.len())
-        .map(|v| truth_point(&seq.frames[source_frame], truth, source_frame, mesh.pixel[v] as usize).is_some())
+        .map(|v| {
+            truth_point(
+                &seq.frames[source_frame],
+                truth,
+                source_frame,
+                mesh.pixel[v] as usize,
+            )
+            .is_some()
+        })
         .collect();
     let valid: Vec<usize> = (0..has.len()).filter(|&v| has[v]).collect();
     if valid.is_empty() {
-        return Err(NodeError::invalid("no source vertex has a ground-truth surface point"));
+        return Err(NodeError::invalid(
+            "no source vertex has a ground-truth surface point",
+        ));
     }
     // nearest vertex with a truth point, for the others
     let donor: Vec<usize> = if valid.len() == has.len() {
@@ -227,7 +245,13 @@ pub fn true_trajectory(
     } else {
         let pts: Vec<[f64; 3]> = valid
             .iter()
-            .map(|&v| [mesh.positions[v].x, mesh.positions[v].y, mesh.positions[v].z])
+            .map(|&v| {
+                [
+                    mesh.positions[v].x,
+                    mesh.positions[v].y,
+                    mesh.positions[v].z,
+                ]
+            })
             .collect();
         let tree: kiddo::ImmutableKdTree<f64, 3> = kiddo::ImmutableKdTree::new_from_slice(&pts)
             .map_err(|e| NodeError::Other(format!("TrueTrajectory: kd-tree: {e:?}")))?;

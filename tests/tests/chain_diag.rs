@@ -45,7 +45,8 @@ fn chain_decomposition() {
     let cwd = std::env::current_dir().unwrap();
     if let Ok(sets) = std::env::var("SETS") {
         for a in sets.split(';').filter(|s| !s.is_empty()) {
-            g.set_param_cli(&reg, a, &cwd).unwrap_or_else(|e| panic!("{e}"));
+            g.set_param_cli(&reg, a, &cwd)
+                .unwrap_or_else(|e| panic!("{e}"));
         }
     }
     let cache_dir = std::env::var("CACHE")
@@ -57,11 +58,31 @@ fn chain_decomposition() {
         .map(|s| s.to_string())
         .collect();
     let r = ev.evaluate(&g, &targets).unwrap_or_else(|e| panic!("{e}"));
-    let anim = r.output("retarget", "animation").and_then(|v| v.get::<Animation>()).cloned().unwrap();
-    let skel = r.output("ssdr", "skeleton").and_then(|v| v.get::<MotionSkeleton>()).cloned().unwrap();
-    let rig = r.output("embed", "rig").and_then(|v| v.get::<Rig>()).cloned().unwrap();
-    let truth = r.output("target", "sequence").and_then(|v| v.get::<MeshSequence>()).cloned().unwrap();
-    let traj = r.output(&traj_node, "trajectory").and_then(|v| v.get::<Trajectory>()).cloned().unwrap();
+    let anim = r
+        .output("retarget", "animation")
+        .and_then(|v| v.get::<Animation>())
+        .cloned()
+        .unwrap();
+    let skel = r
+        .output("ssdr", "skeleton")
+        .and_then(|v| v.get::<MotionSkeleton>())
+        .cloned()
+        .unwrap();
+    let rig = r
+        .output("embed", "rig")
+        .and_then(|v| v.get::<Rig>())
+        .cloned()
+        .unwrap();
+    let truth = r
+        .output("target", "sequence")
+        .and_then(|v| v.get::<MeshSequence>())
+        .cloned()
+        .unwrap();
+    let traj = r
+        .output(&traj_node, "trajectory")
+        .and_then(|v| v.get::<Trajectory>())
+        .cloned()
+        .unwrap();
     let s = 2.0 / geom::bbox_diagonal(&truth.frames[0]);
     let nf = skel.frames().min(truth.frames.len());
 
@@ -69,14 +90,29 @@ fn chain_decomposition() {
     let lbs = |t: usize, i: usize, u: &V3| -> V3 {
         skel.weights[i]
             .iter()
-            .map(|&(b, w)| w * { let m = &skel.bone_transforms[t][b as usize]; m.rotation * u + m.translation.vector })
+            .map(|&(b, w)| {
+                w * {
+                    let m = &skel.bone_transforms[t][b as usize];
+                    m.rotation * u + m.translation.vector
+                }
+            })
             .sum()
     };
     let recon: Vec<Vec<V3>> = (0..nf)
-        .map(|t| skel.rest_vertices.iter().enumerate().map(|(i, u)| lbs(t, i, u)).collect())
+        .map(|t| {
+            skel.rest_vertices
+                .iter()
+                .enumerate()
+                .map(|(i, u)| lbs(t, i, u))
+                .collect()
+        })
         .collect();
     let (re, rr) = ratio(&recon, &traj.positions[..nf], s);
-    println!("1. SSDR LBS vs trajectory:   RE {re:.4}  ratio {rr:.3}   ({} bones, {} joints)", skel.bones.len(), skel.joints.len());
+    println!(
+        "1. SSDR LBS vs trajectory:   RE {re:.4}  ratio {rr:.3}   ({} bones, {} joints)",
+        skel.bones.len(),
+        skel.joints.len()
+    );
 
     // The render's world frame: (model − c) / diag over the clip (object_size_m = 1).
     let all: Vec<V3> = truth.frames.iter().flatten().copied().collect();
@@ -91,12 +127,21 @@ fn chain_decomposition() {
         .iter()
         .map(|p| {
             (0..skel.rest_vertices.len())
-                .min_by(|&a, &b| (skel.rest_vertices[a] - p).norm_squared().total_cmp(&(skel.rest_vertices[b] - p).norm_squared()))
+                .min_by(|&a, &b| {
+                    (skel.rest_vertices[a] - p)
+                        .norm_squared()
+                        .total_cmp(&(skel.rest_vertices[b] - p).norm_squared())
+                })
                 .unwrap()
         })
         .collect();
     let near: Vec<Vec<V3>> = (0..nf)
-        .map(|t| tgt0.iter().zip(&nearest).map(|(p, &i)| to_t(lbs(t, i, p))).collect())
+        .map(|t| {
+            tgt0.iter()
+                .zip(&nearest)
+                .map(|(p, &i)| to_t(lbs(t, i, p)))
+                .collect()
+        })
         .collect();
     let (re, rr) = ratio(&near, &truth.frames[..nf], s);
     println!("2. nearest-source LBS:       RE {re:.4}  ratio {rr:.3}");
@@ -124,13 +169,20 @@ fn chain_decomposition() {
                 .enumerate()
                 .map(|(i, p)| {
                     let p = &to_s(p);
-                    to_t(rig.weights[i]
-                        .iter()
-                        .map(|&(j, w)| match jb[j as usize] {
-                            Some(b) => w * { let m = &skel.bone_transforms[t][b]; m.rotation * p + m.translation.vector },
-                            None => w * p,
-                        })
-                        .sum())
+                    to_t(
+                        rig.weights[i]
+                            .iter()
+                            .map(|&(j, w)| match jb[j as usize] {
+                                Some(b) => {
+                                    w * {
+                                        let m = &skel.bone_transforms[t][b];
+                                        m.rotation * p + m.translation.vector
+                                    }
+                                }
+                                None => w * p,
+                            })
+                            .sum(),
+                    )
                 })
                 .collect()
         })
@@ -138,35 +190,81 @@ fn chain_decomposition() {
     let (re, rr) = ratio(&rigid, &truth.frames[..nf], s);
     // per dominant rig joint: count, RMS error of rigid and nearest; the nearest source vertex's dominant bone.
     let nj = rig.joints.len();
-    let mut acc = vec![(0usize, 0.0f64, 0.0f64, std::collections::BTreeMap::<u32, usize>::new()); nj];
+    let mut acc = vec![
+        (
+            0usize,
+            0.0f64,
+            0.0f64,
+            std::collections::BTreeMap::<u32, usize>::new()
+        );
+        nj
+    ];
     for i in 0..rig.mesh.positions.len() {
-        let Some(&(j, _)) = rig.weights[i].iter().max_by(|a, b| a.1.total_cmp(&b.1)) else { continue };
+        let Some(&(j, _)) = rig.weights[i].iter().max_by(|a, b| a.1.total_cmp(&b.1)) else {
+            continue;
+        };
         let e = &mut acc[j as usize];
         e.0 += 1;
         for t in 0..nf {
             e.1 += (s * (rigid[t][i] - truth.frames[t][i]).norm()).powi(2) / nf as f64;
             e.2 += (s * (near[t][i] - truth.frames[t][i]).norm()).powi(2) / nf as f64;
         }
-        if let Some(&(b, _)) = skel.weights[nearest[i]].iter().max_by(|a, b| a.1.total_cmp(&b.1)) {
+        if let Some(&(b, _)) = skel.weights[nearest[i]]
+            .iter()
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+        {
             *e.3.entry(b).or_default() += 1;
         }
     }
     for (j, e) in acc.iter().enumerate() {
-        let top: Vec<_> = { let mut v: Vec<_> = e.3.iter().map(|(b, n)| (*n, *b)).collect(); v.sort(); v.reverse(); v.truncate(3); v };
-        println!("   joint {j}: {} verts, rigid {:.3} nearest {:.3}, nearest's bones (count, bone) {:?}", e.0, (e.1 / e.0.max(1) as f64).sqrt(), (e.2 / e.0.max(1) as f64).sqrt(), top);
+        let top: Vec<_> = {
+            let mut v: Vec<_> = e.3.iter().map(|(b, n)| (*n, *b)).collect();
+            v.sort();
+            v.reverse();
+            v.truncate(3);
+            v
+        };
+        println!(
+            "   joint {j}: {} verts, rigid {:.3} nearest {:.3}, nearest's bones (count, bone) {:?}",
+            e.0,
+            (e.1 / e.0.max(1) as f64).sqrt(),
+            (e.2 / e.0.max(1) as f64).sqrt(),
+            top
+        );
     }
     println!("   skel bones {:?} parents {:?}", skel.bones, skel.parents);
-    println!("3. rigid via rig mapping:    RE {re:.4}  ratio {rr:.3}  (unmapped joints: {})", jb.iter().filter(|b| b.is_none()).count());
+    println!(
+        "3. rigid via rig mapping:    RE {re:.4}  ratio {rr:.3}  (unmapped joints: {})",
+        jb.iter().filter(|b| b.is_none()).count()
+    );
 
     // 4. Retarget variants.
     let (re, rr) = ratio(&anim.vertices, &truth.frames[..nf], s);
     println!("4. retarget (graph):         RE {re:.4}  ratio {rr:.3}");
     let rest = &skel.joint_positions[0];
     let a = retarget::fit_frame(&rig, rest);
-    println!("   fit frame angle {:.2}°, size ratio {:.3}, embedded {}/{}", a.angle().to_degrees(), retarget::size_ratio(&rig, rest), rig.embedded.iter().filter(|&&e| e).count(), rig.embedded.len());
+    println!(
+        "   fit frame angle {:.2}°, size ratio {:.3}, embedded {}/{}",
+        a.angle().to_degrees(),
+        retarget::size_ratio(&rig, rest),
+        rig.embedded.iter().filter(|&&e| e).count(),
+        rig.embedded.len()
+    );
     for (name, opts) in [
-        ("identity", RetargetOptions { frame: FrameAlign::Identity, ..Default::default() }),
-        ("no twist", RetargetOptions { bone_twist: false, ..Default::default() }),
+        (
+            "identity",
+            RetargetOptions {
+                frame: FrameAlign::Identity,
+                ..Default::default()
+            },
+        ),
+        (
+            "no twist",
+            RetargetOptions {
+                bone_twist: false,
+                ..Default::default()
+            },
+        ),
         ("fit", RetargetOptions::default()),
     ] {
         let an = retarget::retarget(&rig, &skel, &opts).unwrap();
@@ -177,12 +275,21 @@ fn chain_decomposition() {
     let c = |f: &[V3]| f.iter().sum::<V3>() / f.len() as f64;
     let mut dc = 0.0;
     for t in 0..nf {
-        let e = (c(&anim.vertices[t]) - c(&anim.vertices[0])) - (c(&truth.frames[t]) - c(&truth.frames[0]));
+        let e = (c(&anim.vertices[t]) - c(&anim.vertices[0]))
+            - (c(&truth.frames[t]) - c(&truth.frames[0]));
         dc += (s * e.norm()).powi(2);
     }
-    println!("   centroid-motion error RMS {:.4}", (dc / nf as f64).sqrt());
+    println!(
+        "   centroid-motion error RMS {:.4}",
+        (dc / nf as f64).sqrt()
+    );
     for j in 0..rig.joints.len() {
         let sj = rig.source_joint[j] as usize;
-        println!("   rig {j} parent {:?} src {sj} bone {:?} d={:.3}", rig.parents[j], jb[j], s * (rig.joints[j] - to_t(rest[sj])).norm());
+        println!(
+            "   rig {j} parent {:?} src {sj} bone {:?} d={:.3}",
+            rig.parents[j],
+            jb[j],
+            s * (rig.joints[j] - to_t(rest[sj])).norm()
+        );
     }
 }

@@ -21,7 +21,8 @@ fn run(ev: &Evaluator, dir: &Path, sets: &[String]) -> EvalResult {
     let mut all: Vec<String> = sets.to_vec();
     all.push(format!("evaluate.out={}", dir.join("eval.json").display()));
     for s in &all {
-        g.set_param_cli(&reg, s, &cwd).unwrap_or_else(|e| panic!("{e}"));
+        g.set_param_cli(&reg, s, &cwd)
+            .unwrap_or_else(|e| panic!("{e}"));
     }
     let r = ev
         .evaluate(&g, &["evaluate".to_string(), "tracking".to_string()])
@@ -42,7 +43,10 @@ fn metrics(r: &EvalResult, node: &str) -> Metrics {
 #[test]
 fn fox_walk_side_and_a_long_legged_fox_beat_the_floor() {
     let dir = tempfile::tempdir().unwrap();
-    let ev = Evaluator::new(Arc::new(t4d_nodes::registry()), Arc::new(Cache::memory_only()));
+    let ev = Evaluator::new(
+        Arc::new(t4d_nodes::registry()),
+        Arc::new(Cache::memory_only()),
+    );
     // self-transfer: the paper's protocol (graphs/eval.ron as it is: Fox Walk, 60 frames, side view)
     let r = run(&ev, dir.path(), &[]);
     let m = metrics(&r, "evaluate");
@@ -58,12 +62,23 @@ fn fox_walk_side_and_a_long_legged_fox_beat_the_floor() {
         t.values["mean_error_pct"],
         t.values["worst_frame_error_pct"]
     );
-    assert!(t.values["worst_frame_error_pct"] <= 1.0, "tracking worst frame");
+    assert!(
+        t.values["worst_frame_error_pct"] <= 1.0,
+        "tracking worst frame"
+    );
     assert!(v("pje") >= 0.9, "pje {}", v("pje"));
     assert!(v("re") <= 0.09, "re {}", v("re"));
     assert!(v("re_ratio") <= GUARD_RATIO, "re_ratio {}", v("re_ratio"));
-    assert!(v("lpe_ratio") <= GUARD_RATIO, "lpe_ratio {}", v("lpe_ratio"));
-    assert!(v("strain_p99_mean") <= GUARD_STRAIN, "strain {}", v("strain_p99_mean"));
+    assert!(
+        v("lpe_ratio") <= GUARD_RATIO,
+        "lpe_ratio {}",
+        v("lpe_ratio")
+    );
+    assert!(
+        v("strain_p99_mean") <= GUARD_STRAIN,
+        "strain {}",
+        v("strain_p99_mean")
+    );
 
     // cross-character: the same capture (NICP is cached in `ev`) onto a Fox with longer legs and a shorter tail
     let r = run(
@@ -81,8 +96,16 @@ fn fox_walk_side_and_a_long_legged_fox_beat_the_floor() {
         v("strain_p99_mean")
     );
     assert!(v("re_static") > 0.0 && v("lpe_static") > 0.0);
-    assert!(v("re_ratio") <= GUARD_CROSS_RATIO, "cross re_ratio {}", v("re_ratio"));
-    assert!(v("lpe_ratio") <= GUARD_CROSS_RATIO, "cross lpe_ratio {}", v("lpe_ratio"));
+    assert!(
+        v("re_ratio") <= GUARD_CROSS_RATIO,
+        "cross re_ratio {}",
+        v("re_ratio")
+    );
+    assert!(
+        v("lpe_ratio") <= GUARD_CROSS_RATIO,
+        "cross lpe_ratio {}",
+        v("lpe_ratio")
+    );
 }
 
 const GUARD_RATIO: f64 = 0.75;

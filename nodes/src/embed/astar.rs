@@ -682,9 +682,20 @@ mod tests {
     #[test]
     fn offset_prior_is_the_squared_bone_mismatch() {
         let centers: Vec<V3> = (0..5).map(|i| V3::new(0.5 * i as f64, 0.0, 0.0)).collect();
-        let spheres: Vec<Sphere> = centers.iter().map(|&c| Sphere { center: c, radius: 0.05 }).collect();
+        let spheres: Vec<Sphere> = centers
+            .iter()
+            .map(|&c| Sphere {
+                center: c,
+                radius: 0.05,
+            })
+            .collect();
         let adj: Vec<Vec<u32>> = (0..5u32)
-            .map(|i| [i.checked_sub(1), (i < 4).then_some(i + 1)].into_iter().flatten().collect())
+            .map(|i| {
+                [i.checked_sub(1), (i < 4).then_some(i + 1)]
+                    .into_iter()
+                    .flatten()
+                    .collect()
+            })
             .collect();
         let paths = ShortestPaths::new(&centers, &adj);
         let given = vec![V3::new(0.0, 0.0, 0.0), V3::new(1.0, 0.0, 0.0)];

@@ -191,7 +191,13 @@ fn run(cli: Cli) -> Result<i32> {
                 Cache::with_disk(cache_dir.unwrap_or_else(|| s.dir.join(".t4d-cache")))
             };
             let sel = suite::Selection {
-                half: half.map(|h| if h == "check" { suite::Half::Check } else { suite::Half::Tuning }),
+                half: half.map(|h| {
+                    if h == "check" {
+                        suite::Half::Check
+                    } else {
+                        suite::Half::Tuning
+                    }
+                }),
                 cases,
                 methods,
             };
@@ -222,7 +228,10 @@ fn run(cli: Cli) -> Result<i32> {
                 &out.join("results.json"),
                 serde_json::to_string_pretty(&rows)?.as_bytes(),
             )?;
-            println!("wrote {}/table.md, results.json, plot_re.png and plot_lpe.png", out.display());
+            println!(
+                "wrote {}/table.md, results.json, plot_re.png and plot_lpe.png",
+                out.display()
+            );
             Ok(if rows.iter().all(|r| r.ok) { 0 } else { 1 })
         }
         Cmd::Bench {

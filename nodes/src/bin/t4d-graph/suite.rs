@@ -126,7 +126,11 @@ fn case_sets(case: &Case, model: &Model, dir: &Path, index: usize) -> Vec<String
     for node in ["source", "target"] {
         sets.push(format!("{node}.path={}", path.display()));
         // "" = the first clip (the method graphs may name another one)
-        let clip = if case.clip.is_empty() { "0" } else { case.clip.as_str() };
+        let clip = if case.clip.is_empty() {
+            "0"
+        } else {
+            case.clip.as_str()
+        };
         sets.push(format!("{node}.clip={clip}"));
         sets.push(format!("{node}.frames={}", case.frames));
         sets.push(format!("{node}.fps={}", case.fps));
@@ -145,7 +149,12 @@ fn case_sets(case: &Case, model: &Model, dir: &Path, index: usize) -> Vec<String
 impl Suite {
     /// Parse and validate the whole suite before anything runs: unique ids, known models, existing files, and
     /// every case's overrides applied to every method's graph and validated. Errors name the case.
-    pub fn load(path: &Path, registry: &Registry, out: &Path, extra: &[(String, PathBuf)]) -> Result<Suite> {
+    pub fn load(
+        path: &Path,
+        registry: &Registry,
+        out: &Path,
+        extra: &[(String, PathBuf)],
+    ) -> Result<Suite> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading suite {}", path.display()))?;
         let mut file: SuiteFile = ron::Options::default()
@@ -164,7 +173,11 @@ impl Suite {
                 bail!("{}: case `{}` appears twice", path.display(), c.id);
             }
             if c.id.is_empty() || c.id.contains(['/', '\\']) {
-                bail!("{}: case id `{}` must be non-empty and have no slashes", path.display(), c.id);
+                bail!(
+                    "{}: case id `{}` must be non-empty and have no slashes",
+                    path.display(),
+                    c.id
+                );
             }
         }
         for (name, m) in &file.models {
@@ -197,8 +210,9 @@ impl Suite {
             let mut per = Vec::new();
             for (name, gpath) in &file.methods {
                 let gpath = dir.join(gpath);
-                let mut g = Graph::load(&gpath)
-                    .map_err(|e| anyhow::anyhow!("suite {} method `{name}`: {e}", path.display()))?;
+                let mut g = Graph::load(&gpath).map_err(|e| {
+                    anyhow::anyhow!("suite {} method `{name}`: {e}", path.display())
+                })?;
                 let json = out.join(&c.id).join(format!("{name}.json"));
                 let mut sets = case_sets(c, model, &dir, i);
                 sets.extend(file.set.iter().cloned());
@@ -254,7 +268,12 @@ impl Suite {
     }
 
     /// Evaluate the selected cases (sequentially; each evaluation is parallel inside), one shared cache.
-    pub fn run(&self, registry: &Arc<Registry>, cache: Arc<Cache>, sel: &Selection) -> Result<Vec<Row>> {
+    pub fn run(
+        &self,
+        registry: &Arc<Registry>,
+        cache: Arc<Cache>,
+        sel: &Selection,
+    ) -> Result<Vec<Row>> {
         let cases = self.selected(sel)?;
         let methods: Vec<usize> = (0..self.file.methods.len())
             .filter(|&m| sel.methods.is_empty() || sel.methods.contains(&self.file.methods[m].0))
@@ -262,8 +281,10 @@ impl Suite {
         let total = (cases.len() * methods.len()) as u64;
         let pb = ProgressBar::new(total);
         pb.set_style(
-            ProgressStyle::with_template("{bar:30} {pos}/{len} cases×methods, {elapsed} elapsed, ETA {eta} {msg}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} cases×methods, {elapsed} elapsed, ETA {eta} {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
         let ev = Evaluator::new(registry.clone(), cache);
         let targets = vec!["evaluate".to_string(), "tracking".to_string()];
@@ -292,7 +313,9 @@ impl Suite {
                             .nodes
                             .iter()
                             .filter_map(|(id, n)| match &n.status {
-                                NodeStatus::Failed { error } => Some(format!("node `{id}`: {error}")),
+                                NodeStatus::Failed { error } => {
+                                    Some(format!("node `{id}`: {error}"))
+                                }
                                 _ => None,
                             })
                             .collect();
@@ -407,11 +430,20 @@ pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
                     s += &format!(" {} |", fmt(get(&c.id, m, k), d));
                 }
             }
-            let secs: f64 = rows.iter().filter(|r| r.case == c.id).map(|r| r.ms).sum::<f64>() / 1e3;
+            let secs: f64 = rows
+                .iter()
+                .filter(|r| r.case == c.id)
+                .map(|r| r.ms)
+                .sum::<f64>()
+                / 1e3;
             s += &format!(" {secs:.1} |\n");
         }
         // mean row
-        let track_mean = mean(cases.iter().filter_map(|c| get(&c.id, first, "track_mean_pct")));
+        let track_mean = mean(
+            cases
+                .iter()
+                .filter_map(|c| get(&c.id, first, "track_mean_pct")),
+        );
         let track_worst = cases
             .iter()
             .filter_map(|c| get(&c.id, first, "track_worst_pct"))
@@ -423,7 +455,10 @@ pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
         );
         for m in &methods {
             for (k, _, d) in PER_METHOD {
-                s += &format!(" **{}** |", fmt(mean(cases.iter().filter_map(|c| get(&c.id, m, k))), d));
+                s += &format!(
+                    " **{}** |",
+                    fmt(mean(cases.iter().filter_map(|c| get(&c.id, m, k))), d)
+                );
             }
         }
         let secs: f64 = rows
@@ -442,11 +477,13 @@ pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
             let wins = cases
                 .iter()
                 .filter(|c| {
-                    let (Some(re), Some(lpe)) = (get(&c.id, first, "re"), get(&c.id, first, "lpe")) else {
+                    let (Some(re), Some(lpe)) = (get(&c.id, first, "re"), get(&c.id, first, "lpe"))
+                    else {
                         return false;
                     };
                     methods[1..].iter().all(|m| {
-                        get(&c.id, m, "re").is_none_or(|x| re < x) && get(&c.id, m, "lpe").is_none_or(|x| lpe < x)
+                        get(&c.id, m, "re").is_none_or(|x| re < x)
+                            && get(&c.id, m, "lpe").is_none_or(|x| lpe < x)
                     })
                 })
                 .count();
@@ -461,7 +498,10 @@ pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
             .iter()
             .filter(|c| get(&c.id, first, "track_worst_pct").is_some_and(|w| w <= 1.5))
             .count();
-        s += &format!(" Tracking ≤ 1.5 % at every frame in {track_ok} of {} cases.", cases.len());
+        s += &format!(
+            " Tracking ≤ 1.5 % at every frame in {track_ok} of {} cases.",
+            cases.len()
+        );
         if !failed.is_empty() {
             s += &format!(" Failed: {}.", failed.join(", "));
         }
@@ -481,7 +521,11 @@ pub fn case_table(file: &SuiteFile) -> String {
             c.id,
             c.half.name(),
             c.model,
-            if c.clip.is_empty() { "(first)" } else { &c.clip },
+            if c.clip.is_empty() {
+                "(first)"
+            } else {
+                &c.clip
+            },
             c.frames,
             c.fps,
             c.azimuth,
@@ -523,7 +567,11 @@ struct Canvas {
 
 impl Canvas {
     fn new(w: usize, h: usize) -> Canvas {
-        Canvas { w, h, px: vec![[255, 255, 255]; w * h] }
+        Canvas {
+            w,
+            h,
+            px: vec![[255, 255, 255]; w * h],
+        }
     }
     fn rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: [u8; 3]) {
         let (xa, xb) = (x0.min(x1).max(0), x0.max(x1).min(self.w as i64 - 1));
@@ -586,7 +634,11 @@ pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<
     let mut cases: Vec<(&Case, bool)> = Vec::new();
     for half in [Half::Tuning, Half::Check] {
         let mut first = true;
-        for c in file.cases.iter().filter(|c| c.half == half && rows.iter().any(|r| r.case == c.id)) {
+        for c in file
+            .cases
+            .iter()
+            .filter(|c| c.half == half && rows.iter().any(|r| r.case == c.id))
+        {
             cases.push((c, first && half == Half::Check && !cases.is_empty()));
             first = false;
         }
@@ -606,7 +658,11 @@ pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<
     let mut g = 0.0;
     while g <= ymax + 1e-9 {
         let y = y_of(g);
-        let c = if (g - 1.0).abs() < 1e-9 || (g - 0.5).abs() < 1e-9 { [90, 90, 90] } else { [225, 225, 225] };
+        let c = if (g - 1.0).abs() < 1e-9 || (g - 0.5).abs() < 1e-9 {
+            [90, 90, 90]
+        } else {
+            [225, 225, 225]
+        };
         let mut x = left;
         while x < w - right {
             let dash = (g - 1.0).abs() < 1e-9 || (g - 0.5).abs() < 1e-9;
@@ -622,7 +678,13 @@ pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<
     let mut x = left + 4;
     for (i, (c, gap_before)) in cases.iter().enumerate() {
         if *gap_before {
-            cv.rect(x + gap / 2 - 1, top, x + gap / 2, top + plot_h, [160, 160, 160]);
+            cv.rect(
+                x + gap / 2 - 1,
+                top,
+                x + gap / 2,
+                top + plot_h,
+                [160, 160, 160],
+            );
             x += gap;
         }
         for (k, m) in methods.iter().enumerate() {
@@ -632,7 +694,13 @@ pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<
                 .and_then(|r| r.values.get(key).copied());
             if let Some(v) = v.filter(|v| v.is_finite()) {
                 let x0 = x + k as i64 * bar;
-                cv.rect(x0, y_of(v), x0 + bar - 2, top + plot_h - 1, COLOURS[k % COLOURS.len()].0);
+                cv.rect(
+                    x0,
+                    y_of(v),
+                    x0 + bar - 2,
+                    top + plot_h - 1,
+                    COLOURS[k % COLOURS.len()].0,
+                );
                 if v > ymax {
                     cv.rect(x0, top, x0 + bar - 2, top + 2, [0, 0, 0]);
                 }
@@ -640,7 +708,13 @@ pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<
         }
         let label = format!("{}", i + 1);
         let tw = label.len() as i64 * 4 * 2;
-        cv.text(x + (nm * bar - tw) / 2, top + plot_h + 8, &label, 2, [0, 0, 0]);
+        cv.text(
+            x + (nm * bar - tw) / 2,
+            top + plot_h + 8,
+            &label,
+            2,
+            [0, 0, 0],
+        );
         x += group;
     }
     cv.png()
@@ -681,12 +755,27 @@ mod tests {
         assert_eq!(s.graphs.len(), 2);
         assert_eq!(s.graphs[0].len(), 2);
         let bad = [
-            (r#"(id: "a", half: Tuning, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0),
-                (id: "a", half: Check, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0)"#, "appears twice"),
-            (r#"(id: "a", half: Tuning, model: "cow", frames: 10, azimuth: 0.0, elevation: 0.0)"#, "unknown model `cow`"),
-            (r#"(id: "a", half: Tuning, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0, set: ["render.nope=1"])"#, "case `a`"),
-            (r#"(id: "a", half: Tuning, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0, noise_mm: 1e9)"#, "case `a`"),
-            (r#"(id: "a", half: Middle, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0)"#, "s.ron"),
+            (
+                r#"(id: "a", half: Tuning, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0),
+                (id: "a", half: Check, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0)"#,
+                "appears twice",
+            ),
+            (
+                r#"(id: "a", half: Tuning, model: "cow", frames: 10, azimuth: 0.0, elevation: 0.0)"#,
+                "unknown model `cow`",
+            ),
+            (
+                r#"(id: "a", half: Tuning, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0, set: ["render.nope=1"])"#,
+                "case `a`",
+            ),
+            (
+                r#"(id: "a", half: Tuning, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0, noise_mm: 1e9)"#,
+                "case `a`",
+            ),
+            (
+                r#"(id: "a", half: Middle, model: "fox", frames: 10, azimuth: 0.0, elevation: 0.0)"#,
+                "s.ron",
+            ),
         ];
         for (cases, want) in bad {
             let e = Suite::load(&write_suite(dir.path(), cases), &reg, dir.path(), &[])
@@ -699,26 +788,50 @@ mod tests {
 
     fn row(case: &str, half: Half, method: &str, re: f64, lpe: f64) -> Row {
         let mut values = BTreeMap::new();
-        for (k, v) in [("re", re), ("lpe", lpe), ("re_ratio", re / 0.2), ("lpe_ratio", lpe / 0.2), ("pje", 1.0)] {
+        for (k, v) in [
+            ("re", re),
+            ("lpe", lpe),
+            ("re_ratio", re / 0.2),
+            ("lpe_ratio", lpe / 0.2),
+            ("pje", 1.0),
+        ] {
             values.insert(k.to_string(), v);
         }
         values.insert("track_mean_pct".into(), 0.5);
-        values.insert("track_worst_pct".into(), if case == "c2" { 2.0 } else { 1.0 });
-        Row { case: case.into(), half, method: method.into(), ok: true, error: None, ms: 1000.0, values }
+        values.insert(
+            "track_worst_pct".into(),
+            if case == "c2" { 2.0 } else { 1.0 },
+        );
+        Row {
+            case: case.into(),
+            half,
+            method: method.into(),
+            ok: true,
+            error: None,
+            ms: 1000.0,
+            values,
+        }
     }
 
     #[test]
     fn markdown_means_and_wins_per_half() {
         let file = SuiteFile {
             description: String::new(),
-            methods: vec![("ours".into(), "a.ron".into()), ("zhang".into(), "b.ron".into())],
+            methods: vec![
+                ("ours".into(), "a.ron".into()),
+                ("zhang".into(), "b.ron".into()),
+            ],
             models: BTreeMap::new(),
             set: vec![],
             cases: ["c1", "c2", "c3"]
                 .iter()
                 .map(|id| Case {
                     id: id.to_string(),
-                    half: if *id == "c3" { Half::Check } else { Half::Tuning },
+                    half: if *id == "c3" {
+                        Half::Check
+                    } else {
+                        Half::Tuning
+                    },
                     model: "fox".into(),
                     clip: String::new(),
                     frames: 10,
@@ -741,9 +854,18 @@ mod tests {
         ];
         let md = markdown(&file, &rows);
         assert!(md.contains("### tuning half (2 cases)"), "{md}");
-        assert!(md.contains("ours beats zhang on both RE and LPE in 1 of 2 cases (50 %)"), "{md}");
-        assert!(md.contains("ours beats zhang on both RE and LPE in 0 of 1 cases (0 %)"), "{md}");
-        assert!(md.contains("Tracking ≤ 1.5 % at every frame in 1 of 2 cases"), "{md}");
+        assert!(
+            md.contains("ours beats zhang on both RE and LPE in 1 of 2 cases (50 %)"),
+            "{md}"
+        );
+        assert!(
+            md.contains("ours beats zhang on both RE and LPE in 0 of 1 cases (0 %)"),
+            "{md}"
+        );
+        assert!(
+            md.contains("Tracking ≤ 1.5 % at every frame in 1 of 2 cases"),
+            "{md}"
+        );
         // tuning mean of ours: RE× (0.5 + 0.5) / 2 = 0.50, LPE× (0.5 + 1.5) / 2 = 1.00
         assert!(md.contains("| **1.00** | **0.50** | **1.00** |"), "{md}");
         let png = plot(&file, &rows, "re_ratio", 2.0).unwrap();
