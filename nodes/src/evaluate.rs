@@ -377,14 +377,16 @@ fn glyph(c: char) -> Option<[u8; 5]> {
     })
 }
 
-struct Canvas {
+/// A small RGB raster for the plots (white background): rectangles, lines and 3×5-pixel digit/label text.
+/// Also used by `t4d-graph suite`'s bar charts.
+pub struct Canvas {
     w: usize,
     h: usize,
     px: Vec<u8>,
 }
 
 impl Canvas {
-    fn new(w: usize, h: usize) -> Self {
+    pub fn new(w: usize, h: usize) -> Self {
         Canvas {
             w,
             h,
@@ -397,7 +399,7 @@ impl Canvas {
             self.px[i..i + 3].copy_from_slice(&c);
         }
     }
-    fn rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: [u8; 3]) {
+    pub fn rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: [u8; 3]) {
         for y in y0..=y1 {
             for x in x0..=x1 {
                 self.set(x, y, c);
@@ -418,7 +420,7 @@ impl Canvas {
         }
     }
     /// Text with glyph scale `k`; returns its width.
-    fn text(&mut self, x: i64, y: i64, s: &str, k: i64, c: [u8; 3]) -> i64 {
+    pub fn text(&mut self, x: i64, y: i64, s: &str, k: i64, c: [u8; 3]) -> i64 {
         let mut cx = x;
         for ch in s.chars() {
             if let Some(g) = glyph(ch) {
@@ -434,6 +436,20 @@ impl Canvas {
             cx += 4 * k;
         }
         cx - x
+    }
+    /// The raster as an 8-bit RGB PNG.
+    pub fn png(&self) -> Result<Vec<u8>, NodeError> {
+        let mut buf = Vec::new();
+        {
+            let mut enc = png::Encoder::new(&mut buf, self.w as u32, self.h as u32);
+            enc.set_color(png::ColorType::Rgb);
+            enc.set_depth(png::BitDepth::Eight);
+            let err = |e: png::EncodingError| NodeError::Other(format!("PNG encoding: {e}"));
+            let mut writer = enc.write_header().map_err(err)?;
+            writer.write_image_data(&self.px).map_err(err)?;
+            writer.finish().map_err(err)?;
+        }
+        Ok(buf)
     }
 }
 
@@ -555,18 +571,7 @@ pub fn plot_png(re: &[f64], lpe: &[f64], width: u32, height: u32) -> Result<Vec<
         );
         cv.text(bx0 + 34, cy - 5, name, k, black);
     }
-
-    let mut buf = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut buf, width, height);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let err = |e: png::EncodingError| NodeError::Other(format!("PNG encoding: {e}"));
-        let mut writer = enc.write_header().map_err(err)?;
-        writer.write_image_data(&cv.px).map_err(err)?;
-        writer.finish().map_err(err)?;
-    }
-    Ok(buf)
+    cv.png()
 }
 
 /// The plot's path beside the JSON: same stem, `.png` (`.plot.png` if the report itself is a `.png`).

@@ -10,7 +10,7 @@ use t4d_runtime::prelude::*;
 
 use crate::geom::bbox_diagonal;
 use crate::render_depth::{transform_point, truth_point};
-use crate::types::{DepthVideo, Mesh, MeshSequence, Metrics, Trajectory, V3};
+use crate::types::{DepthVideo, Mesh, MeshSequence, Metrics, RenderTruth, Trajectory, M4, V3};
 
 /// Per-frame mean and max tracking error (scene units) and the object's bbox diagonal.
 #[derive(Clone, Debug, PartialEq)]
@@ -20,6 +20,60 @@ pub struct TrackingErrors {
     pub diagonal: f64,
     /// Vertices with a ground-truth surface point (the others are skipped).
     pub vertices_measured: usize,
+}
+
+/// The render's truth for the vertices of a back-projected mesh: the surface point each vertex was
+/// back-projected from, at any frame of the rendered sequence, in the mesh's frame.
+struct VertexTruth<'a> {
+    truth: &'a RenderTruth,
+    mesh: &'a Mesh,
+    cam_to_world: Option<&'a M4>,
+    source_frame: usize,
+}
+
+impl<'a> VertexTruth<'a> {
+    fn new(
+        mesh: &'a Mesh,
+        video: &'a DepthVideo,
+        source_frame: usize,
+        world_frame: bool,
+    ) -> Result<Self, NodeError> {
+        let truth = video.truth.as_ref().ok_or_else(|| {
+            NodeError::invalid(
+                "the depth video has no render ground truth (connect a RenderDepth video)",
+            )
+        })?;
+        if mesh.pixel.len() != mesh.positions.len() {
+            return Err(NodeError::invalid(
+                "the source mesh has no pixel indices (it must come from BackProject)",
+            ));
+        }
+        Ok(VertexTruth {
+            truth,
+            mesh,
+            cam_to_world: world_frame.then_some(&video.camera.cam_to_world),
+            source_frame,
+        })
+    }
+
+    /// Where vertex `v`'s surface point is in `frame` (a frame of the rendered sequence), if it has one.
+    fn point(&self, frame: &[V3], v: usize) -> Option<V3> {
+        truth_point(
+            frame,
+            self.truth,
+            self.source_frame,
+            self.mesh.pixel[v] as usize,
+        )
+        .map(|p| self.scene(p))
+    }
+
+    /// A camera-frame point in the mesh's frame.
+    fn scene(&self, p: V3) -> V3 {
+        match self.cam_to_world {
+            Some(m) => transform_point(m, &p),
+            None => p,
+        }
+    }
 }
 
 /// Compare a trajectory of a back-projected source mesh with the render's ground truth. `source_frame` is the
@@ -33,16 +87,7 @@ pub fn tracking_errors(
     source_frame: usize,
     world_frame: bool,
 ) -> Result<TrackingErrors, NodeError> {
-    let truth = video.truth.as_ref().ok_or_else(|| {
-        NodeError::invalid(
-            "the depth video has no render ground truth (connect a RenderDepth video)",
-        )
-    })?;
-    if mesh.pixel.len() != mesh.positions.len() {
-        return Err(NodeError::invalid(
-            "the source mesh has no pixel indices (it must come from BackProject)",
-        ));
-    }
+    let vt = VertexTruth::new(mesh, video, source_frame, world_frame)?;
     let n_frames = traj
         .positions
         .len()
@@ -50,23 +95,8 @@ pub fn tracking_errors(
     if n_frames == 0 {
         return Err(NodeError::invalid("no frames to compare"));
     }
-    let to_scene = |p: V3| {
-        if world_frame {
-            transform_point(&video.camera.cam_to_world, &p)
-        } else {
-            p
-        }
-    };
     let verts: Vec<usize> = (0..mesh.positions.len())
-        .filter(|&v| {
-            truth_point(
-                &seq.frames[source_frame],
-                truth,
-                source_frame,
-                mesh.pixel[v] as usize,
-            )
-            .is_some()
-        })
+        .filter(|&v| vt.point(&seq.frames[source_frame], v).is_some())
         .collect();
     if verts.is_empty() {
         return Err(NodeError::invalid(
@@ -75,7 +105,7 @@ pub fn tracking_errors(
     }
     let frame0: Vec<V3> = seq.frames[source_frame]
         .iter()
-        .map(|p| to_scene(transform_point(&truth.model_to_camera, p)))
+        .map(|p| vt.scene(transform_point(&vt.truth.model_to_camera, p)))
         .collect();
     let diagonal = bbox_diagonal(&frame0);
     let mut mean = Vec::with_capacity(n_frames);
@@ -91,15 +121,10 @@ pub fn tracking_errors(
         }
         let (mut sum, mut worst) = (0.0, 0.0f64);
         for &v in &verts {
-            let Some(p) = truth_point(
-                &seq.frames[source_frame + t],
-                truth,
-                source_frame,
-                mesh.pixel[v] as usize,
-            ) else {
+            let Some(p) = vt.point(&seq.frames[source_frame + t], v) else {
                 continue;
             };
-            let d = (tracked[v] - to_scene(p)).norm();
+            let d = (tracked[v] - p).norm();
             sum += d;
             worst = worst.max(d);
         }
@@ -195,16 +220,7 @@ pub fn true_trajectory(
     source_frame: usize,
     world_frame: bool,
 ) -> Result<Trajectory, NodeError> {
-    let truth = video.truth.as_ref().ok_or_else(|| {
-        NodeError::invalid(
-            "the depth video has no render ground truth (connect a RenderDepth video)",
-        )
-    })?;
-    if mesh.pixel.len() != mesh.positions.len() {
-        return Err(NodeError::invalid(
-            "the source mesh has no pixel indices (it must come from BackProject)",
-        ));
-    }
+    let vt = VertexTruth::new(mesh, video, source_frame, world_frame)?;
     let n_frames = video
         .frames
         .len()
@@ -215,23 +231,8 @@ pub fn true_trajectory(
             "no frames: the video or the truth is shorter than source_frame",
         ));
     }
-    let to_scene = |p: V3| {
-        if world_frame {
-            transform_point(&video.camera.cam_to_world, &p)
-        } else {
-            p
-        }
-    };
     let has: Vec<bool> = (0..mesh.positions.len())
-        .map(|v| {
-            truth_point(
-                &seq.frames[source_frame],
-                truth,
-                source_frame,
-                mesh.pixel[v] as usize,
-            )
-            .is_some()
-        })
+        .map(|v| vt.point(&seq.frames[source_frame], v).is_some())
         .collect();
     let valid: Vec<usize> = (0..has.len()).filter(|&v| has[v]).collect();
     if valid.is_empty() {
@@ -273,13 +274,10 @@ pub fn true_trajectory(
     let mut positions = Vec::with_capacity(n_frames);
     for t in 0..n_frames {
         let frame = &seq.frames[source_frame + t];
-        let point = |v: usize| {
-            truth_point(frame, truth, source_frame, mesh.pixel[v] as usize).map(to_scene)
-        };
         let pos: Vec<V3> = (0..has.len())
             .map(|v| {
                 let d = donor[v];
-                match point(d) {
+                match vt.point(frame, d) {
                     Some(p) if d == v => p,
                     Some(p) => mesh.positions[v] + (p - mesh.positions[d]),
                     None => mesh.positions[v],

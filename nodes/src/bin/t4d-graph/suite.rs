@@ -367,6 +367,15 @@ fn mean(xs: impl Iterator<Item = f64>) -> Option<f64> {
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
+/// The file's methods that have rows, in table order.
+fn methods_run<'a>(file: &'a SuiteFile, rows: &[Row]) -> Vec<&'a str> {
+    file.methods
+        .iter()
+        .map(|(m, _)| m.as_str())
+        .filter(|m| rows.iter().any(|r| r.method == *m))
+        .collect()
+}
+
 /// Metric keys of a row that the table shows per method.
 const PER_METHOD: [(&str, &str, usize); 4] = [
     ("pje", "PJE", 2),
@@ -378,12 +387,7 @@ const PER_METHOD: [(&str, &str, usize); 4] = [
 /// Markdown: per half, a row per case (tracking, then per method PJE, RE and LPE over the floor, strain), the
 /// mean over the half, and how often the first method beats all others on both RE and LPE.
 pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
-    let methods: Vec<&str> = file
-        .methods
-        .iter()
-        .map(|(m, _)| m.as_str())
-        .filter(|m| rows.iter().any(|r| r.method == *m))
-        .collect();
+    let methods = methods_run(file, rows);
     let get = |case: &str, method: &str, key: &str| -> Option<f64> {
         rows.iter()
             .find(|r| r.case == case && r.method == method && r.ok)
@@ -541,77 +545,6 @@ pub fn case_table(file: &SuiteFile) -> String {
     s
 }
 
-/// 3×5 pixel digits (and '.') for the plot's axis labels: each row is 3 bits, most significant = left.
-fn digit(c: char) -> Option<[u8; 5]> {
-    Some(match c {
-        '0' => [7, 5, 5, 5, 7],
-        '1' => [2, 6, 2, 2, 7],
-        '2' => [7, 1, 7, 4, 7],
-        '3' => [7, 1, 3, 1, 7],
-        '4' => [5, 5, 7, 1, 1],
-        '5' => [7, 4, 7, 1, 7],
-        '6' => [7, 4, 7, 5, 7],
-        '7' => [7, 1, 1, 1, 1],
-        '8' => [7, 5, 7, 5, 7],
-        '9' => [7, 5, 7, 1, 7],
-        '.' => [0, 0, 0, 0, 2],
-        _ => return None,
-    })
-}
-
-struct Canvas {
-    w: usize,
-    h: usize,
-    px: Vec<[u8; 3]>,
-}
-
-impl Canvas {
-    fn new(w: usize, h: usize) -> Canvas {
-        Canvas {
-            w,
-            h,
-            px: vec![[255, 255, 255]; w * h],
-        }
-    }
-    fn rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: [u8; 3]) {
-        let (xa, xb) = (x0.min(x1).max(0), x0.max(x1).min(self.w as i64 - 1));
-        let (ya, yb) = (y0.min(y1).max(0), y0.max(y1).min(self.h as i64 - 1));
-        for y in ya..=yb {
-            for x in xa..=xb {
-                self.px[y as usize * self.w + x as usize] = c;
-            }
-        }
-    }
-    fn text(&mut self, x: i64, y: i64, s: &str, k: i64, c: [u8; 3]) {
-        let mut cx = x;
-        for ch in s.chars() {
-            if let Some(g) = digit(ch) {
-                for (r, bits) in g.iter().enumerate() {
-                    for b in 0..3 {
-                        if bits >> (2 - b) & 1 == 1 {
-                            let (px, py) = (cx + b * k, y + r as i64 * k);
-                            self.rect(px, py, px + k - 1, py + k - 1, c);
-                        }
-                    }
-                }
-            }
-            cx += 4 * k;
-        }
-    }
-    fn png(&self) -> Result<Vec<u8>> {
-        let mut out = Vec::new();
-        {
-            let mut enc = png::Encoder::new(&mut out, self.w as u32, self.h as u32);
-            enc.set_color(png::ColorType::Rgb);
-            enc.set_depth(png::BitDepth::Eight);
-            let mut wr = enc.write_header()?;
-            let data: Vec<u8> = self.px.iter().flatten().copied().collect();
-            wr.write_image_data(&data)?;
-        }
-        Ok(out)
-    }
-}
-
 /// Colours of the methods in the plot, in table order (blue, orange, green, grey, purple).
 pub const COLOURS: [([u8; 3], &str); 5] = [
     ([31, 119, 180], "blue"),
@@ -625,12 +558,7 @@ pub const COLOURS: [([u8; 3], &str); 5] = [
 /// half, the halves separated by a gap) and method (coloured bars), with dashed lines at 1 (the no-motion
 /// floor) and 0.5 (the goal). Bars are clipped at `ymax` (a clipped bar gets a black cap).
 pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<u8>> {
-    let methods: Vec<&str> = file
-        .methods
-        .iter()
-        .map(|(m, _)| m.as_str())
-        .filter(|m| rows.iter().any(|r| r.method == *m))
-        .collect();
+    let methods = methods_run(file, rows);
     let mut cases: Vec<(&Case, bool)> = Vec::new();
     for half in [Half::Tuning, Half::Check] {
         let mut first = true;
@@ -651,7 +579,7 @@ pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<
     let n = cases.len() as i64;
     let w = (left + right + n * group + gap).max(200);
     let h = 360i64;
-    let mut cv = Canvas::new(w as usize, h as usize);
+    let mut cv = t4d_nodes::evaluate::Canvas::new(w as usize, h as usize);
     let plot_h = h - top - bottom;
     let y_of = |v: f64| top + plot_h - ((v / ymax).clamp(0.0, 1.0) * plot_h as f64).round() as i64;
     // grid and labels every 0.5
@@ -717,7 +645,7 @@ pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<
         );
         x += group;
     }
-    cv.png()
+    Ok(cv.png()?)
 }
 
 #[cfg(test)]
