@@ -482,6 +482,7 @@ impl Evaluator {
             cache: Some(self.cache.clone()),
             key,
             written: Mutex::new(Vec::new()),
+            read: Mutex::new(Vec::new()),
         };
         let inputs = Inputs { values };
         let t0 = Instant::now();

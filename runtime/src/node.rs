@@ -224,6 +224,8 @@ pub struct CookCtx {
     pub(crate) cache: Option<Arc<Cache>>,
     pub(crate) key: Digest,
     pub(crate) written: Mutex<Vec<PathBuf>>,
+    /// Files the cook read (or looked for), beyond its `InputPath` params: checked on every cache hit.
+    pub(crate) read: Mutex<Vec<PathBuf>>,
 }
 
 impl CookCtx {
@@ -237,6 +239,7 @@ impl CookCtx {
             cache: None,
             key: Digest([0; 32]),
             written: Mutex::new(Vec::new()),
+            read: Mutex::new(Vec::new()),
         }
     }
 
@@ -287,6 +290,22 @@ impl CookCtx {
         if let Some(c) = &self.cache {
             c.put_blob(key, bytes);
         }
+    }
+
+    /// Record a file this node read, or looked for and did not find, beyond the files and folders named by its
+    /// `InputPath` params (e.g. intrinsics found in a capture's parent folder, a `.gltf`'s external buffers).
+    /// A cache hit then requires every recorded file to have the same content (or to be still missing), and
+    /// `watch` watches them. Record *before* reading, so that an edit during the cook is caught next time.
+    pub fn read(&self, path: impl Into<PathBuf>) {
+        if let Ok(mut r) = self.read.lock() {
+            r.push(path.into());
+        }
+    }
+
+    /// Read a whole file and record it (see [`CookCtx::read`]).
+    pub fn read_file(&self, path: impl AsRef<Path>) -> std::io::Result<Vec<u8>> {
+        self.read(path.as_ref());
+        std::fs::read(path)
     }
 
     /// Record a file this node wrote, so that a cache hit checks it still exists with the same content.
