@@ -80,7 +80,11 @@ pub fn procrustes_rms(pred: &[V3], truth: &[V3], with_scale: bool) -> f64 {
         return 0.0;
     }
     let (pred, truth) = (&pred[..n], &truth[..n]);
-    let r = geom::kabsch(pred, truth, None).rotation;
+    // Non-finite (or overflowing) points have no alignment: their error is undefined.
+    let Some(fit) = geom::kabsch(pred, truth, None) else {
+        return f64::NAN;
+    };
+    let r = fit.rotation;
     let cp = pred.iter().sum::<V3>() / n as f64;
     let ct = truth.iter().sum::<V3>() / n as f64;
     let rotated: Vec<V3> = pred.iter().map(|p| r * (p - cp)).collect();

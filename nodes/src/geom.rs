@@ -2,7 +2,7 @@
 
 use std::collections::HashMap;
 
-use nalgebra::{Matrix3, Translation3, UnitQuaternion, SVD};
+use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, SVD};
 
 use crate::types::{Iso3, Mesh, V3};
 
@@ -113,14 +113,40 @@ pub fn components(n_vertices: usize, triangles: &[[u32; 3]]) -> (Vec<u32>, usize
     (comp, ids.len())
 }
 
+/// Iteration cap of [`rotation_from_matrix`]. Müller et al.'s extraction converges linearly: a few steps on
+/// near-rotations, 30–120 on matrices far from one (sheared, scaled); the cap only stops input that never converges.
+pub const ROTATION_MAX_ITER: usize = 10_000;
+
+/// The rotation nearest to `m` (`UnitQuaternion::from_matrix` with its epsilon and identity guess, so finite
+/// results are bit-identical to it, but at most [`ROTATION_MAX_ITER`] iterations), or `None` when `m` or the
+/// result is not finite. nalgebra's `from_matrix` iterates without bound and never returns on a NaN matrix.
+pub fn rotation_from_matrix(m: &Matrix3<f64>) -> Option<UnitQuaternion<f64>> {
+    nearest_rotation(m).map(|r| UnitQuaternion::from_rotation_matrix(&r))
+}
+
+/// [`rotation_from_matrix`] as a rotation matrix (`Rotation3::from_matrix`, bounded).
+pub fn nearest_rotation(m: &Matrix3<f64>) -> Option<Rotation3<f64>> {
+    // A non-finite matrix never converges, and one whose squared norm overflows makes nalgebra's perturbation
+    // step compare inf with inf forever.
+    if !m.iter().all(|x| x.is_finite()) || !m.norm_squared().is_finite() {
+        return None;
+    }
+    let r = Rotation3::from_matrix_eps(m, f64::EPSILON, ROTATION_MAX_ITER, Rotation3::identity());
+    r.matrix().iter().all(|x| x.is_finite()).then_some(r)
+}
+
 /// Weighted Kabsch: the rigid transform `T` minimising Σ w_i ‖T(src_i) − dst_i‖². Returns identity when the
-/// total weight is zero. Handles reflections (det = −1) by flipping the smallest singular direction.
-pub fn kabsch(src: &[V3], dst: &[V3], weights: Option<&[f64]>) -> Iso3 {
+/// total weight is zero, `None` when the points or weights are not finite. Handles reflections (det = −1) by
+/// flipping the smallest singular direction.
+pub fn kabsch(src: &[V3], dst: &[V3], weights: Option<&[f64]>) -> Option<Iso3> {
     let w = |i: usize| weights.map_or(1.0, |w| w[i]);
     let n = src.len().min(dst.len());
     let total: f64 = (0..n).map(w).sum();
+    if total.is_nan() {
+        return None;
+    }
     if total <= 0.0 || n == 0 {
-        return Iso3::identity();
+        return Some(Iso3::identity());
     }
     let cs = (0..n).map(|i| src[i] * w(i)).sum::<V3>() / total;
     let cd = (0..n).map(|i| dst[i] * w(i)).sum::<V3>() / total;
@@ -128,9 +154,18 @@ pub fn kabsch(src: &[V3], dst: &[V3], weights: Option<&[f64]>) -> Iso3 {
     for i in 0..n {
         h += w(i) * (src[i] - cs) * (dst[i] - cd).transpose();
     }
+    if !h.iter().all(|x| x.is_finite()) {
+        return None;
+    }
     let r = rotation_from_covariance(&h);
     let t = cd - r * cs;
-    Iso3::from_parts(Translation3::from(t), UnitQuaternion::from_matrix(&r))
+    if !t.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    Some(Iso3::from_parts(
+        Translation3::from(t),
+        rotation_from_matrix(&r)?,
+    ))
 }
 
 /// The rotation R maximising tr(R H) for a covariance H = Σ (s − s̄)(d − d̄)ᵀ, i.e. R = V diag(1,1,det) Uᵀ.
@@ -249,6 +284,48 @@ mod tests {
     use super::*;
     use nalgebra::Vector3;
 
+    /// Runs `f` on a thread and fails if it does not return within `secs` (the old code looped forever).
+    fn within<T: Send + 'static>(secs: u64, f: impl FnOnce() -> T + Send + 'static) -> T {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = tx.send(f());
+        });
+        rx.recv_timeout(std::time::Duration::from_secs(secs))
+            .expect("did not return in time")
+    }
+
+    #[test]
+    fn rotation_from_matrix_is_bounded_and_matches_nalgebra() {
+        let nan = Matrix3::from_element(f64::NAN);
+        assert!(within(5, move || rotation_from_matrix(&nan)).is_none());
+        let inf = Matrix3::identity() * f64::INFINITY;
+        assert!(within(5, move || rotation_from_matrix(&inf)).is_none());
+        let huge = Matrix3::identity() * 1e300;
+        assert!(within(5, move || rotation_from_matrix(&huge)).is_none());
+        let zero = Matrix3::zeros();
+        let _ = within(5, move || rotation_from_matrix(&zero));
+        let src = vec![V3::new(f64::NAN, 0.0, 0.0), V3::x(), V3::y()];
+        assert!(within(5, move || kabsch(&src, &[V3::x(), V3::y(), V3::z()], None)).is_none());
+        // Finite inputs: bit-identical to nalgebra's unbounded `from_matrix`.
+        for k in 0..50 {
+            let f = k as f64;
+            let m = Matrix3::new(
+                1.0 + 0.3 * f.sin(),
+                0.2 * f.cos(),
+                -0.1 * f,
+                0.05 * f,
+                0.9,
+                0.4 * (2.0 * f).sin(),
+                0.3,
+                -0.2 * f.cos(),
+                1.1 + 0.01 * f,
+            );
+            let q = rotation_from_matrix(&m).unwrap();
+            assert_eq!(q, UnitQuaternion::from_matrix(&m));
+            assert_eq!(nearest_rotation(&m).unwrap(), Rotation3::from_matrix(&m));
+        }
+    }
+
     #[test]
     fn kabsch_recovers_known_rotation() {
         let src: Vec<V3> = (0..20)
@@ -260,7 +337,7 @@ mod tests {
             .map(|p| truth * nalgebra::Point3::from(*p))
             .map(|p| p.coords)
             .collect();
-        let est = kabsch(&src, &dst, None);
+        let est = kabsch(&src, &dst, None).unwrap();
         assert!((est.rotation.angle_to(&truth.rotation)) < 1e-9);
         assert!((est.translation.vector - truth.translation.vector).norm() < 1e-9);
     }

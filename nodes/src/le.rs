@@ -167,16 +167,16 @@ pub fn init_clusters(
         .map(|v| v.first().copied().unwrap_or(0))
         .collect();
     let mut nb = prune_small(&mut labels, 3).max(1);
-    let mut m = cluster_transforms(rest, frames, &labels, nb);
+    let mut m = cluster_transforms(rest, frames, &labels, nb, "LeSkeleton")?;
     for _ in 0..iters.max(1) {
         labels = compute_labels(rest, frames, adj, &labels, &m, nb);
         let before = nb;
         nb = prune_small(&mut labels, 3).max(1);
         if nb != before || labels.contains(&u32::MAX) {
-            m = cluster_transforms(rest, frames, &labels, nb);
+            m = cluster_transforms(rest, frames, &labels, nb, "LeSkeleton")?;
             labels = compute_labels(rest, frames, adj, &labels, &m, nb);
         }
-        m = cluster_transforms(rest, frames, &labels, nb);
+        m = cluster_transforms(rest, frames, &labels, nb, "LeSkeleton")?;
     }
     Ok((labels, nb, m))
 }

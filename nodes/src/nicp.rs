@@ -98,28 +98,35 @@ impl NodeTransforms {
 }
 
 /// Constant-velocity prediction of the next frame's node transforms from the last two:
-/// R = (R₁ R₀ᵀ) R₁, t = 2 t₁ − t₀.
-pub fn extrapolate(t0: &NodeTransforms, t1: &NodeTransforms) -> NodeTransforms {
+/// R = (R₁ R₀ᵀ) R₁, t = 2 t₁ − t₀. Fails when a node's rotation is not finite.
+pub fn extrapolate(t0: &NodeTransforms, t1: &NodeTransforms) -> Result<NodeTransforms, NodeError> {
     let rotations = t0
         .rotations
         .iter()
         .zip(&t1.rotations)
-        .map(|(r0, r1)| {
+        .enumerate()
+        .map(|(k, (r0, r1))| {
             let r = r1 * r0.transpose() * r1;
             // Re-orthonormalise (products drift slightly).
-            nalgebra::Rotation3::from_matrix(&r).into_inner()
+            crate::geom::nearest_rotation(&r)
+                .map(|r| r.into_inner())
+                .ok_or_else(|| {
+                    NodeError::Other(format!(
+                        "NICP: the predicted rotation of graph node {k} is not finite"
+                    ))
+                })
         })
-        .collect();
+        .collect::<Result<_, _>>()?;
     let translations = t0
         .translations
         .iter()
         .zip(&t1.translations)
         .map(|(a, b)| 2.0 * b - a)
         .collect();
-    NodeTransforms {
+    Ok(NodeTransforms {
         rotations,
         translations,
-    }
+    })
 }
 
 /// One memoised frame: node transforms and stats.
@@ -1180,7 +1187,10 @@ impl<'a> Problem<'a> {
             if src.len() < 3 {
                 return;
             }
-            let t = crate::geom::kabsch(&src, &dst, None);
+            // A fit that is not finite (overflowing points) leaves the transforms as they are.
+            let Some(t) = crate::geom::kabsch(&src, &dst, None) else {
+                return;
+            };
             let q = t.rotation.to_rotation_matrix().into_inner();
             let s = t.translation.vector;
             self.compose_rigid(x, &q, &s);
@@ -1572,7 +1582,7 @@ pub fn track_memo(
                     }
                 } else {
                     let init = match (&prev2, p.predict) {
-                        (Some(p2), true) => extrapolate(p2, &prev),
+                        (Some(p2), true) => extrapolate(p2, &prev)?,
                         _ => prev.clone(),
                     };
                     let (x, stats) = pr.register_frame(&target, &init, p);

@@ -156,13 +156,16 @@ fn fitted_rotation(src: &[V3], dst: &[V3]) -> Option<Quat> {
     for i in 0..n {
         h += (src[i] - cs) * (dst[i] - cd).transpose();
     }
+    if !h.iter().all(|x| x.is_finite()) {
+        return None;
+    }
     let sv = SVD::new(h, false, false).singular_values;
     let mut s: Vec<f64> = sv.iter().copied().collect();
     s.sort_by(|a, b| b.total_cmp(a));
     if s[0].is_nan() || s[0] <= 0.0 || s[1] <= 1e-9 * s[0] {
         return None;
     }
-    Some(Quat::from_matrix(&geom::rotation_from_covariance(&h)))
+    geom::rotation_from_matrix(&geom::rotation_from_covariance(&h))
 }
 
 fn is_embedded(rig: &Rig, source_joint: usize) -> bool {

@@ -555,7 +555,7 @@ pub fn split_bones(
             }
         }
     }
-    let mut transforms = cluster_transforms(rest, frames, &label, nb);
+    let mut transforms = cluster_transforms(rest, frames, &label, nb, who)?;
     // Bones with too few vertices take the motion of their parent bone (or of the nearest bone with data).
     let mut size = vec![0usize; nb];
     for &l in &label {
@@ -715,7 +715,7 @@ mod tests {
         for (u, x) in c.rest.iter().zip(f) {
             s.add(u, x);
         }
-        let m = crate::geom::kabsch(&c.rest, f, None);
+        let m = crate::geom::kabsch(&c.rest, f, None).unwrap();
         let direct: f64 = c
             .rest
             .iter()

@@ -238,13 +238,15 @@ pub fn join_components(points: &[V3], adj: &mut [Vec<u32>]) -> Result<(), NodeEr
 }
 
 /// Per-frame rigid fit (Kabsch, Eq. 8) of every cluster: `out[t][c]` maps rest positions to frame t. Clusters with
-/// fewer than 3 vertices get the identity (callers replace it).
+/// fewer than 3 vertices get the identity (callers replace it). Fails (naming node `who`) when a fit is not finite
+/// (positions so large that the covariance overflows).
 pub fn cluster_transforms(
     rest: &[V3],
     frames: &[Vec<V3>],
     labels: &[u32],
     n_clusters: usize,
-) -> Vec<Vec<Rt>> {
+    who: &str,
+) -> Result<Vec<Vec<Rt>>, NodeError> {
     let mut members = vec![Vec::new(); n_clusters];
     for (i, &l) in labels.iter().enumerate() {
         if (l as usize) < n_clusters {
@@ -253,16 +255,23 @@ pub fn cluster_transforms(
     }
     frames
         .par_iter()
-        .map(|f| {
+        .enumerate()
+        .map(|(t, f)| {
             members
                 .iter()
-                .map(|m| {
+                .enumerate()
+                .map(|(c, m)| {
                     if m.len() < 3 {
-                        return Rt::identity();
+                        return Ok(Rt::identity());
                     }
                     let src: Vec<V3> = m.iter().map(|&i| rest[i]).collect();
                     let dst: Vec<V3> = m.iter().map(|&i| f[i]).collect();
-                    Rt::from_iso(&crate::geom::kabsch(&src, &dst, None))
+                    let fit = crate::geom::kabsch(&src, &dst, None).ok_or_else(|| {
+                        NodeError::invalid(format!(
+                            "{who}: the rigid fit of cluster {c} in frame {t} is not finite (positions too large?)"
+                        ))
+                    })?;
+                    Ok(Rt::from_iso(&fit))
                 })
                 .collect()
         })
@@ -1104,7 +1113,7 @@ pub fn refine_skeleton(
             .iter()
             .map(|w| w.first().map_or(u32::MAX, |x| x.0))
             .collect();
-        cluster_transforms(&rest, frames, &labels, nb)
+        cluster_transforms(&rest, frames, &labels, nb, who)?
     };
     // Vertices without weights: give them the bone of the nearest weighted vertex.
     if weights.iter().any(Vec::is_empty) {
@@ -1432,7 +1441,7 @@ mod tests {
     #[test]
     fn per_frame_kabsch_recovers_every_bone() {
         let c = chain(3, 120, 8, 0.9);
-        let m = cluster_transforms(&c.rest, &c.frames, &c.segment, 3);
+        let m = cluster_transforms(&c.rest, &c.frames, &c.segment, 3, "test").unwrap();
         for (t, f) in m.iter().enumerate() {
             for (b, rt) in f.iter().enumerate() {
                 let truth = c.transforms[t][b];
@@ -1466,7 +1475,7 @@ mod tests {
         c.frames = skin(&c.rest, &truth, &c.transforms);
         // Start from hard labels and the per-cluster Kabsch fits.
         let hard: SparseWeights = c.segment.iter().map(|&g| vec![(g, 1.0)]).collect();
-        let m0 = cluster_transforms(&c.rest, &c.frames, &c.segment, 3);
+        let m0 = cluster_transforms(&c.rest, &c.frames, &c.segment, 3, "test").unwrap();
         let e0 = sequence_rmse(&reconstruct(&c.rest, &hard, &m0), &c.frames);
         let bones = [[0u32, 1], [1, 2], [2, 3]];
         let nb = bone_neighbours(&bones);

@@ -510,7 +510,7 @@ pub fn zhang_skeleton(
     let min_size = ((opt.min_cluster_fraction * n as f64).ceil() as usize).max(3);
     let (labels, kc) = clean_labels(&raw, &adj, min_size);
     // 5. Motion and cluster tree.
-    let transforms = cluster_transforms(rest, frames, &labels, kc);
+    let transforms = cluster_transforms(rest, frames, &labels, kc, who)?;
     let parent = cluster_mst(rest, frames, &labels, kc)?;
     // 7. Soft weights near boundaries.
     let tree_adj =

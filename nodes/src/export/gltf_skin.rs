@@ -663,7 +663,11 @@ pub fn rig_from_gltf_data(
         for k in 0..nk {
             let m = world[joint_nodes[k]] * ibm[k];
             let lin: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
-            q.push(UnitQuaternion::from_matrix(&lin));
+            q.push(crate::geom::rotation_from_matrix(&lin).ok_or_else(|| {
+                NodeError::invalid(format!(
+                    "{what}: joint {k} at time {t} s has a non-finite transform"
+                ))
+            })?);
             pos.push(m.transform_point(&Point3::from(b[k])).coords);
         }
         let rots: Vec<Quat> = (0..n)
