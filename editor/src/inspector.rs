@@ -40,6 +40,13 @@ pub fn show(ui: &mut Ui, model: &mut EditorModel) {
         if let Some(d) = st.badge.detail() {
             ui.label(RichText::new(d).small().color(Color32::from_rgb(r, g, b)));
         }
+        for w in &st.warnings {
+            ui.label(
+                RichText::new(format!("warning: {w}"))
+                    .small()
+                    .color(Color32::from_rgb(230, 170, 40)),
+            );
+        }
     }
     // Bypass.
     let can = model.can_bypass(&id);

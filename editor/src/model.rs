@@ -100,6 +100,8 @@ pub struct NodeState {
     pub last_cook_ms: Option<f64>,
     /// Whether the badge belongs to an evaluation older than the current graph.
     pub stale: bool,
+    /// Warnings of the latest evaluation (an unusable cache, a recomputed corrupt entry, …).
+    pub warnings: Vec<String>,
 }
 
 impl Default for NodeState {
@@ -108,6 +110,7 @@ impl Default for NodeState {
             badge: Badge::Pending,
             last_cook_ms: None,
             stale: false,
+            warnings: Vec::new(),
         }
     }
 }
@@ -660,6 +663,7 @@ impl EditorModel {
     pub fn begin_evaluation(&mut self, incomplete: &BTreeMap<String, String>) {
         for id in self.graph.nodes.keys() {
             let s = self.states.entry(id.clone()).or_default();
+            s.warnings.clear();
             if let Some(why) = incomplete.get(id) {
                 s.badge = Badge::Incomplete(why.clone());
                 s.stale = false;
@@ -671,6 +675,10 @@ impl EditorModel {
     /// Apply a live event of the evaluation in progress.
     pub fn apply_event(&mut self, e: &Event) {
         let s = self.states.entry(e.node().to_string()).or_default();
+        if let Event::Warning { message, .. } = e {
+            s.warnings.push(message.clone());
+            return;
+        }
         s.stale = false;
         match e {
             Event::WillCook { .. } => {
@@ -699,6 +707,7 @@ impl EditorModel {
             Event::Failed { error, .. } => s.badge = Badge::Error(error.clone()),
             Event::Blocked { by, .. } => s.badge = Badge::Blocked { by: by.clone() },
             Event::Cancelled { .. } => s.badge = Badge::Cancelled,
+            Event::Warning { .. } => {}
         }
     }
 

@@ -82,5 +82,45 @@ pub fn registry() -> t4d_runtime::Registry {
     evaluate::register(&mut r);
     distortion::register(&mut r);
     tracking_error::register(&mut r);
+    // Every node's code in its cache key (issue 13): no stale entry after a code change, no VERSION to forget.
+    // (A test asserts that every node has one.)
+    r.set_code_fingerprints(code_fingerprint);
     r
+}
+
+mod fingerprints {
+    include!(concat!(env!("OUT_DIR"), "/code_fingerprints.rs"));
+}
+
+/// The build-time fingerprint of the module that defines a node (`t4d_nodes::nicp::Nicp` → module `nicp`): a
+/// hash of its normalised source and of every crate module it uses, transitively (see `build.rs`).
+pub fn code_fingerprint(rust_type_path: &str) -> Option<t4d_runtime::Digest> {
+    let mut parts = rust_type_path.split("::");
+    if parts.next() != Some(module_path!()) {
+        return None;
+    }
+    let module = parts.next()?;
+    fingerprints::CODE_FINGERPRINTS
+        .iter()
+        .find(|(m, _)| *m == module)
+        .map(|(_, d)| t4d_runtime::Digest(*d))
+}
+
+#[cfg(test)]
+mod fingerprint_tests {
+    /// Every registered node has a code fingerprint, and nodes of different modules have different ones.
+    #[test]
+    fn every_node_has_a_code_fingerprint() {
+        let r = super::registry();
+        for name in r.type_names() {
+            assert!(
+                r.code_fingerprint(name).is_some(),
+                "{name} ({:?}) has no code fingerprint",
+                r.rust_type(name)
+            );
+        }
+        let nicp = r.code_fingerprint("NICP");
+        let evaluate = r.code_fingerprint("Evaluate");
+        assert_ne!(nicp, evaluate);
+    }
 }

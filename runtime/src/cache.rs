@@ -1,7 +1,8 @@
 //! Two-level cache of node outputs: in memory (shared values) and on disk (content-checked files).
 //!
-//! Disk entries are `<dir>/<k0k1>/<key>.t4d` with a header (magic, format, entry kind, node type, node version,
-//! payload length, blake3 checksum) followed by the payload. They are written to a temporary file and renamed,
+//! Disk entries are `<dir>/<k0k1>/<key>.t4d` with a header (magic, format, entry kind, the full key, node type,
+//! node version, payload length, blake3 checksum) followed by the payload. An entry whose key is not the one
+//! looked up (a file copied over another's) is a miss, reported as such. They are written to a temporary file and renamed,
 //! so a reader never sees half an entry; an entry whose header, length or checksum does not match is ignored
 //! (and so recomputed), never trusted.
 
@@ -17,7 +18,7 @@ use crate::registry::Registry;
 
 const MAGIC: &[u8; 8] = b"T4DCACHE";
 /// Bumped when the on-disk layout changes.
-pub const DISK_FORMAT: u32 = 1;
+pub const DISK_FORMAT: u32 = 2;
 const KIND_OUTPUTS: u8 = 0;
 const KIND_BLOB: u8 = 1;
 
@@ -27,6 +28,9 @@ pub struct Entry {
     pub outputs: BTreeMap<String, Value>,
     /// Files the cook wrote, with their content digests at the time.
     pub written: Vec<(PathBuf, Digest)>,
+    /// Files the cook read beyond its path params ([`crate::CookCtx::read`]), with their state at the time
+    /// (`eval::file_state`): a hit needs every one unchanged.
+    pub read: Vec<(PathBuf, Digest)>,
 }
 
 impl Entry {
@@ -42,6 +46,7 @@ impl Entry {
 struct DiskOutputs {
     outputs: Vec<(String, PortType, Vec<u8>)>,
     written: Vec<(String, Digest)>,
+    read: Vec<(String, Digest)>,
 }
 
 /// Why a disk entry was not used.
@@ -58,6 +63,7 @@ pub struct Cache {
     disk: Option<PathBuf>,
     /// Corrupt disk entries seen (for reports and tests).
     pub corrupt_seen: Mutex<Vec<PathBuf>>,
+    write_failures: std::sync::atomic::AtomicUsize,
 }
 
 impl Cache {
@@ -68,6 +74,7 @@ impl Cache {
             blobs: Mutex::default(),
             disk: None,
             corrupt_seen: Mutex::default(),
+            write_failures: Default::default(),
         }
     }
 
@@ -115,7 +122,27 @@ impl Cache {
         self.entry_path(key)
     }
 
-    /// Write a node's outputs to disk. Errors are ignored: the cache is an optimisation.
+    /// Whether a folder can hold the disk cache: created if absent, and a probe file written and removed.
+    pub fn check_disk(&self) -> Result<(), String> {
+        let Some(dir) = &self.disk else {
+            return Ok(());
+        };
+        let probe = dir.join(format!(".probe{}", std::process::id()));
+        fs::create_dir_all(dir)
+            .and_then(|_| fs::write(&probe, b"t4d"))
+            .and_then(|_| fs::remove_file(&probe))
+            .map_err(|e| format!("cache folder {}: {e}", dir.display()))
+    }
+
+    /// Counts a failed disk write; true for the first one (so that it is reported once, not per node).
+    pub fn first_write_failure(&self) -> bool {
+        self.write_failures
+            .fetch_add(1, std::sync::atomic::Ordering::SeqCst)
+            == 0
+    }
+
+    /// Write a node's outputs to disk. An error is returned for the caller to report; the memory cache still
+    /// holds the result, so the evaluation goes on.
     pub fn put_disk(
         &self,
         key: &Digest,
@@ -123,9 +150,10 @@ impl Cache {
         version: u32,
         outputs: &[(String, PortType, &[u8])],
         written: &[(PathBuf, Digest)],
-    ) {
+        read: &[(PathBuf, Digest)],
+    ) -> Result<(), String> {
         let Some(path) = self.entry_path(key) else {
-            return;
+            return Ok(());
         };
         let payload = DiskOutputs {
             outputs: outputs
@@ -136,11 +164,14 @@ impl Cache {
                 .iter()
                 .map(|(p, d)| (p.to_string_lossy().into_owned(), *d))
                 .collect(),
+            read: read
+                .iter()
+                .map(|(p, d)| (p.to_string_lossy().into_owned(), *d))
+                .collect(),
         };
-        let Ok(bytes) = bincode::serialize(&payload) else {
-            return;
-        };
-        let _ = write_entry(&path, KIND_OUTPUTS, type_name, version, &bytes);
+        let bytes = bincode::serialize(&payload).map_err(|e| e.to_string())?;
+        write_entry(&path, KIND_OUTPUTS, key, type_name, version, &bytes)
+            .map_err(|e| format!("{}: {e}", path.display()))
     }
 
     /// Read a node's outputs from disk, decoding each value with the registry's codecs.
@@ -154,7 +185,7 @@ impl Cache {
         let Some(path) = self.entry_path(key) else {
             return Err(DiskMiss::Absent);
         };
-        let payload = match read_entry(&path, KIND_OUTPUTS, type_name, version) {
+        let payload = match read_entry(&path, KIND_OUTPUTS, key, type_name, version) {
             Ok(p) => p,
             Err(DiskMiss::Absent) => return Err(DiskMiss::Absent),
             Err(e) => {
@@ -182,12 +213,16 @@ impl Cache {
                 }
             }
         }
-        let written = d
-            .written
-            .into_iter()
-            .map(|(p, dg)| (PathBuf::from(p), dg))
-            .collect();
-        Ok(Entry { outputs, written })
+        let paths = |v: Vec<(String, Digest)>| {
+            v.into_iter()
+                .map(|(p, dg)| (PathBuf::from(p), dg))
+                .collect()
+        };
+        Ok(Entry {
+            outputs,
+            written: paths(d.written),
+            read: paths(d.read),
+        })
     }
 
     fn note_corrupt(&self, path: &Path) {
@@ -202,7 +237,7 @@ impl Cache {
             return Some(b.as_ref().clone());
         }
         let path = self.entry_path(key)?;
-        match read_entry(&path, KIND_BLOB, "blob", 0) {
+        match read_entry(&path, KIND_BLOB, key, "blob", 0) {
             Ok(b) => {
                 if let Ok(mut m) = self.blobs.lock() {
                     m.insert(*key, Arc::new(b.clone()));
@@ -217,12 +252,15 @@ impl Cache {
         }
     }
 
-    pub fn put_blob(&self, key: &Digest, bytes: &[u8]) {
+    /// Store a node-managed blob in memory and on disk; a disk error is returned (the memory copy stays).
+    pub fn put_blob(&self, key: &Digest, bytes: &[u8]) -> Result<(), String> {
         if let Ok(mut m) = self.blobs.lock() {
             m.insert(*key, Arc::new(bytes.to_vec()));
         }
-        if let Some(path) = self.entry_path(key) {
-            let _ = write_entry(&path, KIND_BLOB, "blob", 0, bytes);
+        match self.entry_path(key) {
+            Some(path) => write_entry(&path, KIND_BLOB, key, "blob", 0, bytes)
+                .map_err(|e| format!("{}: {e}", path.display())),
+            None => Ok(()),
         }
     }
 }
@@ -230,6 +268,7 @@ impl Cache {
 fn write_entry(
     path: &Path,
     kind: u8,
+    key: &Digest,
     type_name: &str,
     version: u32,
     payload: &[u8],
@@ -240,6 +279,7 @@ fn write_entry(
     buf.extend_from_slice(MAGIC);
     buf.extend_from_slice(&DISK_FORMAT.to_le_bytes());
     buf.push(kind);
+    buf.extend_from_slice(&key.0);
     buf.extend_from_slice(&(type_name.len() as u32).to_le_bytes());
     buf.extend_from_slice(type_name.as_bytes());
     buf.extend_from_slice(&version.to_le_bytes());
@@ -249,10 +289,23 @@ fn write_entry(
     crate::write_atomic(path, &buf)
 }
 
-fn read_entry(path: &Path, kind: u8, type_name: &str, version: u32) -> Result<Vec<u8>, DiskMiss> {
+fn read_entry(
+    path: &Path,
+    kind: u8,
+    key: &Digest,
+    type_name: &str,
+    version: u32,
+) -> Result<Vec<u8>, DiskMiss> {
     let bytes = match fs::read(path) {
         Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(DiskMiss::Absent),
+        Err(e)
+            if matches!(
+                e.kind(),
+                std::io::ErrorKind::NotFound | std::io::ErrorKind::NotADirectory
+            ) =>
+        {
+            return Err(DiskMiss::Absent)
+        }
         Err(e) => return Err(DiskMiss::Corrupt(e.to_string())),
     };
     let bad = |m: &str| DiskMiss::Corrupt(m.to_string());
@@ -265,6 +318,9 @@ fn read_entry(path: &Path, kind: u8, type_name: &str, version: u32) -> Result<Ve
     }
     if r.take(1).ok_or_else(|| bad("truncated header"))?[0] != kind {
         return Err(bad("other entry kind"));
+    }
+    if r.take(32).ok_or_else(|| bad("truncated header"))? != key.0.as_slice() {
+        return Err(bad("the entry holds another key (copied over?)"));
     }
     let n = r.u32().ok_or_else(|| bad("truncated header"))? as usize;
     if r.take(n).ok_or_else(|| bad("truncated header"))? != type_name.as_bytes() {
@@ -339,7 +395,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let c = Cache::with_disk(dir.path());
         let k = Digest::of(b"k");
-        c.put_blob(&k, b"hello");
+        c.put_blob(&k, b"hello").unwrap();
         let c2 = Cache::with_disk(dir.path());
         assert_eq!(c2.get_blob(&k).as_deref(), Some(&b"hello"[..]));
         let p = c2.disk_entry_path(&k).unwrap();

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Instant, SystemTime};
 
-use crate::cache::{Cache, Entry};
+use crate::cache::{Cache, DiskMiss, Entry};
 use crate::digest::{Digest, KeyHasher};
 use crate::events::{CacheLevel, Event, EventSink};
 use crate::graph::{Graph, GraphErrors};
@@ -375,7 +375,14 @@ impl Evaluator {
         let mut h = KeyHasher::new();
         h.str(info.type_name)
             .u64(info.version as u64)
+            .digest(
+                &self
+                    .registry
+                    .code_fingerprint(info.type_name)
+                    .unwrap_or(Digest([0; 32])),
+            )
             .u64(decl.bypass as u64);
+        let mut key_error: Option<String> = None;
         for spec in &info.params {
             let mut v = decl
                 .params
@@ -391,7 +398,17 @@ impl Evaluator {
             match (&v, spec.kind) {
                 (ParamValue::Str(s), ParamKind::InputPath) if !s.is_empty() => {
                     let p = PathBuf::from(s);
-                    h.str("content").digest(&self.path_digest(&p));
+                    // The content, and what of the path selects behaviour: its kind and its extension
+                    // (`cube.obj` and a byte-identical `cube.off` are parsed differently).
+                    match self.path_digest(&p) {
+                        Ok(d) => {
+                            h.str("content").digest(&d);
+                        }
+                        Err(e) => {
+                            key_error.get_or_insert(format!("param `{}`: {e}", spec.name));
+                        }
+                    }
+                    h.str(path_kind(&p)).str(&extension_of(&p));
                     if let Ok(mut f) = input_files.lock() {
                         f.insert(p);
                     }
@@ -415,6 +432,13 @@ impl Evaluator {
             h.str(port).digest(&v.digest());
         }
         let key = h.finish();
+        if let Some(error) = key_error {
+            self.events.emit(Event::Failed {
+                node: id.to_string(),
+                error: error.clone(),
+            });
+            return result(NodeStatus::Failed { error }, None, BTreeMap::new());
+        }
         let hit = |level: CacheLevel, outputs: BTreeMap<String, Value>| {
             self.events.emit(Event::CacheHit {
                 node: id.to_string(),
@@ -452,21 +476,46 @@ impl Evaluator {
             return hit(CacheLevel::Memory, outputs);
         }
 
-        if let Some(e) = self.cache.get_memory(&key).filter(Entry::files_intact) {
+        let note_reads = |e: &Entry| {
+            if let Ok(mut f) = input_files.lock() {
+                f.extend(e.read.iter().map(|(p, _)| p.clone()));
+            }
+        };
+        if let Some(e) = self
+            .cache
+            .get_memory(&key)
+            .filter(|e| e.files_intact() && self.reads_intact(e))
+        {
+            note_reads(&e);
             return hit(CacheLevel::Memory, e.outputs);
         }
-        if let Ok(e) = self
+        match self
             .cache
             .get_disk(&key, info.type_name, info.version, &self.registry)
         {
-            if e.files_intact()
-                && info
+            Ok(e) => {
+                let complete = info
                     .outputs
                     .iter()
-                    .all(|o| e.outputs.get(o.name).is_some_and(|v| v.port_type() == o.ty))
-            {
-                self.cache.put_memory(key, e.clone());
-                return hit(CacheLevel::Disk, e.outputs);
+                    .all(|o| e.outputs.get(o.name).is_some_and(|v| v.port_type() == o.ty));
+                if e.files_intact() && self.reads_intact(&e) && complete {
+                    note_reads(&e);
+                    self.cache.put_memory(key, e.clone());
+                    return hit(CacheLevel::Disk, e.outputs);
+                }
+                if !complete {
+                    self.events.emit(Event::Warning {
+                        node: id.to_string(),
+                        message: "disk cache entry lacks a declared output; recomputing".into(),
+                    });
+                }
+            }
+            Err(DiskMiss::Absent) => {}
+            Err(DiskMiss::Corrupt(why)) => {
+                self.events.emit(Event::Warning {
+                    node: id.to_string(),
+                    message: format!("disk cache entry unusable ({why}); recomputing"),
+                });
             }
         }
 
@@ -484,6 +533,7 @@ impl Evaluator {
             written: Mutex::new(Vec::new()),
             read: Mutex::new(Vec::new()),
         };
+
         let inputs = Inputs { values };
         let t0 = Instant::now();
         let cooked = catch_unwind(AssertUnwindSafe(|| node.cook(&ctx, &inputs)));
@@ -546,8 +596,27 @@ impl Evaluator {
             .iter()
             .map(|(k, (v, b))| (k.clone(), v.port_type(), b.as_slice()))
             .collect();
-        self.cache
-            .put_disk(&key, info.type_name, info.version, &disk, &written);
+        let mut read: Vec<(PathBuf, Digest)> = ctx
+            .read
+            .lock()
+            .map(|r| r.iter().map(|p| (p.clone(), file_state(p))).collect())
+            .unwrap_or_default();
+        read.sort();
+        read.dedup();
+        if let Ok(mut f) = input_files.lock() {
+            f.extend(read.iter().map(|(p, _)| p.clone()));
+        }
+        if let Err(e) =
+            self.cache
+                .put_disk(&key, info.type_name, info.version, &disk, &written, &read)
+        {
+            if self.cache.first_write_failure() {
+                self.events.emit(Event::Warning {
+                    node: id.to_string(),
+                    message: format!("the disk cache is unusable ({e}); results are kept in memory only"),
+                });
+            }
+        }
         let outputs: BTreeMap<String, Value> = outs
             .values
             .iter()
@@ -558,6 +627,7 @@ impl Evaluator {
             Entry {
                 outputs: outputs.clone(),
                 written,
+                read,
             },
         );
         self.events.emit(Event::Cooked {
@@ -567,13 +637,20 @@ impl Evaluator {
         result(NodeStatus::Computed { ms }, Some(key), outputs)
     }
 
-    /// Content digest of a file, or of a folder (relative names and contents of every file, recursively).
+    /// Whether every file the entry's cook read (beyond its path params) is unchanged, or still missing.
+    fn reads_intact(&self, e: &Entry) -> bool {
+        e.read.iter().all(|(p, d)| self.file_digest(p) == *d)
+    }
+
+    /// Content digest of a file, or of a folder (relative names and contents of every file, recursively;
+    /// symbolic links to folders already visited are not followed again; at most [`MAX_FOLDER_FILES`] files).
     /// Memoised by (mtime, size) per file.
-    pub fn path_digest(&self, path: &Path) -> Digest {
+    pub fn path_digest(&self, path: &Path) -> Result<Digest, String> {
         let mut h = KeyHasher::new();
         if path.is_dir() {
             let mut files = Vec::new();
-            collect_files(path, &mut files);
+            let mut visited = BTreeSet::new();
+            collect_files(path, &mut files, &mut visited)?;
             files.sort();
             for f in files {
                 let rel = f
@@ -586,13 +663,17 @@ impl Evaluator {
         } else {
             h.digest(&self.file_digest(path));
         }
-        h.finish()
+        Ok(h.finish())
     }
 
+    /// [`file_state`], memoised by (mtime, size).
     fn file_digest(&self, path: &Path) -> Digest {
         let Ok(meta) = std::fs::metadata(path) else {
-            return Digest::of(b"<missing>");
+            return file_state(path);
         };
+        if meta.is_dir() {
+            return file_state(path);
+        }
         let mtime = meta.modified().unwrap_or(SystemTime::UNIX_EPOCH);
         if let Ok(m) = self.file_digests.lock() {
             if let Some((t, len, d)) = m.get(path) {
@@ -601,10 +682,7 @@ impl Evaluator {
                 }
             }
         }
-        let d = match std::fs::read(path) {
-            Ok(b) => Digest::of(&b),
-            Err(_) => Digest::of(b"<unreadable>"),
-        };
+        let d = file_state(path);
         if let Ok(mut m) = self.file_digests.lock() {
             m.insert(path.to_path_buf(), (mtime, meta.len(), d));
         }
@@ -623,9 +701,52 @@ fn up_status_cancelled(results: &Mutex<BTreeMap<String, NodeResult>>, node: &str
         .unwrap_or(false)
 }
 
-fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) {
+/// The most files a folder param may hold (recursively) before its digest is refused.
+pub const MAX_FOLDER_FILES: usize = 200_000;
+
+/// The content state of one file: the digest of its bytes, or a marker for a missing, unreadable or folder path
+/// (so that a file that appears where a node looked for it changes the state).
+pub fn file_state(path: &Path) -> Digest {
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_dir() => KeyHasher::new().str("t4d:folder").finish(),
+        Ok(_) => match std::fs::read(path) {
+            Ok(b) => Digest::of(&b),
+            Err(_) => KeyHasher::new().str("t4d:unreadable").finish(),
+        },
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            KeyHasher::new().str("t4d:missing").finish()
+        }
+        Err(_) => KeyHasher::new().str("t4d:unreadable").finish(),
+    }
+}
+
+fn path_kind(p: &Path) -> &'static str {
+    match std::fs::metadata(p) {
+        Ok(m) if m.is_dir() => "folder",
+        Ok(_) => "file",
+        Err(_) => "missing",
+    }
+}
+
+fn extension_of(p: &Path) -> String {
+    p.extension()
+        .map(|e| e.to_string_lossy().to_lowercase())
+        .unwrap_or_default()
+}
+
+/// Every non-hidden file under `dir`, following symbolic links but never into a folder already visited
+/// (a link back to an ancestor would otherwise recurse without end).
+fn collect_files(
+    dir: &Path,
+    out: &mut Vec<PathBuf>,
+    visited: &mut BTreeSet<PathBuf>,
+) -> Result<(), String> {
+    let real = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
+    if !visited.insert(real) {
+        return Ok(());
+    }
     let Ok(rd) = std::fs::read_dir(dir) else {
-        return;
+        return Ok(());
     };
     for e in rd.flatten() {
         let p = e.path();
@@ -636,9 +757,16 @@ fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) {
             continue;
         }
         if p.is_dir() {
-            collect_files(&p, out);
+            collect_files(&p, out, visited)?;
         } else {
             out.push(p);
+            if out.len() > MAX_FOLDER_FILES {
+                return Err(format!(
+                    "folder {} holds more than {MAX_FOLDER_FILES} files; point the param at the capture itself",
+                    dir.display()
+                ));
+            }
         }
     }
+    Ok(())
 }

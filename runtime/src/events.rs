@@ -24,6 +24,9 @@ pub enum Event {
     Blocked { node: String, by: String },
     /// The node was not run (or stopped) because the evaluation was cancelled.
     Cancelled { node: String },
+    /// Something the user should know that is not a failure: an unusable cache folder, a corrupt cache entry
+    /// that was recomputed, a suspicious input.
+    Warning { node: String, message: String },
     /// Progress from inside a cooking node.
     Progress {
         node: String,
@@ -41,6 +44,7 @@ impl Event {
             | Event::Failed { node, .. }
             | Event::Blocked { node, .. }
             | Event::Cancelled { node }
+            | Event::Warning { node, .. }
             | Event::Progress { node, .. } => node,
         }
     }

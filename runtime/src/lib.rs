@@ -18,7 +18,7 @@ pub mod watch;
 
 pub use cache::{write_atomic, Cache};
 pub use digest::{Digest, KeyHasher};
-pub use eval::{EvalResult, Evaluator, NodeResult, NodeStatus};
+pub use eval::{file_state, EvalResult, Evaluator, NodeResult, NodeStatus, MAX_FOLDER_FILES};
 pub use events::{CacheLevel, Event, EventLog, EventSink};
 pub use graph::{Graph, GraphError, GraphErrors, NodeDecl, PortRef, Wire};
 pub use node::{CancelToken, CookCtx, Inputs, Node, NodeError, NodeInfo, Outputs, PortSpec};

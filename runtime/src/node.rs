@@ -288,8 +288,22 @@ impl CookCtx {
     /// Store a node-managed sub-result.
     pub fn sub_put(&self, key: &Digest, bytes: &[u8]) {
         if let Some(c) = &self.cache {
-            c.put_blob(key, bytes);
+            if let Err(e) = c.put_blob(key, bytes) {
+                if c.first_write_failure() {
+                    self.warn(format!(
+                        "the disk cache is unusable ({e}); results are kept in memory only"
+                    ));
+                }
+            }
         }
+    }
+
+    /// Report a warning (shown by the CLI and the editor; the cook goes on).
+    pub fn warn(&self, message: impl Into<String>) {
+        self.events.emit(Event::Warning {
+            node: self.node_id.clone(),
+            message: message.into(),
+        });
     }
 
     /// Record a file this node read, or looked for and did not find, beyond the files and folders named by its

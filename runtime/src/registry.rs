@@ -3,6 +3,7 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
+use crate::digest::Digest;
 use crate::node::{Node, NodeInfo};
 use crate::port::{PortType, PortValue, Value, ValueError};
 
@@ -12,6 +13,10 @@ type Decoder = fn(&[u8]) -> Result<Value, ValueError>;
 #[derive(Clone, Default)]
 pub struct Registry {
     nodes: BTreeMap<&'static str, (Arc<dyn Node>, NodeInfo)>,
+    /// The Rust type path of each node's implementation (`t4d_nodes::nicp::Nicp`), for code fingerprints.
+    rust_types: BTreeMap<&'static str, &'static str>,
+    /// Code fingerprint per node type: part of every cache key (see [`Registry::set_code_fingerprints`]).
+    codes: BTreeMap<&'static str, Digest>,
     decoders: BTreeMap<PortType, Decoder>,
 }
 
@@ -27,7 +32,40 @@ impl Registry {
     /// Register a node type; a later registration of the same name replaces the earlier one.
     pub fn register(&mut self, node: impl Node) {
         let info = node.info();
+        self.rust_types
+            .insert(info.type_name, std::any::type_name_of_val(&node));
+        self.codes.remove(info.type_name);
         self.nodes.insert(info.type_name, (Arc::new(node), info));
+    }
+
+    /// Give each node type a fingerprint of its code, looked up by the Rust type path of its implementation
+    /// (e.g. a build-time hash of the module that defines it). The fingerprint goes into every cache key of the
+    /// node, so a change to its code can never be served a result cooked by the old code. Returns the node
+    /// types `lookup` knew nothing about (they keep only their VERSION in the key).
+    pub fn set_code_fingerprints(
+        &mut self,
+        lookup: impl Fn(&str) -> Option<Digest>,
+    ) -> Vec<&'static str> {
+        let mut unknown = Vec::new();
+        for (&name, &rust) in &self.rust_types {
+            match lookup(rust) {
+                Some(d) => {
+                    self.codes.insert(name, d);
+                }
+                None => unknown.push(name),
+            }
+        }
+        unknown
+    }
+
+    /// The code fingerprint of a node type, if one was set.
+    pub fn code_fingerprint(&self, type_name: &str) -> Option<Digest> {
+        self.codes.get(type_name).copied()
+    }
+
+    /// The Rust type path of a node type's implementation.
+    pub fn rust_type(&self, type_name: &str) -> Option<&'static str> {
+        self.rust_types.get(type_name).copied()
     }
 
     /// Register the Rust type carried by one port type (used to decode disk-cache entries).

@@ -266,7 +266,14 @@ fn evaluator(registry: &Arc<Registry>, graph: &Path, args: &EvalArgs) -> Evaluat
             .cache_dir
             .clone()
             .unwrap_or_else(|| graph.parent().unwrap_or(Path::new(".")).join(".t4d-cache"));
-        Cache::with_disk(dir)
+        let c = Cache::with_disk(dir);
+        match c.check_disk() {
+            Ok(()) => c,
+            Err(e) => {
+                eprintln!("warning: the disk cache is unusable ({e}); running with a memory cache only");
+                Cache::memory_only()
+            }
+        }
     };
     Evaluator::new(registry.clone(), Arc::new(cache))
 }
@@ -275,7 +282,13 @@ fn evaluator(registry: &Arc<Registry>, graph: &Path, args: &EvalArgs) -> Evaluat
 fn progress_sink(quiet: bool) -> (EventSink, Arc<Mutex<BTreeMap<String, ProgressBar>>>) {
     let bars: Arc<Mutex<BTreeMap<String, ProgressBar>>> = Arc::default();
     if quiet {
-        return (EventSink::none(), bars);
+        // Warnings are shown even when quiet.
+        let sink = EventSink::new(|e| {
+            if let Event::Warning { node, message } = e {
+                eprintln!("{}", warning_line(node, message));
+            }
+        });
+        return (sink, bars);
     }
     let multi = MultiProgress::new();
     let style = ProgressStyle::with_template(
@@ -304,6 +317,9 @@ fn progress_sink(quiet: bool) -> (EventSink, Arc<Mutex<BTreeMap<String, Progress
                     pb.set_message(message.clone());
                 }
             }
+            Event::Warning { node, message } => {
+                multi.suspend(|| eprintln!("{}", warning_line(node, message)));
+            }
             Event::Cooked { node, .. } | Event::Failed { node, .. } | Event::Cancelled { node } => {
                 if let Some(pb) = bars.remove(node) {
                     pb.finish_and_clear();
@@ -313,6 +329,14 @@ fn progress_sink(quiet: bool) -> (EventSink, Arc<Mutex<BTreeMap<String, Progress
         }
     });
     (sink, bars)
+}
+
+fn warning_line(node: &str, message: &str) -> String {
+    if node.is_empty() {
+        format!("warning: {message}")
+    } else {
+        format!("warning: node `{node}`: {message}")
+    }
 }
 
 fn evaluate(ev: &Evaluator, g: &Graph, args: &EvalArgs) -> Result<EvalResult> {
