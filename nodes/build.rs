@@ -51,7 +51,11 @@ fn main() {
         let mut seen = BTreeSet::new();
         let mut todo = vec![name.clone()];
         while let Some(m) = todo.pop() {
-            let m = if modules.contains_key(&m) { m } else { "lib".to_string() };
+            let m = if modules.contains_key(&m) {
+                m
+            } else {
+                "lib".to_string()
+            };
             if !seen.insert(m.clone()) {
                 continue;
             }
@@ -75,7 +79,10 @@ fn main() {
     let dest = PathBuf::from(std::env::var("OUT_DIR").unwrap_or_else(|_| ".".into()))
         .join("code_fingerprints.rs");
     if let Err(e) = fs::write(&dest, out) {
-        println!("cargo:warning=code fingerprints: cannot write {}: {e}", dest.display());
+        println!(
+            "cargo:warning=code fingerprints: cannot write {}: {e}",
+            dest.display()
+        );
     }
 }
 
@@ -153,7 +160,10 @@ fn crate_uses(src: &str) -> BTreeSet<String> {
                 out.insert(cur);
             }
         } else {
-            let id: String = r.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+            let id: String = r
+                .chars()
+                .take_while(|c| c.is_alphanumeric() || *c == '_')
+                .collect();
             if !id.is_empty() {
                 out.insert(id);
             }
@@ -212,14 +222,19 @@ fn strip_comments(src: &str) -> String {
                 }
             }
             out.push(' ');
-        } else if c == '"' || (c == 'r' && (next == Some('"') || next == Some('#')) && raw_start(&b, i)) {
+        } else if c == '"'
+            || (c == 'r' && (next == Some('"') || next == Some('#')) && raw_start(&b, i))
+        {
             let end = literal_end(&b, i);
             out.extend(&b[i..end]);
             i = end;
         } else if c == '\'' {
             // A char literal ('x', '\n', '\u{..}') or a lifetime ('a): copy a literal whole.
             let end = if next == Some('\\') {
-                b[i + 2..].iter().position(|&x| x == '\'').map(|p| i + 3 + p)
+                b[i + 2..]
+                    .iter()
+                    .position(|&x| x == '\'')
+                    .map(|p| i + 3 + p)
             } else if b.get(i + 2) == Some(&'\'') {
                 Some(i + 3)
             } else {

@@ -364,8 +364,67 @@ impl<'a> Reader<'a> {
     }
 }
 
-/// Write `bytes` to `path` atomically: a temporary file in the same folder, then rename.
+/// Write `bytes` to `path` atomically: a temporary file in the same folder, then rename. The temporary name is
+/// unique per write (`.<name>.tmp<pid>-<n>`), so two writers of one path never share it, and it is removed on
+/// any error (a full disk leaves nothing behind). Temporaries of killed processes are removed by
+/// [`sweep_temps`].
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = temp_path(path)?;
+    let written = (|| {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all().ok();
+        fs::rename(&tmp, path)
+    })();
+    if written.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    written
+}
+
+/// Write several files so that they appear together: every temporary is written first, then all are renamed.
+/// If any write fails, none of the files is replaced. (A kill between two renames can still leave the set
+/// mixed; a cache hit checks every written file's content, so the next run writes them again.)
+pub fn write_atomic_all(files: &[(&Path, &[u8])]) -> std::io::Result<()> {
+    let mut temps: Vec<PathBuf> = Vec::new();
+    let staged = (|| {
+        for (path, bytes) in files {
+            let tmp = temp_path(path)?;
+            temps.push(tmp.clone());
+            let mut f = fs::File::create(&tmp)?;
+            f.write_all(bytes)?;
+            f.sync_all().ok();
+        }
+        Ok::<(), std::io::Error>(())
+    })();
+    // A rename onto a folder would fail half-way: refuse before replacing anything.
+    let staged = staged.and_then(|()| match files.iter().find(|(p, _)| p.is_dir()) {
+        Some((p, _)) => Err(std::io::Error::other(format!(
+            "{} is a folder",
+            p.display()
+        ))),
+        None => Ok(()),
+    });
+    if let Err(e) = staged {
+        for t in &temps {
+            let _ = fs::remove_file(t);
+        }
+        return Err(e);
+    }
+    for (i, ((path, _), tmp)) in files.iter().zip(&temps).enumerate() {
+        if let Err(e) = fs::rename(tmp, path) {
+            for t in &temps[i..] {
+                let _ = fs::remove_file(t);
+            }
+            return Err(e);
+        }
+    }
+    Ok(())
+}
+
+static TEMP_SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+fn temp_path(path: &Path) -> std::io::Result<PathBuf> {
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -375,20 +434,136 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    {
-        let mut f = fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all().ok();
+    let n = TEMP_SEQ.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+    Ok(dir.join(format!(".{name}.tmp{}-{n}", std::process::id())))
+}
+
+/// The writer's process id, if `name` is one of our temporaries (`.<name>.tmp<pid>` or `.<name>.tmp<pid>-<n>`).
+fn temp_owner(name: &str) -> Option<u32> {
+    if !name.starts_with('.') {
+        return None;
     }
-    fs::rename(&tmp, path).inspect_err(|_| {
-        let _ = fs::remove_file(&tmp);
-    })
+    let i = name.rfind(".tmp")?;
+    let tail = &name[i + 4..];
+    let pid = tail.split('-').next()?;
+    let seq_ok = tail
+        .split_once('-')
+        .is_none_or(|(_, n)| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+    if pid.is_empty() || !pid.bytes().all(|b| b.is_ascii_digit()) || !seq_ok || i <= 1 {
+        return None;
+    }
+    pid.parse().ok()
+}
+
+/// Whether process `pid` may still be writing (on Linux, whether it exists; elsewhere, always assumed alive
+/// unless the file is older than a day).
+fn writer_alive(pid: u32, path: &Path) -> bool {
+    if pid == std::process::id() {
+        return true;
+    }
+    if cfg!(target_os = "linux") {
+        return Path::new(&format!("/proc/{pid}")).exists();
+    }
+    fs::metadata(path)
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|t| t.elapsed().ok())
+        .is_none_or(|age| age.as_secs() < 86_400)
+}
+
+/// Remove the temporaries that killed writers left in `dir` (and, with `depth > 0`, in its sub-folders to that
+/// depth). Only our own pattern is touched, and only when its writer is gone. Returns the files removed.
+pub fn sweep_temps(dir: &Path, depth: usize) -> Vec<PathBuf> {
+    let mut removed = Vec::new();
+    let Ok(rd) = fs::read_dir(dir) else {
+        return removed;
+    };
+    for e in rd.flatten() {
+        let p = e.path();
+        let Ok(ft) = e.file_type() else { continue };
+        if ft.is_dir() {
+            if depth > 0 {
+                removed.extend(sweep_temps(&p, depth - 1));
+            }
+            continue;
+        }
+        if !ft.is_file() {
+            continue;
+        }
+        let name = e.file_name().to_string_lossy().into_owned();
+        if let Some(pid) = temp_owner(&name) {
+            if !writer_alive(pid, &p) && fs::remove_file(&p).is_ok() {
+                removed.push(p);
+            }
+        }
+    }
+    removed
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn temp_names_are_recognised_and_swept() {
+        assert_eq!(temp_owner(".a.glb.tmp123-4"), Some(123));
+        assert_eq!(temp_owner(".a.glb.tmp123"), Some(123));
+        assert_eq!(temp_owner("a.glb.tmp123"), None);
+        assert_eq!(temp_owner(".a.glb.tmpx"), None);
+        assert_eq!(temp_owner(".a.glb.tmp1-"), None);
+        assert_eq!(temp_owner(".tmp12"), None);
+        let dir = tempfile::tempdir().unwrap();
+        // A pid far above any real one (Linux's maximum is 2^22), and our own (alive: kept).
+        let dead = dir.path().join(".x.glb.tmp4294967-0");
+        let mine = dir
+            .path()
+            .join(format!(".x.glb.tmp{}-9", std::process::id()));
+        let other = dir.path().join("x.glb");
+        for p in [&dead, &mine, &other] {
+            fs::write(p, b"t").unwrap();
+        }
+        let sub = dir.path().join("ab");
+        fs::create_dir_all(&sub).unwrap();
+        fs::write(sub.join(".k.t4d.tmp4294967-1"), b"t").unwrap();
+        let removed = sweep_temps(dir.path(), 1);
+        assert_eq!(removed.len(), 2, "{removed:?}");
+        assert!(!dead.exists() && mine.exists() && other.exists());
+    }
+
+    #[test]
+    fn a_failed_write_leaves_no_temp_and_two_writes_do_not_collide() {
+        let dir = tempfile::tempdir().unwrap();
+        // Renaming onto an existing folder fails: the temporary must go.
+        let target = dir.path().join("occupied");
+        fs::create_dir_all(target.join("inner")).unwrap();
+        assert!(write_atomic(&target, b"x").is_err());
+        let names: Vec<_> = fs::read_dir(dir.path())
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "{names:?}");
+        // Many concurrent writers of one path all succeed.
+        let p = dir.path().join("same.bin");
+        std::thread::scope(|s| {
+            for i in 0..8u8 {
+                let p = &p;
+                s.spawn(move || write_atomic(p, &[i; 1000]).unwrap());
+            }
+        });
+        assert_eq!(fs::read(&p).unwrap().len(), 1000);
+        // Several files at once.
+        let (a, b) = (dir.path().join("a.glb"), dir.path().join("a.bvh"));
+        write_atomic_all(&[(&a, b"glb"), (&b, b"bvh")]).unwrap();
+        assert_eq!(fs::read(&a).unwrap(), b"glb");
+        assert_eq!(fs::read(&b).unwrap(), b"bvh");
+        assert!(write_atomic_all(&[(&a, b"new"), (&target, b"x")]).is_err());
+        assert_eq!(
+            fs::read(&a).unwrap(),
+            b"glb",
+            "nothing replaced when one write fails"
+        );
+    }
 
     #[test]
     fn blob_roundtrip_and_corruption() {

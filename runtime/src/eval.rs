@@ -117,6 +117,8 @@ pub struct Evaluator {
     events: EventSink,
     cancel: CancelToken,
     file_digests: Mutex<HashMap<PathBuf, (SystemTime, u64, Digest)>>,
+    /// Folders already swept of killed writers' temporaries by this evaluator.
+    swept: Mutex<BTreeSet<PathBuf>>,
 }
 
 impl Evaluator {
@@ -127,6 +129,7 @@ impl Evaluator {
             events: EventSink::none(),
             cancel: CancelToken::new(),
             file_digests: Mutex::default(),
+            swept: Mutex::default(),
         }
     }
     pub fn with_events(mut self, events: EventSink) -> Self {
@@ -179,6 +182,7 @@ impl Evaluator {
         if !bad.is_empty() {
             return Err(GraphErrors(bad));
         }
+        self.sweep_temps(graph);
         // Needed set: the targets and everything upstream of them.
         let mut inputs_of: BTreeMap<&str, Vec<(&str, &str, &str)>> = BTreeMap::new(); // to_node -> (to_port, from_node, from_port)
         for w in &graph.wires {
@@ -613,7 +617,9 @@ impl Evaluator {
             if self.cache.first_write_failure() {
                 self.events.emit(Event::Warning {
                     node: id.to_string(),
-                    message: format!("the disk cache is unusable ({e}); results are kept in memory only"),
+                    message: format!(
+                        "the disk cache is unusable ({e}); results are kept in memory only"
+                    ),
                 });
             }
         }
@@ -635,6 +641,55 @@ impl Evaluator {
             ms,
         });
         result(NodeStatus::Computed { ms }, Some(key), outputs)
+    }
+
+    /// Remove the temporaries that killed runs left in the cache folder and in the graph's output folders (only
+    /// our own `.<name>.tmp<pid>-<n>` pattern, only of dead writers), once per folder and evaluator.
+    fn sweep_temps(&self, graph: &Graph) {
+        let mut dirs: Vec<(PathBuf, usize)> = Vec::new();
+        if let Some(d) = self.cache.disk_dir() {
+            dirs.push((d.to_path_buf(), 1));
+        }
+        for n in graph.nodes.values() {
+            let Some(info) = self.registry.info(&n.type_name) else {
+                continue;
+            };
+            for spec in info
+                .params
+                .iter()
+                .filter(|s| s.kind == ParamKind::OutputPath)
+            {
+                if let Some(ParamValue::Str(s)) = n.params.get(spec.name).or(Some(&spec.default)) {
+                    if !s.is_empty() {
+                        let p = graph.resolve_path(s);
+                        // A folder output (OBJ frames) holds its files; a file output sits in its parent.
+                        let d = if p.is_dir() {
+                            p
+                        } else {
+                            p.parent().map(Path::to_path_buf).unwrap_or_default()
+                        };
+                        dirs.push((d, 0));
+                    }
+                }
+            }
+        }
+        let mut removed = 0;
+        for (d, depth) in dirs {
+            let fresh = self
+                .swept
+                .lock()
+                .map(|mut s| s.insert(d.clone()))
+                .unwrap_or(false);
+            if fresh {
+                removed += crate::cache::sweep_temps(&d, depth).len();
+            }
+        }
+        if removed > 0 {
+            self.events.emit(Event::Warning {
+                node: String::new(),
+                message: format!("removed {removed} temporary file(s) left by an interrupted run"),
+            });
+        }
     }
 
     /// Whether every file the entry's cook read (beyond its path params) is unchanged, or still missing.

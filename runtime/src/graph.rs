@@ -131,13 +131,17 @@ impl std::error::Error for GraphErrors {}
 struct FileNode {
     #[serde(rename = "type")]
     type_name: String,
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    #[serde(
+        default,
+        skip_serializing_if = "BTreeMap::is_empty",
+        deserialize_with = "unique_map"
+    )]
     params: BTreeMap<String, RawParam>,
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     bypass: bool,
 }
 
-#[derive(Deserialize, Serialize, Clone, Debug)]
+#[derive(Serialize, Clone, Debug)]
 #[serde(untagged)]
 enum RawParam {
     Bool(bool),
@@ -146,16 +150,87 @@ enum RawParam {
     Str(String),
 }
 
+impl<'de> Deserialize<'de> for RawParam {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl serde::de::Visitor<'_> for Visit {
+            type Value = RawParam;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a param value: true/false, a number or a \"string\"")
+            }
+            fn visit_bool<E>(self, b: bool) -> Result<RawParam, E> {
+                Ok(RawParam::Bool(b))
+            }
+            fn visit_i64<E>(self, i: i64) -> Result<RawParam, E> {
+                Ok(RawParam::Int(i))
+            }
+            fn visit_u64<E: serde::de::Error>(self, u: u64) -> Result<RawParam, E> {
+                i64::try_from(u)
+                    .map(RawParam::Int)
+                    .map_err(|_| E::custom(format!("integer {u} is too large")))
+            }
+            fn visit_f64<E>(self, x: f64) -> Result<RawParam, E> {
+                Ok(RawParam::Float(x))
+            }
+            fn visit_str<E>(self, s: &str) -> Result<RawParam, E> {
+                Ok(RawParam::Str(s.to_string()))
+            }
+            fn visit_string<E>(self, s: String) -> Result<RawParam, E> {
+                Ok(RawParam::Str(s))
+            }
+        }
+        d.deserialize_any(Visit)
+    }
+}
+
 #[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct FileGraph {
     version: u32,
     #[serde(default)]
+    #[serde(deserialize_with = "unique_map")]
     nodes: BTreeMap<String, FileNode>,
     #[serde(default)]
     wires: Vec<(String, String)>,
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    #[serde(
+        default,
+        skip_serializing_if = "BTreeMap::is_empty",
+        deserialize_with = "unique_map"
+    )]
     layout: BTreeMap<String, (f32, f32)>,
+}
+
+/// A map whose keys must be unique: a duplicate node id, param or layout key is an error (located by RON at the
+/// duplicate), never "the last one wins".
+fn unique_map<'de, D, V>(d: D) -> Result<BTreeMap<String, V>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    V: Deserialize<'de>,
+{
+    struct Visit<V>(std::marker::PhantomData<V>);
+    impl<'de, V: Deserialize<'de>> serde::de::Visitor<'de> for Visit<V> {
+        type Value = BTreeMap<String, V>;
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("a map with unique keys")
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(
+            self,
+            mut m: A,
+        ) -> Result<Self::Value, A::Error> {
+            let mut out = BTreeMap::new();
+            while let Some(k) = m.next_key::<String>()? {
+                if out.contains_key(&k) {
+                    return Err(serde::de::Error::custom(format!(
+                        "duplicate key {k:?} (each node id and param may appear once)"
+                    )));
+                }
+                let v = m.next_value()?;
+                out.insert(k, v);
+            }
+            Ok(out)
+        }
+    }
+    d.deserialize_map(Visit(std::marker::PhantomData))
 }
 
 impl Graph {
@@ -466,6 +541,7 @@ impl Graph {
                 }
             }
         }
+        errors.extend(self.check_output_paths(registry));
         if let Err(cycle) = self.topological_order() {
             let first = cycle.first().cloned().unwrap_or_default();
             errors.push(self.error_at(
@@ -479,6 +555,73 @@ impl Graph {
             errors.sort_by_key(|e| (e.line, e.col));
             Err(GraphErrors(errors))
         }
+    }
+
+    /// Output paths that would destroy something: the graph file itself, an input of the graph (or a file inside
+    /// an input folder), or another output. Each is an error naming both nodes and params.
+    fn check_output_paths(&self, registry: &Registry) -> Vec<GraphError> {
+        let mut inputs: Vec<(&str, &str, PathBuf)> = Vec::new();
+        let mut outputs: Vec<(&str, &str, PathBuf)> = Vec::new();
+        for (id, n) in &self.nodes {
+            let Some(info) = registry.info(&n.type_name) else {
+                continue;
+            };
+            for spec in &info.params {
+                let v = n.params.get(spec.name).unwrap_or(&spec.default);
+                let ParamValue::Str(s) = v else { continue };
+                if s.is_empty() {
+                    continue;
+                }
+                let p = normalised(&self.resolve_path(s));
+                match spec.kind {
+                    ParamKind::InputPath => inputs.push((id, spec.name, p)),
+                    ParamKind::OutputPath => outputs.push((id, spec.name, p)),
+                    _ => {}
+                }
+            }
+        }
+        let graph_file = self.file.as_deref().map(normalised);
+        let mut errors = Vec::new();
+        for (i, (id, param, out)) in outputs.iter().enumerate() {
+            let at = |msg: String| {
+                self.error_at(
+                    &["nodes", &format!("\"{id}\""), &format!("\"{param}\"")],
+                    format!("node `{id}`: param `{param}`: {msg}"),
+                )
+            };
+            if graph_file.as_ref() == Some(out) {
+                errors.push(at(format!(
+                    "output {} is the graph file itself; choose another path",
+                    out.display()
+                )));
+            }
+            for (in_id, in_param, inp) in &inputs {
+                if out == inp {
+                    errors.push(at(format!(
+                        "output {} is also the input of node `{in_id}` (param `{in_param}`); writing it \
+                         would destroy that input",
+                        out.display()
+                    )));
+                } else if out.starts_with(inp) && inp.is_dir() {
+                    errors.push(at(format!(
+                        "output {} is inside the input folder of node `{in_id}` (param `{in_param}`, {}); \
+                         writing it would change that input",
+                        out.display(),
+                        inp.display()
+                    )));
+                }
+            }
+            for (o_id, o_param, other) in &outputs[..i] {
+                if out == other {
+                    errors.push(at(format!(
+                        "output {} is also written by node `{o_id}` (param `{o_param}`); give each output \
+                         its own path",
+                        out.display()
+                    )));
+                }
+            }
+        }
+        errors
     }
 
     /// Node ids in dependency order, or the nodes on a cycle.
@@ -588,6 +731,48 @@ impl Graph {
             self.base_dir.join(p)
         }
     }
+}
+
+/// An absolute path with `.`/`..` and symbolic links of its existing part resolved (the part that does not exist
+/// yet is appended as written), so that two spellings of one file compare equal.
+fn normalised(p: &Path) -> PathBuf {
+    let abs = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        std::env::current_dir().unwrap_or_default().join(p)
+    };
+    // Lexically first (`a/b/../c` → `a/c`), so that the ancestor walk below sees only plain names.
+    let mut lex = PathBuf::new();
+    for c in abs.components() {
+        match c {
+            std::path::Component::ParentDir => {
+                lex.pop();
+            }
+            std::path::Component::CurDir => {}
+            c => lex.push(c),
+        }
+    }
+    let abs = lex;
+    if let Ok(c) = std::fs::canonicalize(&abs) {
+        return c;
+    }
+    // Canonicalise the longest existing ancestor, then append the rest lexically.
+    let mut rest = Vec::new();
+    let mut cur = abs.as_path();
+    while let Some(parent) = cur.parent() {
+        if let Some(name) = cur.file_name() {
+            rest.push(name.to_os_string());
+        }
+        if let Ok(c) = std::fs::canonicalize(parent) {
+            let mut out = c;
+            for r in rest.iter().rev() {
+                out.push(r);
+            }
+            return out;
+        }
+        cur = parent;
+    }
+    abs
 }
 
 /// 1-based (line, col) of the last needle, each searched after the previous one; (0, 0) if not found.

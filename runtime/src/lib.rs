@@ -16,7 +16,7 @@ pub mod port;
 pub mod registry;
 pub mod watch;
 
-pub use cache::{write_atomic, Cache};
+pub use cache::{sweep_temps, write_atomic, write_atomic_all, Cache};
 pub use digest::{Digest, KeyHasher};
 pub use eval::{file_state, EvalResult, Evaluator, NodeResult, NodeStatus, MAX_FOLDER_FILES};
 pub use events::{CacheLevel, Event, EventLog, EventSink};
@@ -32,5 +32,5 @@ pub mod prelude {
     pub use crate::params::{NoParams, Params};
     pub use crate::port::{Files, PortType, PortValue, Scalar};
     pub use crate::registry::Registry;
-    pub use crate::write_atomic;
+    pub use crate::{write_atomic, write_atomic_all};
 }

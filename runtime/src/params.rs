@@ -156,6 +156,11 @@ impl ParamSpec {
             if x.is_nan() {
                 return Err("NaN is not allowed".into());
             }
+            if x.is_infinite() {
+                return Err(format!(
+                    "{x} is not a finite number (a literal beyond ±1.8e308 reads as infinite)"
+                ));
+            }
             if let Some(min) = self.min {
                 if x < min {
                     return Err(format!("{x} is below the minimum {min}"));

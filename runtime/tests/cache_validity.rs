@@ -15,9 +15,14 @@ params! {
 struct ReadWithSidecar;
 impl Node for ReadWithSidecar {
     fn info(&self) -> NodeInfo {
-        NodeInfo::new("ReadWithSidecar", 1, "Test", "number + offset from a sidecar")
-            .output("out", PortType::Scalar, "")
-            .params::<SideP>()
+        NodeInfo::new(
+            "ReadWithSidecar",
+            1,
+            "Test",
+            "number + offset from a sidecar",
+        )
+        .output("out", PortType::Scalar, "")
+        .params::<SideP>()
     }
     fn cook(&self, ctx: &CookCtx, _: &Inputs) -> Result<Outputs, NodeError> {
         let p = ctx.params::<SideP>()?.path;
@@ -50,7 +55,10 @@ impl Node for ByExtension {
     fn cook(&self, ctx: &CookCtx, _: &Inputs) -> Result<Outputs, NodeError> {
         let p = ctx.params::<ExtP>()?.path;
         if p.extension().is_none_or(|e| e != "num") {
-            return Err(NodeError::invalid(format!("{}: not a .num file", p.display())));
+            return Err(NodeError::invalid(format!(
+                "{}: not a .num file",
+                p.display()
+            )));
         }
         let t = std::fs::read_to_string(&p).map_err(|e| NodeError::io(&p, e))?;
         Outputs::new().with("out", Scalar(t.trim().parse().unwrap_or(f64::NAN)))
@@ -70,7 +78,9 @@ impl Node for CountDir {
     }
     fn cook(&self, ctx: &CookCtx, _: &Inputs) -> Result<Outputs, NodeError> {
         let p = ctx.params::<CountP>()?.path;
-        let n = std::fs::read_dir(&p).map_err(|e| NodeError::io(&p, e))?.count();
+        let n = std::fs::read_dir(&p)
+            .map_err(|e| NodeError::io(&p, e))?
+            .count();
         Outputs::new().with("out", Scalar(n as f64))
     }
 }
@@ -87,7 +97,9 @@ fn registry_with(code: Option<u8>) -> Arc<Registry> {
 }
 
 fn graph(dir: &Path, ty: &str, path: &str) -> Graph {
-    let text = format!(r#"( version: 1, nodes: {{ "n": (type: "{ty}", params: {{ "path": "{path}" }}) }}, wires: [] )"#);
+    let text = format!(
+        r#"( version: 1, nodes: {{ "n": (type: "{ty}", params: {{ "path": "{path}" }}) }}, wires: [] )"#
+    );
     Graph::parse(&text, Some(&dir.join("g.ron")), dir.to_path_buf()).expect("graph parses")
 }
 
@@ -120,7 +132,8 @@ fn a_file_read_outside_the_path_param_invalidates_the_entry() {
     let reg = registry_with(None);
     let g = graph(dir.path(), "ReadWithSidecar", "capture/in.txt");
     let log = EventLog::new();
-    let e = Evaluator::new(reg.clone(), Arc::new(Cache::with_disk(&cache_dir))).with_events(log.sink());
+    let e =
+        Evaluator::new(reg.clone(), Arc::new(Cache::with_disk(&cache_dir))).with_events(log.sink());
     // The sidecar is missing: looked for, recorded as missing.
     assert_eq!(out(&e.evaluate(&g, &[]).unwrap()), 1.0);
     assert_eq!(log.cooked(), ["n"]);
@@ -133,7 +146,10 @@ fn a_file_read_outside_the_path_param_invalidates_the_entry() {
     let r = e.evaluate(&g, &[]).unwrap();
     assert_eq!(log.cooked(), ["n"]);
     assert_eq!(out(&r), 11.0);
-    assert!(r.input_files.contains(&dir.path().join("offset.txt")), "watched");
+    assert!(
+        r.input_files.contains(&dir.path().join("offset.txt")),
+        "watched"
+    );
     // Edited (same size, so the memo by mtime and size must not hide it if mtime differs): a miss.
     std::thread::sleep(std::time::Duration::from_millis(20));
     std::fs::write(dir.path().join("offset.txt"), "20").unwrap();
@@ -142,7 +158,8 @@ fn a_file_read_outside_the_path_param_invalidates_the_entry() {
     assert_eq!(log.cooked(), ["n"]);
     // A new process with the disk cache: a hit while unchanged, a miss after an edit.
     let log2 = EventLog::new();
-    let e2 = Evaluator::new(reg.clone(), Arc::new(Cache::with_disk(&cache_dir))).with_events(log2.sink());
+    let e2 = Evaluator::new(reg.clone(), Arc::new(Cache::with_disk(&cache_dir)))
+        .with_events(log2.sink());
     assert_eq!(out(&e2.evaluate(&g, &[]).unwrap()), 21.0);
     assert_eq!(log2.hits(CacheLevel::Disk), ["n"]);
     std::fs::remove_file(dir.path().join("offset.txt")).unwrap();
@@ -161,8 +178,11 @@ fn a_code_fingerprint_change_recooks() {
     let g = graph(dir.path(), "ReadWithSidecar", "in.txt");
     let run = |code| {
         let log = EventLog::new();
-        let e = Evaluator::new(registry_with(Some(code)), Arc::new(Cache::with_disk(&cache_dir)))
-            .with_events(log.sink());
+        let e = Evaluator::new(
+            registry_with(Some(code)),
+            Arc::new(Cache::with_disk(&cache_dir)),
+        )
+        .with_events(log.sink());
         e.evaluate(&g, &[]).unwrap();
         log.cooked()
     };
@@ -180,9 +200,13 @@ fn the_extension_is_in_the_key() {
     std::fs::write(dir.path().join("a.txt"), "5").unwrap();
     let reg = registry_with(None);
     let e = Evaluator::new(reg, Arc::new(Cache::memory_only()));
-    let ok = e.evaluate(&graph(dir.path(), "ByExtension", "a.num"), &[]).unwrap();
+    let ok = e
+        .evaluate(&graph(dir.path(), "ByExtension", "a.num"), &[])
+        .unwrap();
     assert_eq!(out(&ok), 5.0);
-    let bad = e.evaluate(&graph(dir.path(), "ByExtension", "a.txt"), &[]).unwrap();
+    let bad = e
+        .evaluate(&graph(dir.path(), "ByExtension", "a.txt"), &[])
+        .unwrap();
     assert!(!bad.ok(), "the .txt copy must fail as an uncached run does");
 }
 
@@ -200,7 +224,10 @@ fn an_entry_under_another_key_is_a_reported_miss() {
     let k1 = e.evaluate(&g1, &[]).unwrap().nodes["n"].key.unwrap();
     let k2 = e.evaluate(&g2, &[]).unwrap().nodes["n"].key.unwrap();
     let c = Cache::with_disk(&cache_dir);
-    let (p1, p2) = (c.disk_entry_path(&k1).unwrap(), c.disk_entry_path(&k2).unwrap());
+    let (p1, p2) = (
+        c.disk_entry_path(&k1).unwrap(),
+        c.disk_entry_path(&k2).unwrap(),
+    );
     std::fs::copy(&p1, &p2).unwrap();
     let log = EventLog::new();
     let e2 = Evaluator::new(reg, Arc::new(Cache::with_disk(&cache_dir))).with_events(log.sink());
@@ -230,7 +257,11 @@ fn a_corrupt_entry_is_reported() {
     let e2 = Evaluator::new(reg, Arc::new(Cache::with_disk(&cache_dir))).with_events(log.sink());
     assert_eq!(out(&e2.evaluate(&g, &[]).unwrap()), 1.0);
     assert_eq!(log.cooked(), ["n"]);
-    assert!(warnings(&log).iter().any(|m| m.contains("checksum")), "{:?}", warnings(&log));
+    assert!(
+        warnings(&log).iter().any(|m| m.contains("checksum")),
+        "{:?}",
+        warnings(&log)
+    );
 }
 
 /// A folder with symbolic links back to itself is digested in bounded time (each real folder once).
@@ -246,7 +277,9 @@ fn a_symlink_loop_in_a_folder_param_terminates() {
     std::os::unix::fs::symlink(&cap, cap.join("depth/back")).unwrap();
     let e = Evaluator::new(registry_with(None), Arc::new(Cache::memory_only()));
     let t0 = std::time::Instant::now();
-    let r = e.evaluate(&graph(dir.path(), "CountDir", "cap"), &[]).unwrap();
+    let r = e
+        .evaluate(&graph(dir.path(), "CountDir", "cap"), &[])
+        .unwrap();
     assert!(r.ok());
     assert_eq!(out(&r), 2.0);
     assert!(t0.elapsed().as_secs() < 10);
@@ -263,7 +296,9 @@ fn an_unusable_cache_folder_is_reported() {
     assert!(cache.check_disk().is_err());
     let log = EventLog::new();
     let e = Evaluator::new(registry_with(None), Arc::new(cache)).with_events(log.sink());
-    let r = e.evaluate(&graph(dir.path(), "ByExtension", "one.num"), &[]).unwrap();
+    let r = e
+        .evaluate(&graph(dir.path(), "ByExtension", "one.num"), &[])
+        .unwrap();
     assert!(r.ok());
     let w = warnings(&log);
     assert_eq!(w.len(), 1, "{w:?}");

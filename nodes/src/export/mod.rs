@@ -37,21 +37,6 @@ t4d_runtime::params! {
     }
 }
 
-/// Write one file atomically, record it, and add it to `files`.
-fn write_file(
-    ctx: &CookCtx,
-    files: &mut Files,
-    path: &Path,
-    bytes: &[u8],
-) -> Result<(), NodeError> {
-    write_atomic(path, bytes).map_err(|e| NodeError::io(path, e))?;
-    ctx.wrote(path);
-    files
-        .files
-        .push((path.display().to_string(), Digest::of(bytes).hex()));
-    Ok(())
-}
-
 fn missing(param: &str, input: &str) -> NodeError {
     NodeError::invalid(format!(
         "Export: param `{param}` is set but input `{input}` is not connected (connect it or set `{param}` to \"\")"
@@ -190,16 +175,25 @@ impl Node for Export {
             skeleton.as_deref(),
             sequence.as_deref(),
         )?;
+        ctx.check_cancel()?;
+        // All files are staged first and renamed together: a failure (a full disk) replaces none of them, and
+        // the glb never appears beside a BVH of another run.
+        let staged: Vec<(&Path, &[u8])> = todo
+            .iter()
+            .map(|(p, b)| (p.as_path(), b.as_slice()))
+            .collect();
+        write_atomic_all(&staged).map_err(|e| {
+            let names: Vec<String> = todo.iter().map(|(p, _)| p.display().to_string()).collect();
+            NodeError::invalid(format!("Export: writing {}: {e}", names.join(", ")))
+        })?;
         let mut files = Files::default();
-        let n = todo.len().max(1);
-        for (i, (path, bytes)) in todo.iter().enumerate() {
-            ctx.check_cancel()?;
-            write_file(ctx, &mut files, path, bytes)?;
-            ctx.progress(
-                (i + 1) as f64 / n as f64,
-                format!("wrote {}", path.display()),
-            );
+        for (path, bytes) in &todo {
+            ctx.wrote(path);
+            files
+                .files
+                .push((path.display().to_string(), Digest::of(bytes).hex()));
         }
+        ctx.progress(1.0, format!("wrote {} file(s)", todo.len()));
         Outputs::new().with("files", files)
     }
 }

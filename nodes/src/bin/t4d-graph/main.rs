@@ -270,7 +270,9 @@ fn evaluator(registry: &Arc<Registry>, graph: &Path, args: &EvalArgs) -> Evaluat
         match c.check_disk() {
             Ok(()) => c,
             Err(e) => {
-                eprintln!("warning: the disk cache is unusable ({e}); running with a memory cache only");
+                eprintln!(
+                    "warning: the disk cache is unusable ({e}); running with a memory cache only"
+                );
                 Cache::memory_only()
             }
         }
