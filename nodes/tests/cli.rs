@@ -232,3 +232,76 @@ fn watch_re_evaluates_on_change_and_survives_a_bad_edit() {
     assert!(ok3, "a bad edit is reported; output: {:#?}", seen.borrow());
     assert!(ok4, "watching goes on after a bad edit");
 }
+
+#[test]
+fn bench_rejects_zero_repetitions_without_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    for args in [
+        ["bench", "overhead", "--reps", "0"],
+        ["bench", "overhead", "--nodes", "0"],
+        ["bench", "nicp", "--frames", "0"],
+    ] {
+        let (code, _, err) = run(&args, dir.path());
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(err.contains("is not in 1.."), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
+/// A `--report` that cannot be written is an error to show; `watch` goes on and re-evaluates the next edit.
+#[test]
+fn watch_survives_a_failed_report_write() {
+    use std::io::{BufRead, BufReader};
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    std::fs::write(&g, G).unwrap();
+    std::fs::write(
+        dir.path().join("blocker"),
+        "a file, so no folder can be made here",
+    )
+    .unwrap();
+    let mut child = Command::new(bin())
+        .args(["watch", "g.ron", "--no-cache", "--report", "blocker/r.json"])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let (out, err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
+    let tx2 = tx.clone();
+    std::thread::spawn(move || {
+        BufReader::new(out)
+            .lines()
+            .map_while(Result::ok)
+            .for_each(|l| drop(tx.send(l)))
+    });
+    std::thread::spawn(move || {
+        BufReader::new(err)
+            .lines()
+            .map_while(Result::ok)
+            .for_each(|l| drop(tx2.send(format!("ERR {l}"))))
+    });
+    let mut seen = Vec::new();
+    let mut wait_for = |pred: &dyn Fn(&str) -> bool| -> bool {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+        while std::time::Instant::now() < deadline {
+            if let Ok(l) = rx.recv_timeout(std::time::Duration::from_millis(200)) {
+                seen.push(l.clone());
+                if pred(&l) {
+                    return true;
+                }
+            }
+        }
+        false
+    };
+    let reported = wait_for(&|l| l.starts_with("ERR") && l.contains("blocker/r.json"));
+    let watching = reported && wait_for(&|l| l.starts_with("watching"));
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    std::fs::write(&g, G.replace("3.0", "4.0")).unwrap();
+    let again = watching && wait_for(&|l| l.starts_with("sum") && l.contains("out: 6"));
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(reported, "the failed write is reported: {seen:#?}");
+    assert!(watching && again, "watch goes on: {seen:#?}");
+}

@@ -106,15 +106,15 @@ enum Cmd {
     Bench {
         #[arg(default_value = "overhead")]
         what: String,
-        /// Number of nodes for `overhead`.
-        #[arg(long, default_value_t = 200)]
-        nodes: usize,
-        /// Repetitions (default: 20 for `overhead`, 3 for `nicp`).
-        #[arg(long)]
-        reps: Option<usize>,
-        /// Frames registered per repetition for `nicp`.
-        #[arg(long, default_value_t = 20)]
-        frames: usize,
+        /// Number of nodes for `overhead` (at least 1).
+        #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..100_000))]
+        nodes: u64,
+        /// Repetitions (default: 20 for `overhead`, 3 for `nicp`; at least 1).
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        reps: Option<u64>,
+        /// Frames registered per repetition for `nicp` (at least 1).
+        #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..100_000))]
+        frames: u64,
     },
 }
 
@@ -240,8 +240,10 @@ fn run(cli: Cli) -> Result<i32> {
             reps,
             frames,
         } => match what.as_str() {
-            "overhead" => bench_overhead(&registry, nodes, reps.unwrap_or(20)),
-            "nicp" => bench_nicp(frames, reps.unwrap_or(3)),
+            "overhead" => {
+                bench_overhead(&registry, nodes as usize, reps.map_or(20, |r| r as usize))
+            }
+            "nicp" => bench_nicp(frames as usize, reps.map_or(3, |r| r as usize)),
             other => bail!("unknown benchmark `{other}` (available: overhead, nicp)"),
         },
     }
@@ -421,12 +423,57 @@ fn watch(path: &Path, registry: &Arc<Registry>, args: &EvalArgs) -> Result<i32> 
     let mut wanted: Vec<PathBuf> = vec![abs(path)];
     let mut watched: Vec<PathBuf> = Vec::new();
     let mut last_good = false;
+    let is_hit = |paths: &[PathBuf], wanted: &[PathBuf]| {
+        paths.iter().any(|p| {
+            let p = abs(p);
+            wanted
+                .iter()
+                .any(|w| p == *w || (w.is_dir() && p.starts_with(w)))
+        })
+    };
     loop {
         match load_graph(path, registry, args) {
             Ok(g) => {
-                match evaluate(&ev, &g, args) {
+                // Evaluate on a worker; an edit of a watched file meanwhile cancels it (a long NICP is not
+                // finished for inputs that are already stale) and starts over.
+                t4d_runtime::watch::rearm(
+                    &mut watched,
+                    &t4d_runtime::watch::watch_targets(&wanted),
+                    |op| apply_watch(&mut watcher, op),
+                );
+                let (sink, _bars) = progress_sink(args.quiet);
+                let mut ev2 = Evaluator::new(ev.registry().clone(), ev.cache().clone());
+                ev2.set_events(sink);
+                let cancel = ev2.cancel_token();
+                let mut superseded = false;
+                let outcome = std::thread::scope(|s| {
+                    let job = s.spawn(|| ev2.evaluate(&g, &args.target));
+                    while !job.is_finished() {
+                        if let Ok(paths) = rx.recv_timeout(Duration::from_millis(100)) {
+                            if is_hit(&paths, &wanted) && !superseded {
+                                superseded = true;
+                                cancel.cancel();
+                            }
+                        }
+                    }
+                    job.join()
+                });
+                if superseded {
+                    println!("inputs changed during the evaluation: cancelled, starting over");
+                    std::thread::sleep(Duration::from_millis(300));
+                    while rx.try_recv().is_ok() {}
+                    continue;
+                }
+                let outcome = match outcome {
+                    Ok(r) => r.map_err(anyhow::Error::new),
+                    Err(_) => Err(anyhow::anyhow!("internal: the evaluation thread panicked")),
+                };
+                match outcome {
                     Ok(res) => {
-                        finish(&res, args)?;
+                        // A failed report write is an error to show, not a reason to stop watching.
+                        if let Err(e) = finish(&res, args) {
+                            eprintln!("error: {e:#}");
+                        }
                         wanted = res.input_files.iter().map(|p| abs(p)).collect();
                         wanted.push(abs(path));
                     }
@@ -453,13 +500,7 @@ fn watch(path: &Path, registry: &Arc<Registry>, args: &EvalArgs) -> Result<i32> 
         // Block until a wanted file changes, then debounce.
         loop {
             let Ok(paths) = rx.recv() else { return Ok(0) };
-            let hit = paths.iter().any(|p| {
-                let p = abs(p);
-                wanted
-                    .iter()
-                    .any(|w| p == *w || (w.is_dir() && p.starts_with(w)))
-            });
-            if hit {
+            if is_hit(&paths, &wanted) {
                 break;
             }
         }
