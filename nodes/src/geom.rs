@@ -180,6 +180,26 @@ pub fn rotation_from_covariance(h: &Matrix3<f64>) -> Matrix3<f64> {
     v * Matrix3::from_diagonal(&V3::new(1.0, 1.0, d)) * u.transpose()
 }
 
+/// The most memory one node may ask for at once (bytes). A larger estimate is an error naming the params, instead of
+/// an abort when the allocation fails.
+pub const MEMORY_LIMIT: u128 = 4 << 30;
+
+/// `Err` naming `what` (the node and the params that ask for it) when `bytes` exceeds [`MEMORY_LIMIT`].
+pub fn check_memory(
+    bytes: u128,
+    what: impl FnOnce() -> String,
+) -> Result<(), t4d_runtime::NodeError> {
+    if bytes <= MEMORY_LIMIT {
+        return Ok(());
+    }
+    Err(t4d_runtime::NodeError::invalid(format!(
+        "{} would need about {:.1} GB of memory (the limit is {} GB)",
+        what(),
+        bytes as f64 / 1e9,
+        MEMORY_LIMIT >> 30
+    )))
+}
+
 /// Root-mean-square distance between corresponding points.
 pub fn rms(a: &[V3], b: &[V3]) -> f64 {
     let n = a.len().min(b.len());

@@ -41,6 +41,8 @@ pub struct RawSequence {
     /// Name and duration (s) of the sampled clip (`.anime`: file name and nf / fps).
     pub clip: String,
     pub duration: f64,
+    /// Files read (or looked for) besides the loaded file: a `.gltf`'s buffers.
+    pub files: Vec<std::path::PathBuf>,
 }
 
 /// Find a clip by exact name, else by index. The error lists the available clips.
@@ -116,6 +118,16 @@ pub fn load_gltf_variant(
     } else {
         frames
     };
+    // Raw frames, then the welded copy (24 bytes a vertex each).
+    geom::check_memory(n as u128 * scene.vertex_count() as u128 * 48, || {
+        format!(
+                "LoadAnimatedMesh: {n} frames (params `frames` {frames}, `fps` {fps}, clip `{}` of {:.3} s) of {} vertices of {}",
+                c.name,
+                c.duration(),
+                scene.vertex_count(),
+                path.display()
+            )
+    })?;
     let rest = gltf_scene::evaluate(&scene, &scene.rest);
     let out: Vec<Vec<V3>> = (0..n)
         .into_par_iter()
@@ -139,6 +151,7 @@ pub fn load_gltf_variant(
         frames: out,
         clip: c.name.clone(),
         duration: c.duration(),
+        files: asset.files.clone(),
     })
 }
 
@@ -152,7 +165,7 @@ pub struct Anime {
 
 /// Read a DeformingThings4D `.anime` file.
 pub fn read_anime(path: &Path) -> Result<Anime, NodeError> {
-    let bytes = std::fs::read(path).map_err(|e| NodeError::io(path, e))?;
+    let bytes = crate::load_mesh::read_regular_file(path)?;
     parse_anime(&bytes).map_err(|m| NodeError::io(path, format!("not a valid .anime file: {m}")))
 }
 
@@ -264,6 +277,7 @@ pub fn load_anime(path: &Path, fps: f64, frames: usize) -> Result<RawSequence, N
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default(),
         duration: (n.saturating_sub(1)) as f64 / fps,
+        files: Vec::new(),
     })
 }
 
@@ -335,6 +349,19 @@ pub fn load_animated_mesh_variant(
     weld: bool,
     bone_scale: &str,
 ) -> Result<MeshSequence, NodeError> {
+    load_animated_mesh_files(path, clip, fps, frames, scale, weld, bone_scale).map(|(s, _)| s)
+}
+
+/// [`load_animated_mesh_variant`] and the files it read besides `path` (a `.gltf`'s buffers), for the cache.
+pub fn load_animated_mesh_files(
+    path: &Path,
+    clip: &str,
+    fps: f64,
+    frames: usize,
+    scale: f64,
+    weld: bool,
+    bone_scale: &str,
+) -> Result<(MeshSequence, Vec<std::path::PathBuf>), NodeError> {
     if !(fps.is_finite() && fps > 0.0) {
         return Err(NodeError::invalid(format!(
             "param `fps`: {fps} must be > 0"
@@ -357,7 +384,11 @@ pub fn load_animated_mesh_variant(
     } else {
         load_gltf_variant(path, clip, fps, frames, bone_scale)?
     };
-    Ok(finish_sequence(&raw, fps, scale, weld))
+    for (t, f) in raw.frames.iter().enumerate() {
+        crate::load_mesh::check_positions(f, &format!("LoadAnimatedMesh: frame {t}"))
+            .map_err(|m| NodeError::io(path, m))?;
+    }
+    Ok((finish_sequence(&raw, fps, scale, weld), raw.files))
 }
 
 t4d_runtime::params! {
@@ -396,7 +427,7 @@ impl Node for LoadAnimatedMesh {
     fn cook(&self, ctx: &CookCtx, _inputs: &Inputs) -> Result<Outputs, NodeError> {
         let p: LoadAnimatedMeshParams = ctx.params()?;
         ctx.progress(0.0, "loading");
-        let seq = load_animated_mesh_variant(
+        let (seq, files) = load_animated_mesh_files(
             &p.path,
             &p.clip,
             p.fps,
@@ -405,6 +436,9 @@ impl Node for LoadAnimatedMesh {
             p.weld,
             &p.bone_scale,
         )?;
+        for f in files {
+            ctx.read(f);
+        }
         let frame0 = seq.mesh.clone();
         ctx.progress(1.0, "loaded");
         Outputs::new().with("sequence", seq)?.with("frame0", frame0)
@@ -782,6 +816,37 @@ mod tests {
         let path = dir.join("bend.gltf");
         std::fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
         path
+    }
+
+    #[test]
+    fn gltf_buffers_are_recorded_and_frame_memory_is_bounded() {
+        let dir = tempfile::tempdir().unwrap();
+        // The two-joint file with its buffer moved from a data URI to `skin.bin`.
+        let embedded = two_joint_gltf(dir.path());
+        let bin = gltf_scene::open(&embedded).unwrap().buffers[0].0.clone();
+        std::fs::write(dir.path().join("skin.bin"), &bin).unwrap();
+        let mut json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&embedded).unwrap()).unwrap();
+        json["buffers"][0]["uri"] = "skin.bin".into();
+        let path = dir.path().join("skin.gltf");
+        std::fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
+        let (seq, files) = load_animated_mesh_files(&path, "bend", 4.0, 3, 1.0, false, "").unwrap();
+        assert_eq!(seq.frames.len(), 3);
+        assert_eq!(files, vec![dir.path().join("skin.bin")]);
+        assert_eq!(
+            seq,
+            load_animated_mesh(&embedded, "bend", 4.0, 3, 1.0, false).unwrap()
+        );
+        std::fs::remove_file(dir.path().join("skin.bin")).unwrap();
+        let e = load_animated_mesh(&path, "bend", 4.0, 3, 1.0, false).unwrap_err();
+        assert!(e.to_string().contains("skin.bin"), "{e}");
+        // 100 000 frames of the bundled fox's 1728 vertices: 8 GB asked for by params in range.
+        let e = load_animated_mesh(&fox(), "Walk", 1000.0, 100_000, 1.0, true).unwrap_err();
+        let e = e.to_string();
+        assert!(
+            e.contains("LoadAnimatedMesh: 100000 frames") && e.contains("GB"),
+            "{e}"
+        );
     }
 
     #[test]

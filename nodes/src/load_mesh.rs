@@ -8,13 +8,71 @@
 //! With `weld` coincident vertices are merged ([`geom::weld`]). The `info` output reports vertex, triangle and
 //! component counts, open edges and the extent.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use t4d_runtime::prelude::*;
 
 use crate::geom;
 use crate::load_animated_mesh::{gltf_scene, open_edge_count, WELD_TOL};
 use crate::types::{Mesh, Metrics, V3};
+
+/// Largest coordinate a mesh file may hold. Larger (finite) values are certainly corrupt data, and one such vertex
+/// makes the extent so large that welding collapses the whole mesh.
+pub const MAX_COORDINATE: f64 = 1e15;
+
+/// Whether every coordinate of `p` is finite and within ±[`MAX_COORDINATE`].
+pub fn sane_position(p: &V3) -> bool {
+    p.iter().all(|c| c.is_finite() && c.abs() <= MAX_COORDINATE)
+}
+
+/// An error for the first vertex that is not [`sane_position`], if any (`what` names the node and file).
+pub fn check_positions(positions: &[V3], what: &str) -> Result<(), String> {
+    match positions
+        .iter()
+        .enumerate()
+        .find(|(_, p)| !sane_position(p))
+    {
+        None => Ok(()),
+        Some((i, p)) => {
+            let num = |x: f64| {
+                if x.abs() < 1e6 {
+                    x.to_string()
+                } else {
+                    format!("{x:e}")
+                }
+            };
+            Err(format!(
+                "{what}: vertex {i} at ({}, {}, {}) is not finite or beyond ±{MAX_COORDINATE:e}",
+                num(p.x),
+                num(p.y),
+                num(p.z)
+            ))
+        }
+    }
+}
+
+/// The size of a regular file, or an error naming it (a device such as `/dev/zero` or a folder would be read
+/// without end).
+pub fn regular_file_len(path: &Path) -> Result<u64, NodeError> {
+    let m = std::fs::metadata(path).map_err(|e| NodeError::io(path, e))?;
+    if !m.is_file() {
+        return Err(NodeError::io(path, "not a regular file"));
+    }
+    Ok(m.len())
+}
+
+/// Read a whole regular file (see [`regular_file_len`]).
+pub fn read_regular_file(path: &Path) -> Result<Vec<u8>, NodeError> {
+    use std::io::Read;
+    let len = regular_file_len(path)?;
+    let f = std::fs::File::open(path).map_err(|e| NodeError::io(path, e))?;
+    let mut bytes = Vec::with_capacity(usize::try_from(len).unwrap_or(0).saturating_add(1));
+    // Never more than the size the file had when it was checked, should it grow meanwhile.
+    f.take(len)
+        .read_to_end(&mut bytes)
+        .map_err(|e| NodeError::io(path, e))?;
+    Ok(bytes)
+}
 
 /// Parse OFF text (`OFF`, `COFF`, `NOFF`, … header; counts on the header line or the next one).
 pub fn parse_off(text: &str) -> Result<Mesh, String> {
@@ -43,7 +101,9 @@ pub fn parse_off(text: &str) -> Result<Mesh, String> {
     };
     let nv = parse_count(counts.first(), "vertex")?;
     let nf = parse_count(counts.get(1), "face")?;
-    let mut positions = Vec::with_capacity(nv);
+    // A header's counts only bound the reservation by what the text could hold (a vertex line has at least 6
+    // bytes, a face line 8): a 26-byte file claiming 10¹¹ vertices fails at its end, not on allocation.
+    let mut positions = Vec::with_capacity(nv.min(text.len() / 6));
     for k in 0..nv {
         let (ln, l) = lines
             .next()
@@ -54,12 +114,17 @@ pub fn parse_off(text: &str) -> Result<Mesh, String> {
             .map(|t| t.parse::<f64>())
             .collect::<Result<_, _>>()
             .map_err(|_| format!("line {ln}: bad vertex"))?;
-        if c.len() < 3 || c.iter().any(|x| !x.is_finite()) {
-            return Err(format!("line {ln}: a vertex needs 3 finite coordinates"));
+        if c.len() < 3
+            || c.iter()
+                .any(|x| !(x.is_finite() && x.abs() <= MAX_COORDINATE))
+        {
+            return Err(format!(
+                "line {ln}: a vertex needs 3 finite coordinates within ±{MAX_COORDINATE:e}"
+            ));
         }
         positions.push(V3::new(c[0], c[1], c[2]));
     }
-    let mut triangles = Vec::with_capacity(nf);
+    let mut triangles = Vec::with_capacity(nf.min(text.len() / 8));
     for k in 0..nf {
         let (ln, l) = lines
             .next()
@@ -102,8 +167,12 @@ pub fn read_obj(path: &Path) -> Result<Mesh, NodeError> {
         ignore_points: true,
         ignore_lines: true,
     };
-    let (models, _) = tobj::load_obj(path, &opts)
-        .map_err(|e| NodeError::io(path, format!("cannot read OBJ: {e}")))?;
+    let bytes = read_regular_file(path)?;
+    // Materials (`mtllib`) are not used and not opened: a hostile `mtllib /dev/zero` would be read without end.
+    let (models, _) = tobj::load_obj_buf(&mut std::io::Cursor::new(bytes), &opts, |_| {
+        Err(tobj::LoadError::OpenFileFailed)
+    })
+    .map_err(|e| NodeError::io(path, format!("cannot read OBJ: {e}")))?;
     let mut mesh = Mesh::default();
     for m in models {
         let off = mesh.positions.len() as u32;
@@ -122,18 +191,16 @@ pub fn read_obj(path: &Path) -> Result<Mesh, NodeError> {
             mesh.triangles.push([t[0] + off, t[1] + off, t[2] + off]);
         }
     }
-    if mesh
-        .positions
-        .iter()
-        .any(|p| !p.iter().all(|c| c.is_finite()))
-    {
-        return Err(NodeError::io(path, "non-finite vertex coordinates"));
-    }
     Ok(mesh)
 }
 
 /// Read a mesh file by extension: `.obj`, `.off`, `.gltf` / `.glb` (rest pose, merged in world space).
 pub fn read_mesh_file(path: &Path) -> Result<Mesh, NodeError> {
+    read_mesh_file_recording(path, &mut Vec::new())
+}
+
+/// [`read_mesh_file`], pushing on `files` every other file it reads or looks for (a `.gltf`'s buffers).
+pub fn read_mesh_file_recording(path: &Path, files: &mut Vec<PathBuf>) -> Result<Mesh, NodeError> {
     let ext = path
         .extension()
         .map(|e| e.to_string_lossy().to_lowercase())
@@ -141,11 +208,14 @@ pub fn read_mesh_file(path: &Path) -> Result<Mesh, NodeError> {
     let mesh = match ext.as_str() {
         "obj" => read_obj(path)?,
         "off" => {
-            let text = std::fs::read_to_string(path).map_err(|e| NodeError::io(path, e))?;
-            parse_off(&text).map_err(|m| NodeError::io(path, format!("bad OFF file: {m}")))?
+            let text = String::from_utf8(read_regular_file(path)?)
+                .map_err(|_| NodeError::io(path, "bad OFF file: not UTF-8 text"))?;
+            parse_off(&text)
+                .map_err(|m| NodeError::io(path, format!("LoadMesh: bad OFF file: {m}")))?
         }
         "gltf" | "glb" => {
             let asset = gltf_scene::open(path)?;
+            files.extend(asset.files.iter().cloned());
             gltf_scene::rest_mesh(&gltf_scene::read_scene(&asset)?)
         }
         _ => {
@@ -155,25 +225,45 @@ pub fn read_mesh_file(path: &Path) -> Result<Mesh, NodeError> {
             ))
         }
     };
+    check_positions(&mesh.positions, "LoadMesh").map_err(|m| NodeError::io(path, m))?;
     if mesh.positions.is_empty() || mesh.triangles.is_empty() {
-        return Err(NodeError::io(path, "the mesh has no triangles"));
+        return Err(NodeError::io(path, "LoadMesh: the mesh has no triangles"));
     }
     Ok(mesh)
 }
 
 /// Load, scale and optionally weld a mesh; normals are computed. Returns the mesh and its metrics.
 pub fn load_mesh(path: &Path, weld: bool, scale: f64) -> Result<(Mesh, Metrics), NodeError> {
+    load_mesh_recording(path, weld, scale, &mut Vec::new())
+}
+
+/// [`load_mesh`], pushing on `files` every other file it reads or looks for (see [`read_mesh_file_recording`]).
+pub fn load_mesh_recording(
+    path: &Path,
+    weld: bool,
+    scale: f64,
+    files: &mut Vec<PathBuf>,
+) -> Result<(Mesh, Metrics), NodeError> {
     if !(scale.is_finite() && scale != 0.0) {
         return Err(NodeError::invalid(format!(
             "param `scale`: {scale} must be finite and non-zero"
         )));
     }
-    let mut mesh = read_mesh_file(path)?;
+    let mut mesh = read_mesh_file_recording(path, files)?;
     for p in &mut mesh.positions {
         *p *= scale;
     }
     if weld {
         mesh = geom::weld(&mesh, WELD_TOL).0;
+        if mesh.triangles.is_empty() {
+            return Err(NodeError::io(
+                path,
+                format!(
+                    "LoadMesh: no triangle is left after welding (extent {:e}: is a vertex far from the rest?)",
+                    geom::bbox_diagonal(&mesh.positions)
+                ),
+            ));
+        }
     } else {
         // Drop triangles that repeat a vertex; they carry no area and break mesh graphs.
         mesh.triangles
@@ -230,7 +320,13 @@ impl Node for LoadMesh {
     }
     fn cook(&self, ctx: &CookCtx, _inputs: &Inputs) -> Result<Outputs, NodeError> {
         let p: LoadMeshParams = ctx.params()?;
-        let (mesh, info) = load_mesh(&p.path, p.weld, p.scale)?;
+        let mut files = Vec::new();
+        let loaded = load_mesh_recording(&p.path, p.weld, p.scale, &mut files);
+        // Recorded on failure too: creating a missing `.bin` must re-cook.
+        for f in files {
+            ctx.read(f);
+        }
+        let (mesh, info) = loaded?;
         Outputs::new().with("mesh", mesh)?.with("info", info)
     }
 }
@@ -339,6 +435,108 @@ mod tests {
         let empty = dir.path().join("empty.obj");
         std::fs::write(&empty, "# nothing\n").unwrap();
         assert!(load_mesh(&empty, true, 1.0).is_err());
+    }
+
+    #[test]
+    fn header_counts_never_allocate_beyond_the_file() {
+        // 26 bytes claiming 10¹¹ vertices: the old parser reserved 2.4 TB and aborted.
+        let text = "OFF\n99999999999 1 0\n0 0 0\n";
+        assert_eq!(text.len(), 26);
+        let e = parse_off(text).unwrap_err();
+        assert!(
+            e.contains("file ends after 1 of 99999999999 vertices"),
+            "{e}"
+        );
+        let e = parse_off("OFF 3 99999999999 0\n0 0 0\n1 0 0\n0 1 0\n").unwrap_err();
+        assert!(e.contains("file ends after 0 of 99999999999 faces"), "{e}");
+    }
+
+    #[test]
+    fn far_or_infinite_vertices_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let off = dir.path().join("far.off");
+        std::fs::write(
+            &off,
+            "OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1e38\n3 0 1 2\n3 0 1 3\n",
+        )
+        .unwrap();
+        let e = load_mesh(&off, true, 1.0).unwrap_err().to_string();
+        assert!(
+            e.contains("far.off") && e.contains("line 6") && e.contains("1e15"),
+            "{e}"
+        );
+        let obj = dir.path().join("inf.obj");
+        std::fs::write(
+            &obj,
+            "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 inf\nf 1 2 3\nf 1 2 4\n",
+        )
+        .unwrap();
+        let e = load_mesh(&obj, true, 1.0).unwrap_err().to_string();
+        assert!(
+            e.contains("inf.obj") && e.contains("LoadMesh: vertex 3"),
+            "{e}"
+        );
+        let obj = dir.path().join("far.obj");
+        std::fs::write(
+            &obj,
+            "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1e38\nf 1 2 3\nf 1 2 4\n",
+        )
+        .unwrap();
+        let e = load_mesh(&obj, true, 1.0).unwrap_err().to_string();
+        assert!(
+            e.contains("far.obj") && e.contains("vertex 3 at (0, 0, 9.99"),
+            "{e}"
+        );
+        // Far but allowed: welding would collapse the mesh; that is an error naming the file, not an empty mesh.
+        std::fs::write(
+            &obj,
+            "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1e14\nf 1 2 3\nf 1 2 4\n",
+        )
+        .unwrap();
+        let e = load_mesh(&obj, true, 1.0).unwrap_err().to_string();
+        assert!(
+            e.contains("far.obj") && e.contains("no triangle is left after welding"),
+            "{e}"
+        );
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn devices_and_material_files_are_not_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let dev = dir.path().join("zero.off");
+        std::os::unix::fs::symlink("/dev/zero", &dev).unwrap();
+        let e = load_mesh(&dev, true, 1.0).unwrap_err().to_string();
+        assert!(
+            e.contains("zero.off") && e.contains("not a regular file"),
+            "{e}"
+        );
+        let obj = dir.path().join("tri.obj");
+        std::fs::write(
+            &obj,
+            "mtllib /dev/zero\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+        )
+        .unwrap();
+        let (m, _) = load_mesh(&obj, false, 1.0).unwrap();
+        assert_eq!(m.triangles.len(), 1);
+    }
+
+    #[test]
+    fn gltf_buffers_are_recorded() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = crate::load_animated_mesh::gltf_scene::tests::triangle_gltf(
+            dir.path(),
+            "tri.bin",
+            Some("tri.bin"),
+            44,
+        );
+        let mut files = Vec::new();
+        let (m, _) = load_mesh_recording(&path, false, 1.0, &mut files).unwrap();
+        assert_eq!(m.triangles.len(), 1);
+        assert_eq!(files, vec![dir.path().join("tri.bin")]);
+        std::fs::remove_file(dir.path().join("tri.bin")).unwrap();
+        let e = load_mesh(&path, false, 1.0).unwrap_err().to_string();
+        assert!(e.contains("tri.bin"), "{e}");
     }
 
     #[test]

@@ -14,35 +14,41 @@
 //! to the parent rig joint, and the root translation is `M_r(t)·b_r − b_r`. This is exact when the glTF joints keep
 //! their bind-pose offsets to their parents (only rotations animated below the root, no scale), as in Fox.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Matrix4, Point3, UnitQuaternion, Vector3};
 use t4d_runtime::NodeError;
 
 use crate::geom::{bbox_diagonal, pose_rig, topological_joints, vertex_normals};
+use crate::load_animated_mesh::gltf_scene;
 use crate::types::{Animation, Mesh, Quat, Rig, V3};
 
 /// A parsed glTF document with its buffers.
 pub struct GltfData {
     pub document: gltf::Document,
     pub buffers: Vec<gltf::buffer::Data>,
+    /// External files read (or looked for): the `.bin` buffers.
+    pub files: Vec<PathBuf>,
 }
 
-/// Parse glTF/glb bytes; external buffers are resolved against `base`.
+/// Parse glTF/glb bytes; external buffers are resolved inside `base` only (see
+/// [`gltf_scene::import_buffers`](crate::load_animated_mesh::gltf_scene::import_buffers)).
 pub fn parse_gltf(bytes: &[u8], base: Option<&Path>, what: &str) -> Result<GltfData, NodeError> {
     let g = gltf::Gltf::from_slice(bytes)
         .map_err(|e| NodeError::invalid(format!("{what}: not a valid glTF file: {e}")))?;
-    let buffers = gltf::import_buffers(&g.document, base, g.blob)
+    let mut files = Vec::new();
+    let buffers = gltf_scene::import_buffers(&g.document, base, g.blob, &mut files)
         .map_err(|e| NodeError::invalid(format!("{what}: cannot load glTF buffers: {e}")))?;
     Ok(GltfData {
         document: g.document,
         buffers,
+        files,
     })
 }
 
 /// Read and parse a glTF/glb file.
 pub fn load_gltf(path: &Path) -> Result<GltfData, NodeError> {
-    let bytes = std::fs::read(path).map_err(|e| NodeError::io(path, e))?;
+    let bytes = crate::load_mesh::read_regular_file(path)?;
     parse_gltf(&bytes, path.parent(), &path.display().to_string())
 }
 

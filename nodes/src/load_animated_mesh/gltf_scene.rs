@@ -25,20 +25,158 @@ pub struct GltfAsset {
     pub doc: gltf::Document,
     pub buffers: Vec<gltf::buffer::Data>,
     pub path: PathBuf,
+    /// External files read (or looked for) besides `path`: the `.bin` buffers.
+    pub files: Vec<PathBuf>,
 }
 
 /// Open a `.gltf` or `.glb` file and load its buffers (embedded, `.bin` beside it, or data URIs).
 pub fn open(path: &Path) -> Result<GltfAsset, NodeError> {
-    let bytes = std::fs::read(path).map_err(|e| NodeError::io(path, e))?;
+    let bytes = crate::load_mesh::read_regular_file(path)?;
     let g = gltf::Gltf::from_slice(&bytes)
         .map_err(|e| NodeError::io(path, format!("not a valid glTF/glb file: {e}")))?;
-    let buffers = gltf::import_buffers(&g.document, path.parent(), g.blob)
-        .map_err(|e| NodeError::io(path, format!("cannot load glTF buffers: {e}")))?;
+    let mut files = Vec::new();
+    let buffers = import_buffers(&g.document, path.parent(), g.blob, &mut files)
+        .map_err(|m| NodeError::io(path, m))?;
     Ok(GltfAsset {
         doc: g.document,
         buffers,
         path: path.to_path_buf(),
+        files,
     })
+}
+
+/// Decode `%XX` escapes of a URI reference (glTF URIs are percent-encoded).
+fn percent_decode(uri: &str) -> Option<String> {
+    let b = uri.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        let hex = |c: u8| (c as char).to_digit(16);
+        match (
+            b[i],
+            b.get(i + 1).copied().and_then(hex),
+            b.get(i + 2).copied().and_then(hex),
+        ) {
+            (b'%', Some(h), Some(l)) => {
+                out.push((h * 16 + l) as u8);
+                i += 3;
+            }
+            (c, _, _) => {
+                out.push(c);
+                i += 1;
+            }
+        }
+    }
+    String::from_utf8(out).ok()
+}
+
+/// The file a relative URI names inside `base`, or why it may not be read: absolute paths, schemes other than
+/// `data:`, and `..` climbing out of the asset's folder (also through symlinks) are refused.
+pub fn resolve_uri(base: &Path, uri: &str) -> Result<PathBuf, String> {
+    use std::path::Component;
+    if uri.contains(':') {
+        return Err(format!(
+            "URI `{uri}`: only relative file names inside the asset's folder and data: URIs are supported"
+        ));
+    }
+    let rel = percent_decode(uri).ok_or_else(|| format!("URI `{uri}` is not valid UTF-8"))?;
+    let mut parts: Vec<&std::ffi::OsStr> = Vec::new();
+    for c in Path::new(&rel).components() {
+        match c {
+            Component::Normal(n) => parts.push(n),
+            Component::CurDir => {}
+            Component::ParentDir => {
+                if parts.pop().is_none() {
+                    return Err(format!("URI `{uri}` climbs out of the asset's folder"));
+                }
+            }
+            Component::RootDir | Component::Prefix(_) => {
+                return Err(format!(
+                    "URI `{uri}` is an absolute path; only files inside the asset's folder are read"
+                ))
+            }
+        }
+    }
+    if parts.is_empty() {
+        return Err(format!("URI `{uri}` names no file"));
+    }
+    Ok(parts.iter().fold(base.to_path_buf(), |p, n| p.join(n)))
+}
+
+/// Load the buffers of a glTF document: the glb's BIN chunk, data URIs, or regular files inside `base` (the
+/// asset's folder) holding at least the declared `byteLength`. Every external file is pushed on `files` before it
+/// is read, found or not. Errors are messages for the asset's path.
+pub fn import_buffers(
+    doc: &gltf::Document,
+    base: Option<&Path>,
+    mut blob: Option<Vec<u8>>,
+    files: &mut Vec<PathBuf>,
+) -> Result<Vec<gltf::buffer::Data>, String> {
+    let mut out = Vec::new();
+    for buffer in doc.buffers() {
+        let i = buffer.index();
+        let mut data = match buffer.source() {
+            gltf::buffer::Source::Bin => blob.take().ok_or(format!(
+                "buffer {i} refers to the glb BIN chunk, which is missing"
+            ))?,
+            gltf::buffer::Source::Uri(uri) if uri.starts_with("data:") => {
+                gltf::buffer::Data::from_source(buffer.source(), None)
+                    .map_err(|e| format!("buffer {i}: bad data URI: {e}"))?
+                    .0
+            }
+            gltf::buffer::Source::Uri(uri) => {
+                let base = base.ok_or(format!(
+                    "buffer {i}: external file `{uri}` needs the asset's folder"
+                ))?;
+                let file = resolve_uri(base, uri).map_err(|m| format!("buffer {i}: {m}"))?;
+                files.push(file.clone());
+                let folder = if base.as_os_str().is_empty() {
+                    Path::new(".")
+                } else {
+                    base
+                };
+                let inside = match (file.canonicalize(), folder.canonicalize()) {
+                    (Ok(f), Ok(b)) => f.starts_with(b),
+                    (Err(e), _) | (_, Err(e)) => {
+                        return Err(format!(
+                            "buffer {i}: cannot open `{uri}` ({}): {e}",
+                            file.display()
+                        ))
+                    }
+                };
+                if !inside {
+                    return Err(format!(
+                        "buffer {i}: `{uri}` ({}) leads out of the asset's folder through a link",
+                        file.display()
+                    ));
+                }
+                let len = crate::load_mesh::regular_file_len(&file)
+                    .map_err(|e| format!("buffer {i}: `{uri}`: {e}"))?;
+                if len < buffer.length() as u64 {
+                    return Err(format!(
+                        "buffer {i}: `{uri}` ({}) has {len} bytes but byteLength is {}",
+                        file.display(),
+                        buffer.length()
+                    ));
+                }
+                crate::load_mesh::read_regular_file(&file)
+                    .map_err(|e| format!("buffer {i}: `{uri}`: {e}"))?
+            }
+        };
+        if data.len() < buffer.length() {
+            return Err(format!(
+                "buffer {i} has {} bytes but byteLength is {}",
+                data.len(),
+                buffer.length()
+            ));
+        }
+        // As gltf::import_buffers does: pad to a multiple of 4.
+        while data.len() % 4 != 0 {
+            data.push(0);
+        }
+        out.push(gltf::buffer::Data(data));
+    }
+    Ok(out)
 }
 
 impl GltfAsset {
@@ -755,5 +893,116 @@ pub fn rest_mesh(scene: &Scene) -> Mesh {
         triangles: scene.triangles(),
         normals: vec![],
         pixel: vec![],
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// One triangle whose buffer is the external file `uri` (written as `bin` when given) with `byte_length`.
+    pub(crate) fn triangle_gltf(
+        dir: &Path,
+        uri: &str,
+        bin: Option<&str>,
+        byte_length: usize,
+    ) -> PathBuf {
+        let mut buf: Vec<u8> = [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+            .iter()
+            .flat_map(|x| x.to_le_bytes())
+            .collect();
+        buf.extend([0u8, 0, 1, 0, 2, 0, 0, 0]);
+        if let Some(name) = bin {
+            std::fs::write(dir.join(name), &buf).unwrap();
+        }
+        let json = serde_json::json!({
+            "asset": {"version": "2.0"},
+            "scene": 0,
+            "scenes": [{"nodes": [0]}],
+            "nodes": [{"mesh": 0}],
+            "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+            "buffers": [{"uri": uri, "byteLength": byte_length}],
+            "bufferViews": [
+                {"buffer": 0, "byteOffset": 0, "byteLength": 36},
+                {"buffer": 0, "byteOffset": 36, "byteLength": 6}
+            ],
+            "accessors": [
+                {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3",
+                 "min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 0.0]},
+                {"bufferView": 1, "componentType": 5123, "count": 3, "type": "SCALAR"}
+            ]
+        });
+        let path = dir.join("tri.gltf");
+        std::fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
+        path
+    }
+
+    fn open_err(path: &Path) -> String {
+        match open(path) {
+            Ok(_) => panic!("{} opened", path.display()),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn external_buffer_is_read_and_recorded() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = triangle_gltf(
+            dir.path(),
+            "sub/../tri%20data.bin",
+            Some("tri data.bin"),
+            44,
+        );
+        let asset = open(&path).unwrap();
+        assert_eq!(asset.files, vec![dir.path().join("tri data.bin")]);
+        assert_eq!(read_scene(&asset).unwrap().vertex_count(), 3);
+    }
+
+    #[test]
+    fn buffer_uris_stay_inside_the_assets_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        let inner = dir.path().join("asset");
+        std::fs::create_dir(&inner).unwrap();
+        std::fs::write(dir.path().join("outside.bin"), [0u8; 44]).unwrap();
+        // An absolute path to a device: refused before it is opened (the old loader read it without end).
+        let e = open_err(&triangle_gltf(&inner, "/dev/zero", None, 44));
+        assert!(e.contains("tri.gltf") && e.contains("absolute"), "{e}");
+        let e = open_err(&triangle_gltf(&inner, "file:///dev/zero", None, 44));
+        assert!(e.contains("only relative"), "{e}");
+        let e = open_err(&triangle_gltf(&inner, "../outside.bin", None, 44));
+        assert!(e.contains("climbs out"), "{e}");
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::symlink("/dev/zero", inner.join("zero.bin")).unwrap();
+            let e = open_err(&triangle_gltf(&inner, "zero.bin", None, 44));
+            assert!(e.contains("link"), "{e}");
+            std::os::unix::fs::symlink(dir.path().join("outside.bin"), inner.join("out.bin"))
+                .unwrap();
+            let e = open_err(&triangle_gltf(&inner, "out.bin", None, 44));
+            assert!(e.contains("out of the asset's folder"), "{e}");
+        }
+        std::fs::create_dir(inner.join("folder.bin")).unwrap();
+        let e = open_err(&triangle_gltf(&inner, "folder.bin", None, 44));
+        assert!(e.contains("not a regular file"), "{e}");
+    }
+
+    #[test]
+    fn missing_or_short_buffer_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = triangle_gltf(dir.path(), "mesh.bin", None, 44);
+        let e = open_err(&path);
+        assert!(e.contains("tri.gltf") && e.contains("mesh.bin"), "{e}");
+        // Looked for, not found: still recorded (through the loaders' lists), so that creating it re-cooks.
+        let mut files = Vec::new();
+        let g = gltf::Gltf::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        assert!(import_buffers(&g.document, Some(dir.path()), None, &mut files).is_err());
+        assert_eq!(files, vec![dir.path().join("mesh.bin")]);
+        let path = triangle_gltf(dir.path(), "mesh.bin", Some("mesh.bin"), 1 << 40);
+        let e = open_err(&path);
+        assert!(
+            e.contains("has 44 bytes but byteLength is 1099511627776"),
+            "{e}"
+        );
     }
 }
