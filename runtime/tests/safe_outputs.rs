@@ -103,7 +103,10 @@ fn two_outputs_on_one_path_are_refused() {
         "mesh.obj",
         r#""path": "out/a.glb", "side_path": "out/a.glb""#,
     );
-    assert!(e.contains("also written by node `out` (param `path`)"), "{e}");
+    assert!(
+        e.contains("also written by node `out` (param `path`)"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -129,7 +132,10 @@ fn infinite_floats_are_refused() {
     let d = setup();
     for lit in ["1e309", "inf", "-inf"] {
         let e = errors(d.path(), "mesh.obj", &format!(r#""gain": {lit}"#));
-        assert!(e.contains("param `gain`") && e.contains("not a finite number"), "{lit}: {e}");
+        assert!(
+            e.contains("param `gain`") && e.contains("not a finite number"),
+            "{lit}: {e}"
+        );
     }
 }
 
@@ -143,21 +149,32 @@ fn duplicate_ids_and_params_are_located_errors() {
         "a": (type: "Read"),
     },
 )"#;
-    let e = Graph::parse(dup_node, Some(&d.path().join("g.ron")), d.path().to_path_buf())
-        .err()
-        .map(|e| e.to_string())
-        .unwrap_or_default();
-    assert!(e.contains("duplicate key \"a\"") && e.contains("g.ron:5:"), "{e}");
+    let e = Graph::parse(
+        dup_node,
+        Some(&d.path().join("g.ron")),
+        d.path().to_path_buf(),
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
+    assert!(
+        e.contains("duplicate key \"a\"") && e.contains("g.ron:5:"),
+        "{e}"
+    );
     let dup_param = r#"(
     version: 1,
     nodes: {
         "a": (type: "Read", params: { "path": "x", "path": "y" }),
     },
 )"#;
-    let e = Graph::parse(dup_param, Some(&d.path().join("g.ron")), d.path().to_path_buf())
-        .err()
-        .map(|e| e.to_string())
-        .unwrap_or_default();
+    let e = Graph::parse(
+        dup_param,
+        Some(&d.path().join("g.ron")),
+        d.path().to_path_buf(),
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
     assert!(e.contains("duplicate key \"path\""), "{e}");
 }
 
