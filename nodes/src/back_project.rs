@@ -331,14 +331,32 @@ pub fn back_project(
             for (i, p) in pts.iter().enumerate() {
                 if valid(p) {
                     let (pw, nw) = to_world(*p, normals[i]);
+                    if !(crate::load_mesh::sane_position(p) && crate::load_mesh::sane_position(&pw)) {
+                        return Err(NodeError::invalid(format!(
+                            "BackProject: frame {f}, pixel ({}, {}) at depth {} m back-projects to ({:e}, {:e}, \
+                             {:e}): not finite or beyond ±{:e}; check the camera's intrinsics (fx {} fy {} cx {} \
+                             cy {}) and cam_to_world",
+                            i % w,
+                            i / w,
+                            fr.depth[i],
+                            pw.x,
+                            pw.y,
+                            pw.z,
+                            crate::load_mesh::MAX_COORDINATE,
+                            cam.fx,
+                            cam.fy,
+                            cam.cx,
+                            cam.cy
+                        )));
+                    }
                     cloud.points.push(pw);
                     cloud.normals.push(nw);
                     cloud.pixel.push(i as u32);
                 }
             }
-            (cloud, (f == s.source_frame).then_some(pts))
+            Ok((cloud, (f == s.source_frame).then_some(pts)))
         })
-        .collect();
+        .collect::<Result<_, NodeError>>()?;
     let mut frames = Vec::with_capacity(clouds.len());
     let mut source_points = None;
     for (c, p) in clouds {
@@ -729,6 +747,31 @@ mod tests {
         }
         assert!(worst <= 0.0006, "world worst {worst}");
         assert!(wclouds.frames[1].points.iter().all(|p| p.norm() < 0.6));
+    }
+
+    #[test]
+    fn absurd_cameras_are_errors_not_infinite_points() {
+        let s = BackProjectSettings::default();
+        // `443 0 1e300` in intrinsics.txt: finite but absurd; the old code emitted infinite points, "extent inf".
+        let mut cam = small_camera(4, 4);
+        cam.cx = 1e300;
+        let e = back_project(&video(cam, vec![1.0; 16], None), &s)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("BackProject") && e.contains("principal point"),
+            "{e}"
+        );
+        // A finite cam_to_world that throws the points beyond any real extent.
+        let mut cam = small_camera(4, 4);
+        cam.cam_to_world[(0, 3)] = 1e300;
+        let e = back_project(&video(cam, vec![1.0; 16], None), &s)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("BackProject: frame 0, pixel (0, 0)") && e.contains("cam_to_world"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -13,6 +13,12 @@
 //! Explicit patterns are relative to `path`, with `*`/`?` wildcards and printf-style `%06d` standing for the
 //! frame number. PNG depth is `raw · depth_scale` metres; depths outside `(near, far]` become 0. Masks are
 //! stored as 255 (object) / 0. Frames are decoded in parallel (rayon).
+//!
+//! Two depth files with one frame number (`0001.png` and `1.png`, or `0001.png` and `0001.exr`) are an error, as
+//! are two masks of one frame that differ only in how the number is written; masks of several objects of a frame
+//! (`0001_shirt.png`, `0001_arm.png`) are united. When masks are found, a frame without one is an error unless
+//! `partial_masks` is set. Intrinsics must be plausible (focal lengths and principal point within the ranges of
+//! [`check_intrinsics`](crate::render_depth::check_intrinsics)).
 
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
@@ -38,6 +44,7 @@ t4d_runtime::params! {
         last_frame: i64 = -1, "index of the last frame to load (inclusive; -1 = all)", range(-1.0, 1e7);
         stride: u32 = 1, "load every n-th frame", range(1.0, 1e4);
         fps: f64 = 30.0, "frame rate of the video", range(0.01, 1000.0), unit("Hz");
+        partial_masks: bool = false, "allow depth frames without a mask when others have one (DeepDeform masks only its annotated frames); those frames keep every pixel";
     }
 }
 
@@ -49,6 +56,10 @@ pub struct DepthFiles {
     pub masks: Vec<Vec<PathBuf>>,
     pub intrinsics: PathBuf,
     pub extrinsics: Option<PathBuf>,
+    /// Files read or looked for that the `path` folder's own hash does not cover: intrinsics / extrinsics
+    /// candidates (found or not, here and in the parent folder) and depth or mask files outside `path`. The node
+    /// records them for the cache (creating a missing candidate re-cooks).
+    pub read: Vec<PathBuf>,
 }
 
 /// Whether a file name matches a glob with `*` (any run) and `?` (one character).
@@ -242,11 +253,13 @@ fn masks_for(depth: &Path, masks: &[PathBuf]) -> Vec<PathBuf> {
 }
 
 /// Find an auxiliary text file (intrinsics / extrinsics) in `dir` and its parent.
+/// Every candidate looked at is pushed on `probed`.
 fn find_text_file(
     dir: &Path,
     names: &[&str],
     key: &str,
     prefix: &str,
+    probed: &mut Vec<PathBuf>,
 ) -> Result<Option<PathBuf>, NodeError> {
     let mut dirs = vec![dir.to_path_buf()];
     if let Some(p) = dir.parent() {
@@ -255,6 +268,7 @@ fn find_text_file(
     for d in &dirs {
         for n in names {
             let p = d.join(n);
+            probed.push(p.clone());
             if p.is_file() {
                 return Ok(Some(p));
             }
@@ -268,12 +282,13 @@ fn find_text_file(
             continue;
         }
         let pre = prefix.to_lowercase();
-        if !pre.is_empty() {
-            if let Some(p) = cands.iter().find(|p| lower_name(p).starts_with(&pre)) {
-                return Ok(Some(p.clone()));
-            }
-        }
-        return Ok(Some(cands[0].clone()));
+        let found = cands
+            .iter()
+            .find(|p| !pre.is_empty() && lower_name(p).starts_with(&pre))
+            .unwrap_or(&cands[0])
+            .clone();
+        probed.push(found.clone());
+        return Ok(Some(found));
     }
     Ok(None)
 }
@@ -318,23 +333,13 @@ pub fn parse_intrinsics(path: &Path) -> Result<(f64, f64, f64, f64), NodeError> 
             return Err(NodeError::io(
                 path,
                 format!(
-                    "intrinsics: expected a 3×3 or 4×4 matrix (or fx fy cx cy), found {n} numbers"
+                    "DepthLoader: intrinsics: expected a 3×3 or 4×4 matrix (or fx fy cx cy), found {n} numbers"
                 ),
             ))
         }
     };
-    if !(fx.is_finite()
-        && fy.is_finite()
-        && cx.is_finite()
-        && cy.is_finite()
-        && fx > 0.0
-        && fy > 0.0)
-    {
-        return Err(NodeError::io(
-            path,
-            format!("intrinsics: bad focal lengths / centre fx {fx} fy {fy} cx {cx} cy {cy}"),
-        ));
-    }
+    crate::render_depth::check_intrinsics(fx, fy, cx, cy)
+        .map_err(|m| NodeError::io(path, format!("DepthLoader: intrinsics: {m}")))?;
     Ok((fx, fy, cx, cy))
 }
 
@@ -353,7 +358,7 @@ pub fn parse_extrinsics(path: &Path) -> Result<M4, NodeError> {
         n => {
             return Err(NodeError::io(
                 path,
-                format!("extrinsics: expected a 4×4 matrix, found {n} numbers"),
+                format!("DepthLoader: extrinsics: expected a 4×4 matrix, found {n} numbers"),
             ))
         }
     }
@@ -363,7 +368,7 @@ pub fn parse_extrinsics(path: &Path) -> Result<M4, NodeError> {
     {
         return Err(NodeError::io(
             path,
-            "extrinsics: not a finite rigid transform (last row must be 0 0 0 1)",
+            "DepthLoader: extrinsics: not a finite rigid transform (last row must be 0 0 0 1)",
         ));
     }
     let r = m.fixed_view::<3, 3>(0, 0).into_owned();
@@ -374,7 +379,7 @@ pub fn parse_extrinsics(path: &Path) -> Result<M4, NodeError> {
     {
         return Err(NodeError::io(
             path,
-            "extrinsics: the rotation part is not orthonormal",
+            "DepthLoader: extrinsics: the rotation part is not orthonormal",
         ));
     }
     Ok(m)
@@ -537,13 +542,19 @@ fn load_frame(
     if !any_raw {
         return Err(NodeError::io(
             depth,
-            "frame has no valid depth pixel (all zero / NaN / inf)",
+            "DepthLoader: frame has no valid depth pixel (all zero / NaN / inf)",
         ));
     }
     if !d.iter().any(|x| *x > 0.0) {
+        // EXR depth is metres as stored: only near/far apply to it.
+        let hint = if is_exr(depth) {
+            "check params `near` and `far`".to_string()
+        } else {
+            format!("check params `depth_scale` {depth_scale} m per unit, `near` and `far`")
+        };
         return Err(NodeError::io(
             depth,
-            format!("frame has no depth within near {near} m .. far {far} m (check depth_scale {depth_scale})"),
+            format!("DepthLoader: frame has no depth within near {near} m .. far {far} m ({hint})"),
         ));
     }
     let mut mask: Option<Vec<u8>> = None;
@@ -563,6 +574,41 @@ fn load_frame(
     Ok((w, h, DepthFrame { depth: d, mask }))
 }
 
+/// The first two files of `files` (sorted) that `key` maps to the same value, if any.
+fn same_key<K: Ord>(
+    files: &[PathBuf],
+    key: impl Fn(&Path) -> Option<K>,
+) -> Option<(&PathBuf, &PathBuf)> {
+    let mut keyed: Vec<(K, &PathBuf)> = files.iter().filter_map(|f| Some((key(f)?, f))).collect();
+    keyed.sort_by(|a, b| a.0.cmp(&b.0));
+    keyed
+        .windows(2)
+        .find(|w| w[0].0 == w[1].0)
+        .map(|w| (w[0].1, w[1].1))
+}
+
+/// A mask's identity within its frame: its name with the frame number's digits removed and its extension
+/// (`000001_shirt.png` → `_shirt`), so `0001.png` and `1.png` collide but `0001_shirt.png` and `0001_arm.png`
+/// (two objects of one frame, united) do not.
+fn mask_key(p: &Path) -> Option<(u64, String)> {
+    let k = frame_number(p)?;
+    let stem = p.file_stem()?.to_string_lossy().into_owned();
+    let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
+    let start = stem[..end]
+        .rfind(|c: char| !c.is_ascii_digit())
+        .map_or(0, |i| i + 1);
+    Some((k, format!("{}#{}", &stem[..start], &stem[end..])))
+}
+
+/// Whether `file` lies inside `dir` by name (no `..` after the prefix): files outside are not covered by the
+/// `path` folder's hash.
+fn inside(dir: &Path, file: &Path) -> bool {
+    file.strip_prefix(dir).is_ok_and(|rel| {
+        rel.components()
+            .all(|c| matches!(c, std::path::Component::Normal(_)))
+    })
+}
+
 /// Locate the files of a depth folder for the given params (selection by first/last/stride applied).
 pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
     let dir = p.path.as_path();
@@ -571,8 +617,19 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
         return Err(NodeError::io(
             dir,
             format!(
-                "no depth frames found (depth_pattern `{}`)",
+                "DepthLoader: no depth frames found (depth_pattern `{}`)",
                 p.depth_pattern
+            ),
+        ));
+    }
+    if let Some((a, b)) = same_key(&all, frame_number) {
+        return Err(NodeError::io(
+            dir,
+            format!(
+                "DepthLoader: depth files {} and {} have the same frame number; keep one, or select one kind \
+                 with `depth_pattern`",
+                a.display(),
+                b.display()
             ),
         ));
     }
@@ -584,7 +641,7 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
     let first = p.first_frame as usize;
     if first > last {
         return Err(NodeError::invalid(format!(
-            "param `first_frame` {first} is beyond the last frame {last} ({} depth files in {})",
+            "DepthLoader: param `first_frame` {first} is beyond the last frame {last} ({} depth files in {})",
             all.len(),
             dir.display()
         )));
@@ -595,7 +652,37 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
         .cloned()
         .collect();
     let mask_files = find_mask_files(dir, &p.mask_pattern, &all)?;
-    let masks = depth.iter().map(|d| masks_for(d, &mask_files)).collect();
+    if let Some((a, b)) = same_key(&mask_files, mask_key) {
+        return Err(NodeError::io(
+            dir,
+            format!(
+                "DepthLoader: mask files {} and {} are for the same frame; keep one",
+                a.display(),
+                b.display()
+            ),
+        ));
+    }
+    let masks: Vec<Vec<PathBuf>> = depth.iter().map(|d| masks_for(d, &mask_files)).collect();
+    if !mask_files.is_empty() && !p.partial_masks {
+        if let Some(k) = masks.iter().position(Vec::is_empty) {
+            return Err(NodeError::io(
+                &depth[k],
+                format!(
+                    "DepthLoader: this depth frame has no mask, but {} mask files were found (e.g. {}); add its \
+                     mask, set `mask_pattern` to `none`, or set `partial_masks` to keep every pixel of frames \
+                     without one",
+                    mask_files.len(),
+                    mask_files[0].display()
+                ),
+            ));
+        }
+    }
+    let mut read: Vec<PathBuf> = depth
+        .iter()
+        .chain(masks.iter().flatten())
+        .filter(|f| !inside(dir, f))
+        .cloned()
+        .collect();
     let prefix = depth_prefix(&depth[0]);
     let intrinsics = if p.intrinsics == "auto" {
         find_text_file(
@@ -603,18 +690,23 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
             &["intrinsics.txt", "cam_intr.txt", "camera_intrinsics.txt", "intrinsic.txt", "K.txt"],
             "intr",
             &prefix,
+            &mut read,
         )?
         .ok_or_else(|| {
             NodeError::io(
                 dir,
-                "no intrinsics file found (tried intrinsics.txt, cam_intr.txt, *intr*.txt here and in the \
-                 parent folder); set `intrinsics`",
+                "DepthLoader: no intrinsics file found (tried intrinsics.txt, cam_intr.txt, *intr*.txt here and \
+                 in the parent folder); set `intrinsics`",
             )
         })?
     } else {
         let f = dir.join(&p.intrinsics);
+        read.push(f.clone());
         if !f.is_file() {
-            return Err(NodeError::io(&f, "intrinsics file not found"));
+            return Err(NodeError::io(
+                &f,
+                "DepthLoader: intrinsics file not found (param `intrinsics`)",
+            ));
         }
         f
     };
@@ -631,19 +723,27 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
             ],
             "extr",
             &prefix,
+            &mut read,
         )?
     } else {
         let f = dir.join(&p.extrinsics);
+        read.push(f.clone());
         if !f.is_file() {
-            return Err(NodeError::io(&f, "extrinsics file not found"));
+            return Err(NodeError::io(
+                &f,
+                "DepthLoader: extrinsics file not found (param `extrinsics`)",
+            ));
         }
         Some(f)
     };
+    read.sort();
+    read.dedup();
     Ok(DepthFiles {
         depth,
         masks,
         intrinsics,
         extrinsics,
+        read,
     })
 }
 
@@ -675,12 +775,33 @@ pub fn load_depth_folder(
         Some(e) => parse_extrinsics(e)?,
         None => M4::identity(),
     };
-    let loaded: Vec<(u32, u32, DepthFrame)> = files
-        .depth
+    // The first frame alone gives the size: check the whole video's memory before decoding the rest.
+    let first = load_frame(
+        &files.depth[0],
+        &files.masks[0],
+        p.depth_scale,
+        p.near,
+        p.far,
+    )?;
+    let has_mask = u128::from(first.2.mask.is_some());
+    crate::geom::check_memory(
+        files.depth.len() as u128 * u128::from(first.0) * u128::from(first.1) * (4 + has_mask),
+        || {
+            format!(
+                "DepthLoader: {} frames of {}×{} in {} (params `first_frame`, `last_frame`, `stride`)",
+                files.depth.len(),
+                first.0,
+                first.1,
+                p.path.display()
+            )
+        },
+    )?;
+    let rest: Vec<(u32, u32, DepthFrame)> = files.depth[1..]
         .par_iter()
-        .zip(files.masks.par_iter())
+        .zip(files.masks[1..].par_iter())
         .map(|(d, m)| load_frame(d, m, p.depth_scale, p.near, p.far))
         .collect::<Result<_, _>>()?;
+    let loaded: Vec<(u32, u32, DepthFrame)> = std::iter::once(first).chain(rest).collect();
     let (w, h) = (loaded[0].0, loaded[0].1);
     for (i, (fw, fh, _)) in loaded.iter().enumerate() {
         if (*fw, *fh) != (w, h) {
@@ -718,7 +839,7 @@ impl Node for DepthLoader {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "DepthLoader",
-            2,
+            3,
             "Sources",
             "A folder of depth frames (16-bit PNG or EXR) plus intrinsics → depth video in metres and its camera.",
         )
@@ -730,6 +851,9 @@ impl Node for DepthLoader {
         let p: DepthLoaderParams = ctx.params()?;
         ctx.progress(0.0, "decoding depth frames");
         let (video, camera, files) = load_depth_folder(&p)?;
+        for f in &files.read {
+            ctx.read(f);
+        }
         ctx.progress(1.0, format!("{} frames", files.depth.len()));
         Outputs::new().with("video", video)?.with("camera", camera)
     }
@@ -825,6 +949,12 @@ mod tests {
         m[5 * 16 + 7] = 1;
         write_png8(&d.join("mask/000002_shirt.png"), 16, 12, &m);
         std::fs::write(d.join("intrinsics.txt"), K3).unwrap();
+        // Frames 1 and 10 have no mask: allowed with `partial_masks` only.
+        assert!(load_depth_folder(&params(d)).is_err());
+        let params = |d: &Path| DepthLoaderParams {
+            partial_masks: true,
+            ..params(d)
+        };
         let (v, cam, files) = load_depth_folder(&params(d)).unwrap();
         assert_eq!(v.frames.len(), 3);
         let names: Vec<String> = files.depth.iter().map(|p| lower_name(p)).collect();
@@ -1010,11 +1140,147 @@ mod tests {
         // Mask of the wrong size.
         write_png16(&d.join("depth/000001.png"), 8, 6, &box_frame(8, 6, 900));
         std::fs::create_dir(d.join("mask")).unwrap();
+        write_png8(&d.join("mask/000000.png"), 8, 6, &[1; 48]);
         write_png8(&d.join("mask/000001.png"), 4, 4, &[1; 16]);
         let e = load_depth_folder(&params(d)).unwrap_err().to_string();
         assert!(e.contains("mask") && e.contains("000001.png"), "{e}");
         // A folder that does not exist.
         assert!(load_depth_folder(&params(&d.join("nope"))).is_err());
+    }
+
+    #[test]
+    fn absurd_intrinsics_are_rejected_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        write_png16(&d.join("depth_000000.png"), 8, 6, &box_frame(8, 6, 1000));
+        // Finite but absurd: BackProject used to emit infinite positions from it ("extent inf", exit 0).
+        std::fs::write(d.join("intrinsics.txt"), "443 0 1e300\n0 443 250\n0 0 1\n").unwrap();
+        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        assert!(
+            e.contains("intrinsics.txt")
+                && e.contains("DepthLoader")
+                && e.contains("principal point"),
+            "{e}"
+        );
+        std::fs::write(d.join("intrinsics.txt"), "1e300 0 4\n0 443 3\n0 0 1\n").unwrap();
+        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        assert!(e.contains("focal lengths"), "{e}");
+    }
+
+    #[test]
+    fn exr_range_error_gives_exr_advice() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        write_exr(&d.join("0001.exr"), 4, 4, vec![50.0; 16]);
+        std::fs::write(d.join("intrinsics.txt"), K3).unwrap();
+        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        assert!(e.contains("near") && !e.contains("depth_scale"), "{e}");
+        write_png16(&d.join("0001.png"), 4, 4, &[50000; 16]);
+        std::fs::remove_file(d.join("0001.exr")).unwrap();
+        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        assert!(e.contains("depth_scale"), "{e}");
+    }
+
+    #[test]
+    fn missing_masks_and_repeated_frame_numbers_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        std::fs::create_dir(d.join("depth")).unwrap();
+        std::fs::create_dir(d.join("mask")).unwrap();
+        std::fs::write(d.join("intrinsics.txt"), K3).unwrap();
+        for i in 0..3 {
+            write_png16(
+                &d.join(format!("depth/{i:04}.png")),
+                8,
+                6,
+                &box_frame(8, 6, 1000),
+            );
+        }
+        write_png8(&d.join("mask/0000.png"), 8, 6, &[255; 48]);
+        write_png8(&d.join("mask/0002.png"), 8, 6, &[255; 48]);
+        // Frame 1 has no mask: the old loader used every pixel of it silently.
+        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        assert!(
+            e.contains("0001.png") && e.contains("no mask") && e.contains("partial_masks"),
+            "{e}"
+        );
+        let partial = DepthLoaderParams {
+            partial_masks: true,
+            ..params(d)
+        };
+        let (v, _, _) = load_depth_folder(&partial).unwrap();
+        assert!(v.frames[0].mask.is_some() && v.frames[1].mask.is_none());
+        write_png8(&d.join("mask/0001.png"), 8, 6, &[255; 48]);
+        assert!(load_depth_folder(&params(d)).is_ok());
+        // Two objects of one frame are united; the same mask under two spellings of its number is an error.
+        write_png8(&d.join("mask/0001_arm.png"), 8, 6, &[255; 48]);
+        assert!(load_depth_folder(&params(d)).is_ok());
+        write_png8(&d.join("mask/1.png"), 8, 6, &[255; 48]);
+        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        assert!(
+            e.contains("0001.png") && e.contains("1.png") && e.contains("same frame"),
+            "{e}"
+        );
+        std::fs::remove_file(d.join("mask/1.png")).unwrap();
+        // Depth frames: `0001.png` and `1.png`, or `0001.png` and `0001.exr`.
+        write_png16(&d.join("depth/1.png"), 8, 6, &box_frame(8, 6, 1000));
+        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        assert!(
+            e.contains("depth/0001.png") && e.contains("depth/1.png"),
+            "{e}"
+        );
+        std::fs::remove_file(d.join("depth/1.png")).unwrap();
+        write_exr(&d.join("depth/0001.exr"), 8, 6, vec![1.0; 48]);
+        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        assert!(
+            e.contains("0001.exr") && e.contains("same frame number"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn files_outside_the_folder_are_recorded() {
+        let root = tempfile::tempdir().unwrap();
+        let cap = root.path().join("capture");
+        std::fs::create_dir_all(cap.join("depth")).unwrap();
+        write_png16(&cap.join("depth/0000.png"), 8, 6, &box_frame(8, 6, 1000));
+        // Intrinsics in the parent folder; no extrinsics anywhere.
+        std::fs::write(root.path().join("intrinsics.txt"), K3).unwrap();
+        let p = DepthLoaderParams {
+            use_extrinsics: true,
+            ..params(&cap)
+        };
+        let (_, _, files) = load_depth_folder(&p).unwrap();
+        assert_eq!(files.intrinsics, root.path().join("intrinsics.txt"));
+        for f in [
+            root.path().join("intrinsics.txt"),
+            cap.join("intrinsics.txt"),
+            root.path().join("cam_to_world.txt"),
+            root.path().join("extrinsics.txt"),
+        ] {
+            assert!(files.read.contains(&f), "{f:?} not in {:?}", files.read);
+        }
+        assert!(!files.read.contains(&cap.join("depth/0000.png")));
+        // Depth frames named outside `path`, an intrinsics file named outside it.
+        let other = root.path().join("other");
+        std::fs::create_dir(&other).unwrap();
+        write_png16(&other.join("0005.png"), 8, 6, &box_frame(8, 6, 1000));
+        let p = DepthLoaderParams {
+            depth_pattern: "../other/*.png".into(),
+            intrinsics: "../intrinsics.txt".into(),
+            ..params(&cap)
+        };
+        let (_, _, files) = load_depth_folder(&p).unwrap();
+        assert!(
+            files.read.contains(&cap.join("../other/0005.png")),
+            "{:?}",
+            files.read
+        );
+        assert!(
+            files.read.contains(&cap.join("../intrinsics.txt")),
+            "{:?}",
+            files.read
+        );
     }
 
     #[test]
@@ -1089,7 +1355,16 @@ mod tests {
     #[test]
     fn real_deepdeform() {
         if let Some(dir) = shared("deepdeform-seq258") {
-            let (v, cam, files) = load_depth_folder(&params(&dir)).unwrap();
+            // Only frame 0 is annotated with a mask.
+            assert!(load_depth_folder(&params(&dir))
+                .unwrap_err()
+                .to_string()
+                .contains("partial_masks"));
+            let p = DepthLoaderParams {
+                partial_masks: true,
+                ..params(&dir)
+            };
+            let (v, cam, files) = load_depth_folder(&p).unwrap();
             assert_eq!(v.frames.len(), 2);
             assert!((cam.fx - 575.548).abs() < 1e-3 && (cam.fy - 577.46).abs() < 1e-3);
             assert_eq!(files.masks[0].len(), 1);

@@ -219,17 +219,29 @@ pub fn check_camera(cam: &Camera, node: &str) -> Result<(), NodeError> {
             cam.width, cam.height
         )));
     }
-    if !(cam.fx.is_finite() && cam.fy.is_finite() && cam.fx > 0.0 && cam.fy > 0.0) {
-        return Err(NodeError::invalid(format!(
-            "{node}: focal lengths fx {} fy {} must be finite and positive",
-            cam.fx, cam.fy
-        )));
+    check_intrinsics(cam.fx, cam.fy, cam.cx, cam.cy)
+        .map_err(|m| NodeError::invalid(format!("{node}: {m}")))
+}
+
+/// Largest principal-point coordinate (px) of a plausible camera.
+pub const MAX_PRINCIPAL_POINT: f64 = 1e7;
+/// Range of plausible focal lengths (px).
+pub const FOCAL_RANGE: (f64, f64) = (1e-6, 1e9);
+
+/// Whether pinhole intrinsics are finite and plausible: focal lengths in [`FOCAL_RANGE`], principal point within
+/// ±[`MAX_PRINCIPAL_POINT`]. Absurd but finite values (a principal point of 1e300) would back-project to infinite
+/// points.
+pub fn check_intrinsics(fx: f64, fy: f64, cx: f64, cy: f64) -> Result<(), String> {
+    let (lo, hi) = FOCAL_RANGE;
+    if !(fx >= lo && fx <= hi && fy >= lo && fy <= hi) {
+        return Err(format!(
+            "focal lengths fx {fx} fy {fy} must be finite and in [{lo:e}, {hi:e}] px"
+        ));
     }
-    if !(cam.cx.is_finite() && cam.cy.is_finite()) {
-        return Err(NodeError::invalid(format!(
-            "{node}: principal point ({}, {}) is not finite",
-            cam.cx, cam.cy
-        )));
+    if !(cx.abs() <= MAX_PRINCIPAL_POINT && cy.abs() <= MAX_PRINCIPAL_POINT) {
+        return Err(format!(
+            "principal point ({cx}, {cy}) must be finite and within ±{MAX_PRINCIPAL_POINT:e} px"
+        ));
     }
     Ok(())
 }
@@ -478,6 +490,17 @@ pub fn render_depth(seq: &MeshSequence, s: &RenderSettings) -> Result<Render, No
             seq.fps
         )));
     }
+    // Output depth and mask per pixel and frame, plus a z-buffer, triangle and barycentric image per frame in
+    // flight (ground truth, sparse, comes on top of it).
+    let px = s.camera.pixels() as u128;
+    let nf = seq.frames.len() as u128;
+    let in_flight = nf.min(rayon::current_num_threads() as u128);
+    crate::geom::check_memory(nf * px * 5 + in_flight * px * 20, || {
+        format!(
+            "RenderDepth: {} frames at {}×{} (params `width`, `height`; the sequence's frame count)",
+            nf, s.camera.width, s.camera.height
+        )
+    })?;
     let (centre, diag) = motion_bounds(seq)?;
     let scale = s.object_size_m / diag;
     let model_to_world = affine(&(M3::identity() * scale), &(-centre * scale));
@@ -926,6 +949,23 @@ pub(crate) mod tests {
             object_size_m: size,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn huge_render_is_an_error_not_an_abort() {
+        // 8192×8192 × 60 frames: every param in range, 20 GB of output; the old code aborted in `rasterize`.
+        let mut seq = quad(0.0, 0.5);
+        seq.frames = vec![seq.frames[0].clone(); 60];
+        let mut s = settings(0.0, 0.0, 2.0, 1.0);
+        s.camera.width = 8192;
+        s.camera.height = 8192;
+        s.camera.cx = 4096.0;
+        s.camera.cy = 4096.0;
+        let e = render_depth(&seq, &s).unwrap_err().to_string();
+        assert!(
+            e.contains("RenderDepth: 60 frames at 8192×8192") && e.contains("GB"),
+            "{e}"
+        );
     }
 
     #[test]

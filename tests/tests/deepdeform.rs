@@ -33,7 +33,7 @@ fn deepdeform_seq258_end_point_error() {
     };
     let text = format!(
         r#"(version: 1, nodes: {{
-            "depth": (type: "DepthLoader", params: {{ "path": "{}" }}),
+            "depth": (type: "DepthLoader", params: {{ "path": "{}", "partial_masks": true }}),
             "bp": (type: "BackProject", params: {{ "world_frame": false }}),
             "graph": (type: "DeformGraphBuild"),
             "nicp": (type: "NICP"),
