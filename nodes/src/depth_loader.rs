@@ -465,8 +465,27 @@ pub fn read_mask_png(path: &Path) -> Result<(u32, u32, Vec<u8>), NodeError> {
     ))
 }
 
+/// Largest depth frame (pixels) read; cameras are limited to the same size.
+pub const MAX_FRAME_PIXELS: usize = 1 << 26;
+
 /// Read float depth (metres) from an OpenEXR file: channel Z, depth, D, Y or R (else the first).
 pub fn read_depth_exr(path: &Path) -> Result<(u32, u32, Vec<f32>), NodeError> {
+    // The header's size before any pixel is allocated: a few bytes may claim gigapixels.
+    let meta = exr::meta::MetaData::read_from_file(path, false)
+        .map_err(|e| NodeError::io(path, format!("cannot read OpenEXR: {e}")))?;
+    for h in meta.headers.iter() {
+        let px = h.layer_size.width() as u128 * h.layer_size.height() as u128;
+        if px > MAX_FRAME_PIXELS as u128 {
+            return Err(NodeError::io(
+                path,
+                format!(
+                    "DepthLoader: OpenEXR layer of {}×{} pixels is larger than {MAX_FRAME_PIXELS} pixels",
+                    h.layer_size.width(),
+                    h.layer_size.height()
+                ),
+            ));
+        }
+    }
     let img = exr::prelude::read_first_flat_layer_from_file(path)
         .map_err(|e| NodeError::io(path, format!("cannot read OpenEXR: {e}")))?;
     let layer = &img.layer_data;
@@ -1165,6 +1184,22 @@ mod tests {
         std::fs::write(d.join("intrinsics.txt"), "1e300 0 4\n0 443 3\n0 0 1\n").unwrap();
         let e = load_depth_folder(&params(d)).unwrap_err().to_string();
         assert!(e.contains("focal lengths"), "{e}");
+    }
+
+    #[test]
+    fn exr_header_size_is_checked_before_pixels() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("0001.exr");
+        write_exr(&path, 4, 4, vec![1.0; 16]);
+        let mut bytes = std::fs::read(&path).unwrap();
+        // Patch the dataWindow box2i (xMin yMin xMax yMax) to claim 100000 × 100000 pixels.
+        let at = bytes.windows(10).position(|w| w == b"dataWindow").unwrap();
+        let v = at + b"dataWindow\0box2i\0".len() + 4;
+        bytes[v + 8..v + 12].copy_from_slice(&99_999i32.to_le_bytes());
+        bytes[v + 12..v + 16].copy_from_slice(&99_999i32.to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let e = read_depth_exr(&path).unwrap_err().to_string();
+        assert!(e.contains("0001.exr") && e.contains("100000×100000"), "{e}");
     }
 
     #[test]

@@ -652,7 +652,12 @@ pub fn rig_from_gltf_data(
                     "{what}: invalid frame rate {fps}"
                 )));
             }
-            let frames = ((c.end - c.start) * fps).round() as usize + 1;
+            let frames = (((c.end - c.start) * fps).round() as usize).saturating_add(1);
+            // Rotations, positions and skinned vertices of every frame.
+            crate::geom::check_memory(
+                frames as u128 * (nk as u128 * 80 + rig.mesh.positions.len() as u128 * 24),
+                || format!("{what}: animation {name:?} sampled at {fps} fps ({frames} frames)"),
+            )?;
             let times = (0..frames)
                 .map(|k| (c.start + k as f64 / fps).min(c.end))
                 .collect::<Vec<_>>();
