@@ -751,23 +751,22 @@ mod tests {
 
     #[test]
     fn absurd_cameras_are_errors_not_infinite_points() {
-        let s = BackProjectSettings::default();
+        let err = |edit: &dyn Fn(&mut Camera)| {
+            let mut cam = small_camera(4, 4);
+            edit(&mut cam);
+            let v = video(cam, vec![1.0; 16], None);
+            back_project(&v, &BackProjectSettings::default())
+                .unwrap_err()
+                .to_string()
+        };
         // `443 0 1e300` in intrinsics.txt: finite but absurd; the old code emitted infinite points, "extent inf".
-        let mut cam = small_camera(4, 4);
-        cam.cx = 1e300;
-        let e = back_project(&video(cam, vec![1.0; 16], None), &s)
-            .unwrap_err()
-            .to_string();
+        let e = err(&|c| c.cx = 1e300);
         assert!(
             e.contains("BackProject") && e.contains("principal point"),
             "{e}"
         );
         // A finite cam_to_world that throws the points beyond any real extent.
-        let mut cam = small_camera(4, 4);
-        cam.cam_to_world[(0, 3)] = 1e300;
-        let e = back_project(&video(cam, vec![1.0; 16], None), &s)
-            .unwrap_err()
-            .to_string();
+        let e = err(&|c| c.cam_to_world[(0, 3)] = 1e300);
         assert!(
             e.contains("BackProject: frame 0, pixel (0, 0)") && e.contains("cam_to_world"),
             "{e}"

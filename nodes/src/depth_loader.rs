@@ -936,6 +936,9 @@ mod tests {
         }
     }
     const K3: &str = "100 0 8\n0 110 6\n0 0 1\n";
+    fn load_err(p: &DepthLoaderParams) -> String {
+        load_depth_folder(p).unwrap_err().to_string()
+    }
 
     #[test]
     fn glob_and_numbers() {
@@ -1113,7 +1116,7 @@ mod tests {
         assert!((f[2] - 1.25).abs() < 1e-6);
         // A frame of only NaN is an error naming it.
         write_exr(&d.join("frame_0002.exr"), 6, 4, vec![f32::NAN; 24]);
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(
             e.contains("frame_0002.exr") && e.contains("no valid depth"),
             "{e}"
@@ -1125,43 +1128,43 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
         // Empty folder.
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(e.contains("no depth frames"), "{e}");
         // Missing intrinsics.
         std::fs::create_dir(d.join("depth")).unwrap();
         write_png16(&d.join("depth/000000.png"), 8, 6, &box_frame(8, 6, 1000));
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(e.contains("intrinsics"), "{e}");
         std::fs::write(d.join("intrinsics.txt"), "1 2 3").unwrap();
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(e.contains("intrinsics.txt"), "{e}");
         std::fs::write(d.join("intrinsics.txt"), K3).unwrap();
         assert!(load_depth_folder(&params(d)).is_ok());
         // Frames of different sizes.
         write_png16(&d.join("depth/000001.png"), 9, 6, &box_frame(9, 6, 1000));
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(e.contains("000001.png") && e.contains("9×6"), "{e}");
         // Corrupt file.
         std::fs::write(d.join("depth/000001.png"), b"\x89PNG\r\n\x1a\nbroken").unwrap();
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(e.contains("000001.png"), "{e}");
         // All-zero frame.
         write_png16(&d.join("depth/000001.png"), 8, 6, &[0; 48]);
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(
             e.contains("000001.png") && e.contains("no valid depth"),
             "{e}"
         );
         // 8-bit depth is refused.
         write_png8(&d.join("depth/000001.png"), 8, 6, &[3; 48]);
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(e.contains("16-bit"), "{e}");
         // Mask of the wrong size.
         write_png16(&d.join("depth/000001.png"), 8, 6, &box_frame(8, 6, 900));
         std::fs::create_dir(d.join("mask")).unwrap();
         write_png8(&d.join("mask/000000.png"), 8, 6, &[1; 48]);
         write_png8(&d.join("mask/000001.png"), 4, 4, &[1; 16]);
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(e.contains("mask") && e.contains("000001.png"), "{e}");
         // A folder that does not exist.
         assert!(load_depth_folder(&params(&d.join("nope"))).is_err());
@@ -1174,7 +1177,7 @@ mod tests {
         write_png16(&d.join("depth_000000.png"), 8, 6, &box_frame(8, 6, 1000));
         // Finite but absurd: BackProject used to emit infinite positions from it ("extent inf", exit 0).
         std::fs::write(d.join("intrinsics.txt"), "443 0 1e300\n0 443 250\n0 0 1\n").unwrap();
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(
             e.contains("intrinsics.txt")
                 && e.contains("DepthLoader")
@@ -1182,7 +1185,7 @@ mod tests {
             "{e}"
         );
         std::fs::write(d.join("intrinsics.txt"), "1e300 0 4\n0 443 3\n0 0 1\n").unwrap();
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(e.contains("focal lengths"), "{e}");
     }
 
@@ -1208,11 +1211,11 @@ mod tests {
         let d = dir.path();
         write_exr(&d.join("0001.exr"), 4, 4, vec![50.0; 16]);
         std::fs::write(d.join("intrinsics.txt"), K3).unwrap();
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(e.contains("near") && !e.contains("depth_scale"), "{e}");
         write_png16(&d.join("0001.png"), 4, 4, &[50000; 16]);
         std::fs::remove_file(d.join("0001.exr")).unwrap();
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(e.contains("depth_scale"), "{e}");
     }
 
@@ -1234,7 +1237,7 @@ mod tests {
         write_png8(&d.join("mask/0000.png"), 8, 6, &[255; 48]);
         write_png8(&d.join("mask/0002.png"), 8, 6, &[255; 48]);
         // Frame 1 has no mask: the old loader used every pixel of it silently.
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(
             e.contains("0001.png") && e.contains("no mask") && e.contains("partial_masks"),
             "{e}"
@@ -1251,7 +1254,7 @@ mod tests {
         write_png8(&d.join("mask/0001_arm.png"), 8, 6, &[255; 48]);
         assert!(load_depth_folder(&params(d)).is_ok());
         write_png8(&d.join("mask/1.png"), 8, 6, &[255; 48]);
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(
             e.contains("0001.png") && e.contains("1.png") && e.contains("same frame"),
             "{e}"
@@ -1259,14 +1262,14 @@ mod tests {
         std::fs::remove_file(d.join("mask/1.png")).unwrap();
         // Depth frames: `0001.png` and `1.png`, or `0001.png` and `0001.exr`.
         write_png16(&d.join("depth/1.png"), 8, 6, &box_frame(8, 6, 1000));
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(
             e.contains("depth/0001.png") && e.contains("depth/1.png"),
             "{e}"
         );
         std::fs::remove_file(d.join("depth/1.png")).unwrap();
         write_exr(&d.join("depth/0001.exr"), 8, 6, vec![1.0; 48]);
-        let e = load_depth_folder(&params(d)).unwrap_err().to_string();
+        let e = load_err(&params(d));
         assert!(
             e.contains("0001.exr") && e.contains("same frame number"),
             "{e}"

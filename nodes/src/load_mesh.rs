@@ -454,50 +454,24 @@ mod tests {
     #[test]
     fn far_or_infinite_vertices_are_named() {
         let dir = tempfile::tempdir().unwrap();
-        let off = dir.path().join("far.off");
-        std::fs::write(
-            &off,
-            "OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1e38\n3 0 1 2\n3 0 1 3\n",
-        )
-        .unwrap();
-        let e = load_mesh(&off, true, 1.0).unwrap_err().to_string();
-        assert!(
-            e.contains("far.off") && e.contains("line 6") && e.contains("1e15"),
-            "{e}"
-        );
-        let obj = dir.path().join("inf.obj");
-        std::fs::write(
-            &obj,
-            "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 inf\nf 1 2 3\nf 1 2 4\n",
-        )
-        .unwrap();
-        let e = load_mesh(&obj, true, 1.0).unwrap_err().to_string();
-        assert!(
-            e.contains("inf.obj") && e.contains("LoadMesh: vertex 3"),
-            "{e}"
-        );
-        let obj = dir.path().join("far.obj");
-        std::fs::write(
-            &obj,
-            "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1e38\nf 1 2 3\nf 1 2 4\n",
-        )
-        .unwrap();
-        let e = load_mesh(&obj, true, 1.0).unwrap_err().to_string();
-        assert!(
-            e.contains("far.obj") && e.contains("vertex 3 at (0, 0, 9.99"),
-            "{e}"
-        );
-        // Far but allowed: welding would collapse the mesh; that is an error naming the file, not an empty mesh.
-        std::fs::write(
-            &obj,
-            "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1e14\nf 1 2 3\nf 1 2 4\n",
-        )
-        .unwrap();
-        let e = load_mesh(&obj, true, 1.0).unwrap_err().to_string();
-        assert!(
-            e.contains("far.obj") && e.contains("no triangle is left after welding"),
-            "{e}"
-        );
+        let obj = |w: &str| format!("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 {w}\nf 1 2 3\nf 1 2 4\n");
+        let cases = [
+            (
+                "far.off",
+                "OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1e38\n3 0 1 2\n3 0 1 3\n".to_string(),
+                "line 6: a vertex needs 3 finite coordinates within ±1e15",
+            ),
+            ("inf.obj", obj("inf"), "LoadMesh: vertex 3 at (0, 0, inf)"),
+            ("far.obj", obj("1e38"), "vertex 3 at (0, 0, 9.99"),
+            // Far but allowed: welding collapses the mesh; an error naming the file, not an empty mesh later.
+            ("weld.obj", obj("1e14"), "no triangle is left after welding"),
+        ];
+        for (name, text, want) in cases {
+            let path = dir.path().join(name);
+            std::fs::write(&path, text).unwrap();
+            let e = load_mesh(&path, true, 1.0).unwrap_err().to_string();
+            assert!(e.contains(name) && e.contains(want), "{e}");
+        }
     }
 
     #[cfg(unix)]
