@@ -17,6 +17,7 @@
 //! `bone_scale` re-proportions a skinned glTF character (longer legs, a shorter tail, …): the variant performs
 //! the clip with the same local rotations, a different character with its true motion (see [`bone_scale`]).
 
+pub mod accessors;
 pub mod bone_scale;
 pub mod gltf_scene;
 

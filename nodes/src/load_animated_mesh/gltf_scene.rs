@@ -32,8 +32,15 @@ pub struct GltfAsset {
 /// Open a `.gltf` or `.glb` file and load its buffers (embedded, `.bin` beside it, or data URIs).
 pub fn open(path: &Path) -> Result<GltfAsset, NodeError> {
     let bytes = crate::load_mesh::read_regular_file(path)?;
-    let g = gltf::Gltf::from_slice(&bytes)
-        .map_err(|e| NodeError::io(path, format!("not a valid glTF/glb file: {e}")))?;
+    // gltf-json 1.4's validator indexes `accessors[POSITION]` before checking the index exists, so a file whose
+    // POSITION names a missing accessor panics inside the crate (found by tests/tests/fuzz.rs): contain it.
+    let parsed = std::panic::catch_unwind(|| gltf::Gltf::from_slice(&bytes)).map_err(|_| {
+        NodeError::io(
+            path,
+            "not a valid glTF/glb file: a POSITION attribute names an accessor that does not exist",
+        )
+    })?;
+    let g = parsed.map_err(|e| NodeError::io(path, format!("not a valid glTF/glb file: {e}")))?;
     let mut files = Vec::new();
     let buffers = import_buffers(&g.document, path.parent(), g.blob, &mut files)
         .map_err(|m| NodeError::io(path, m))?;
@@ -180,7 +187,7 @@ pub fn import_buffers(
 }
 
 impl GltfAsset {
-    fn err(&self, msg: impl std::fmt::Display) -> NodeError {
+    pub(crate) fn err(&self, msg: impl std::fmt::Display) -> NodeError {
         NodeError::io(&self.path, msg)
     }
     /// Buffer lookup closure for gltf readers.
@@ -358,6 +365,7 @@ impl Clip {
 pub fn clips(asset: &GltfAsset) -> Result<Vec<Clip>, NodeError> {
     use gltf::animation::util::ReadOutputs;
     use gltf::animation::{Interpolation, Property};
+    super::accessors::check_animation_accessors(asset).map_err(|e| asset.err(e))?;
     let get = asset.buffer_data();
     let mut out = Vec::new();
     for anim in asset.doc.animations() {
@@ -627,6 +635,7 @@ impl Scene {
 /// Read the scene: the nodes reachable from the default scene (all roots when there is none), their mesh
 /// primitives in triangle modes (points and lines are skipped), skins and the rest pose.
 pub fn read_scene(asset: &GltfAsset) -> Result<Scene, NodeError> {
+    super::accessors::check_scene_accessors(asset).map_err(|e| asset.err(e))?;
     let parents = node_parents(asset)?;
     let rest = rest_pose(&asset.doc);
     let get = asset.buffer_data();
