@@ -233,14 +233,26 @@ pub const FOCAL_RANGE: (f64, f64) = (1e-6, 1e9);
 /// points.
 pub fn check_intrinsics(fx: f64, fy: f64, cx: f64, cy: f64) -> Result<(), String> {
     let (lo, hi) = FOCAL_RANGE;
+    // Huge values in scientific notation (1e300 would print 301 digits).
+    let num = |x: f64| {
+        if x.abs() < 1e7 {
+            format!("{x}")
+        } else {
+            format!("{x:e}")
+        }
+    };
     if !(fx >= lo && fx <= hi && fy >= lo && fy <= hi) {
         return Err(format!(
-            "focal lengths fx {fx} fy {fy} must be finite and in [{lo:e}, {hi:e}] px"
+            "focal lengths fx {} fy {} must be finite and in [{lo:e}, {hi:e}] px",
+            num(fx),
+            num(fy)
         ));
     }
     if !(cx.abs() <= MAX_PRINCIPAL_POINT && cy.abs() <= MAX_PRINCIPAL_POINT) {
         return Err(format!(
-            "principal point ({cx}, {cy}) must be finite and within ±{MAX_PRINCIPAL_POINT:e} px"
+            "principal point ({}, {}) must be finite and within ±{MAX_PRINCIPAL_POINT:e} px",
+            num(cx),
+            num(cy)
         ));
     }
     Ok(())
