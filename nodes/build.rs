@@ -125,7 +125,7 @@ fn rs_files(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
 }
 
 /// The first path segment after every `crate::`, including each member of a `crate::{a, b::c}` group.
-fn crate_uses(src: &str) -> BTreeSet<String> {
+pub fn crate_uses(src: &str) -> BTreeSet<String> {
     let mut out = BTreeSet::new();
     let mut rest = src;
     while let Some(i) = rest.find("crate::") {
@@ -173,7 +173,7 @@ fn crate_uses(src: &str) -> BTreeSet<String> {
 }
 
 /// Source without comments, `#[cfg(test)]` items and insignificant whitespace (string literals kept verbatim).
-fn normalise(src: &str) -> String {
+pub fn normalise(src: &str) -> String {
     let stripped = strip_comments(src);
     let no_tests = strip_cfg_test(&stripped);
     // Collapse whitespace runs to one space (outside literals this is insignificant for a fingerprint).
