@@ -30,10 +30,11 @@ const W_DISJOINT: f64 = 0.033;
 /// orientation), so its joint positions are evidence the topology-only terms lack: without it, similar limbs
 /// (front/hind legs, head/tail chains) can swap, which no later step repairs.
 ///
-/// Off by default (0): at 1.0 it improved the quality suite's tuning half (RE/LPE over the floor 1.04/0.93 →
-/// 0.90/0.86) but made its check half worse (1.23/1.10 → 1.39/1.13, 7 of 12 cases worse), so it does not
-/// generalise yet (docs/quality.md). `Embed`'s `offset_prior` turns it on.
-pub const W_POS: f64 = 0.0;
+/// On by default (1), outside the penalty budget (`Problem::prior_in_budget` false) and with the skeleton
+/// oriented by registration (`Embed`'s `register`): inside the budget and with the yaw search (Embed v5) it
+/// improved the quality suite's tuning half but not its check half (it cost joints, and the variant it ranked
+/// was often turned); see docs/quality.md.
+pub const W_POS: f64 = 1.0;
 
 /// A skeleton with degree-2 joints removed.
 #[derive(Clone, Debug)]
@@ -142,7 +143,11 @@ pub struct Problem<'a> {
     extent: f64,
     /// Weight of the bone-offset prior (default [`W_POS`]).
     pub w_pos: f64,
-    memo: RefCell<HashMap<(usize, usize), f64>>,
+    /// Whether the prior counts toward the budget (and its per-term cap of 1). When false it only ranks the
+    /// branches (A* priority, final penalty) and never prunes one, so it cannot cost joints.
+    pub prior_in_budget: bool,
+    /// (joint, parent sphere) → (lowest local penalty, lowest budgeted local penalty).
+    memo: RefCell<HashMap<(usize, usize), (f64, f64)>>,
 }
 
 #[derive(Clone)]
@@ -150,6 +155,8 @@ struct Partial {
     m: Vec<u16>,
     taken: Vec<u64>,
     penalty: f64,
+    /// The part of `penalty` that counts toward the budget.
+    budgeted: f64,
     heuristic: f64,
 }
 impl PartialEq for Partial {
@@ -250,6 +257,7 @@ impl<'a> Problem<'a> {
             possibilities,
             extent,
             w_pos: W_POS,
+            prior_in_budget: false,
             memo: RefCell::new(HashMap::new()),
         }
     }
@@ -458,36 +466,49 @@ impl<'a> Problem<'a> {
         out
     }
 
-    /// Weighted penalty of the terms that only depend on the parent's sphere.
-    fn local_penalty(&self, m: &[u16], next: usize, idx: usize) -> f64 {
+    /// Weighted penalty of the terms that only depend on the parent's sphere: (total, the prior's part if it is
+    /// outside the budget, else 0).
+    fn local_penalty2(&self, m: &[u16], next: usize, idx: usize) -> (f64, f64) {
         let mut out = 0.0;
         for (w, v) in [
             (W_DIST, self.dist_pf(m, next, idx)),
             (W_DUP, self.dup_pf(m, next, idx)),
             (W_EXTREM, self.extrem_pf(m, next, idx)),
-            (self.w_pos, self.pos_pf(m, next, idx)),
         ] {
             let p = w * v;
             if p > 1.0 {
-                return f64::INFINITY;
+                return (f64::INFINITY, 0.0);
             }
             out += p;
         }
         let p = W_DOT * self.dot_pf(m, next, idx);
         if p > 1.0 {
-            return f64::INFINITY;
+            return (f64::INFINITY, 0.0);
         }
-        out + p
+        out += p;
+        if self.w_pos == 0.0 {
+            return (out, 0.0);
+        }
+        let prior = self.w_pos * self.pos_pf(m, next, idx);
+        if self.prior_in_budget {
+            if prior > 1.0 {
+                return (f64::INFINITY, 0.0);
+            }
+            (out + prior, 0.0)
+        } else {
+            (out + prior, prior)
+        }
     }
 
-    /// Weighted total penalty of placing compressed joint `idx` at sphere `next` (∞ when one term exceeds 1).
-    fn penalty(&self, m: &[u16], taken: &[u64], next: usize, idx: usize) -> f64 {
+    /// Weighted total penalty of placing compressed joint `idx` at sphere `next` (∞ when one term exceeds 1),
+    /// and the part of it outside the budget.
+    fn penalty(&self, m: &[u16], taken: &[u64], next: usize, idx: usize) -> (f64, f64) {
         if idx == 0 {
-            return 0.0;
+            return (0.0, 0.0);
         }
-        let local = self.local_penalty(m, next, idx);
+        let (local, free) = self.local_penalty2(m, next, idx);
         if !local.is_finite() {
-            return local;
+            return (local, 0.0);
         }
         let mut out = local;
         for (w, v) in [
@@ -497,23 +518,28 @@ impl<'a> Problem<'a> {
         ] {
             let p = w * v;
             if p > 1.0 {
-                return f64::INFINITY;
+                return (f64::INFINITY, 0.0);
             }
             out += p;
         }
-        out
+        (out, free)
     }
 
-    /// Lower bound of the cost of placing joint j given its parent's sphere.
-    fn min_local(&self, m: &[u16], j: usize) -> f64 {
+    /// Lower bounds of the cost of placing joint j given its parent's sphere: (total, budgeted).
+    fn min_local(&self, m: &[u16], j: usize) -> (f64, f64) {
         let pm = m[self.skel.prev[j]] as usize;
         if let Some(v) = self.memo.borrow().get(&(j, pm)) {
             return *v;
         }
         let v = self.possibilities[j]
             .iter()
-            .map(|&c| self.local_penalty(m, c, j))
-            .fold(f64::INFINITY, f64::min);
+            .map(|&c| {
+                let (t, f) = self.local_penalty2(m, c, j);
+                (t, t - f)
+            })
+            .fold((f64::INFINITY, f64::INFINITY), |a, b| {
+                (a.0.min(b.0), a.1.min(b.1))
+            });
         self.memo.borrow_mut().insert((j, pm), v);
         v
     }
@@ -577,6 +603,7 @@ impl<'a> Problem<'a> {
             m: Vec::new(),
             taken: vec![0; words],
             penalty: 0.0,
+            budgeted: 0.0,
             heuristic: 0.0,
         });
         let mut deepest = 0;
@@ -597,13 +624,14 @@ impl<'a> Problem<'a> {
                 break;
             }
             for &cand in &self.possibilities[idx] {
-                let extra = self.penalty(&cur.m, &cur.taken, cand, idx);
-                if cur.penalty + extra >= budget {
+                let (extra, free) = self.penalty(&cur.m, &cur.taken, cand, idx);
+                if cur.budgeted + extra - free >= budget {
                     continue;
                 }
                 let mut next = cur.clone();
                 next.m.push(cand as u16);
                 next.penalty += extra;
+                next.budgeted += extra - free;
                 if idx > 0 {
                     let pm = cur.m[self.skel.prev[idx]] as usize;
                     for v in self.paths.path(cand, pm) {
@@ -612,17 +640,19 @@ impl<'a> Problem<'a> {
                 } else {
                     next.taken[cand / 64] |= 1 << (cand % 64);
                 }
-                let mut h = next.penalty;
+                let (mut h, mut hb) = (next.penalty, next.budgeted);
                 for j in idx + 1..n {
                     if self.skel.prev[j] > idx {
                         continue;
                     }
-                    h += self.min_local(&next.m, j);
-                    if h >= budget {
+                    let (t, b) = self.min_local(&next.m, j);
+                    h += t;
+                    hb += b;
+                    if hb >= budget {
                         break;
                     }
                 }
-                if h >= budget {
+                if hb >= budget {
                     continue;
                 }
                 next.heuristic = h - depth_bonus * (idx + 1) as f64;
@@ -639,7 +669,7 @@ impl<'a> Problem<'a> {
         // A joint that fits nowhere from any parent placement the search tried is the culprit.
         let mut best_local = vec![f64::INFINITY; n];
         let mut seen = vec![false; n];
-        for (&(j, _), &v) in self.memo.borrow().iter() {
+        for (&(j, _), &(_, v)) in self.memo.borrow().iter() {
             seen[j] = true;
             best_local[j] = best_local[j].min(v);
         }

@@ -5,9 +5,12 @@
 //!    so its largest side is 0.9 (undone at the end).
 //! 2. A signed distance field ([`distance_field`]), medial samples where its gradients disagree, greedy sphere
 //!    packing (≤ `max_spheres`), the sphere graph and all-pairs shortest paths ([`spheres`], paper §3.1).
-//! 3. The source skeleton is oriented (`source_up` → `target_up`; with `yaw_search` also rotated by
-//!    0/90/180/270° about up and mirrored: 8 variants), scaled to the medial structure's extent, compressed
-//!    (degree-2 joints removed) and embedded by A* with Pinocchio's penalties ([`astar`], §3.2). Partial
+//! 3. The source skeleton is oriented: `source_up` → `target_up`, then (`register`) turned about up by the yaw
+//!    that fits its rest vertices (the captured surface) onto the target ([`register`]); without rest vertices
+//!    or a usable fit, `yaw_search` tries 0/90/180/270° about up and mirrored (8 variants) instead. It is
+//!    scaled to the medial structure's extent, compressed (degree-2 joints removed) and embedded by A* with
+//!    Pinocchio's penalties plus a bone-offset prior that ranks placements without spending the penalty
+//!    budget ([`astar`], §3.2). Partial
 //!    embedding (Transfer4D's fix): when no full match exists, the first compressed joint never matched is
 //!    dropped with its subtree and the search repeats until it succeeds. The variant with the most embedded
 //!    joints, then the lowest penalty, wins.
@@ -21,6 +24,7 @@
 pub mod astar;
 pub mod distance_field;
 pub mod refine;
+pub mod register;
 pub mod spheres;
 
 use nalgebra::Unit;
@@ -32,6 +36,10 @@ use astar::{CompressedSkeleton, Problem};
 use distance_field::DistanceField;
 use spheres::{ShortestPaths, Sphere};
 
+/// Below this fraction of captured points within the registration's cutoff of the target, `register` falls back
+/// to the yaw search (every registration in the quality suite has ≥ 0.99).
+const MIN_INLIERS: f64 = 0.5;
+
 const AXES: &[&str] = &["+x", "-x", "+y", "-y", "+z", "-z"];
 
 t4d_runtime::params! {
@@ -39,7 +47,8 @@ t4d_runtime::params! {
     pub struct EmbedParams {
         source_up: String = "+y".to_string(), "up axis of the source skeleton", choices(AXES);
         target_up: String = "+y".to_string(), "up axis of the target mesh", choices(AXES);
-        yaw_search: bool = true, "also try the skeleton rotated 0/90/180/270° about up and mirrored; keep the best";
+        yaw_search: bool = true, "also try the skeleton rotated 0/90/180/270° about up and mirrored; keep the best (unused when `register` succeeds)";
+        register: bool = true, "orient the skeleton by registering its rest vertices (the captured surface) onto the target: yaw about up, no mirror (falls back to yaw_search without rest vertices)";
         grid_res: usize = 128, "distance-field cells along the target's longest side", range(16.0, 512.0);
         max_spheres: usize = 1000, "maximum number of packed medial spheres", range(10.0, 4000.0);
         max_queue: usize = 100000, "A* priority-queue cap (worst entries are dropped beyond it)", range(100.0, 10000000.0);
@@ -49,7 +58,8 @@ t4d_runtime::params! {
         budget: f64 = 0.0, "total penalty budget of a branch (0 = auto: max(1, (compressed joints − 1)/12))", range(0.0, 100.0);
         fat_root: bool = true, "restrict the root to the 50 largest spheres (Pinocchio's fat joints)";
         refine_iterations: usize = 10, "outer iterations of the continuous refinement", range(0.0, 100.0);
-        offset_prior: f64 = astar::W_POS, "weight of the bone-offset prior (placed bone vs the oriented, scaled source bone, squared, per medial extent²; 0 = Pinocchio's terms only, the default: 1 helps the suite's tuning half but not its check half)", range(0.0, 20.0);
+        offset_prior: f64 = astar::W_POS, "weight of the bone-offset prior (placed bone vs the oriented, scaled source bone, squared, per medial extent²; 0 = Pinocchio's terms only)", range(0.0, 20.0);
+        prior_in_budget: bool = false, "the offset prior counts toward the penalty budget (and a single prior term above 1 rejects a placement); false: it only ranks placements and cannot cost joints";
         skeleton_fill: f64 = 1.0, "skeleton extent relative to the medial structure's extent", range(0.1, 2.0);
     }
 }
@@ -60,8 +70,13 @@ pub struct EmbedReport {
     pub joints_embedded: usize,
     pub joints_total: usize,
     pub penalty: f64,
-    /// Winning orientation: yaw quarter turns + 4 × mirrored.
+    /// Winning orientation: yaw quarter turns + 4 × mirrored (0 when registered).
     pub orientation: usize,
+    /// Yaw about up of the winning orientation, degrees (registered: the fit's yaw).
+    pub yaw_deg: f64,
+    /// Registration (when `register`): robust residual (fraction of the target's side) and inlier fraction.
+    pub register_residual: f64,
+    pub register_inliers: f64,
     pub spheres: usize,
     pub expansions: usize,
 }
@@ -194,6 +209,7 @@ fn embed_oriented(
         let cs = CompressedSkeleton::new(&given, parents, &active, p.fat_root)?;
         let mut prob = Problem::new(spheres, adj, paths, &cs, &given);
         prob.w_pos = p.offset_prior;
+        prob.prior_in_budget = p.prior_in_budget;
         if cs.len() == 1 {
             let embedded = prob.expand(&[0]);
             return Ok(Oriented {
@@ -333,25 +349,63 @@ pub fn embed(
     let base = align(&src_up, &tgt_up);
     let perp = any_perpendicular(&tgt_up);
     let mirror = M3::identity() - 2.0 * perp * perp.transpose();
-    let variants: Vec<usize> = if p.yaw_search {
-        (0..8).collect()
+    let fit = if p.register && !skel.rest_vertices.is_empty() {
+        let pts: Vec<V3> = skel.rest_vertices.iter().map(|v| base * v).collect();
+        // The whole target (every component: the source saw them all), in the normalised frame.
+        let all: Vec<V3> = welded.positions.iter().map(|v| (v - lo) * s).collect();
+        let full_df;
+        let reg_df = if all.len() == npos.len() {
+            &df
+        } else {
+            full_df = DistanceField::build(&all, &welded.triangles, p.grid_res)?;
+            &full_df
+        };
+        register::register_yaw(&pts, &all, &tgt_up, reg_df, 12, 0.03)
+            .into_iter()
+            .next()
+            // A fit that leaves most of the captured surface off the target is no orientation estimate.
+            .filter(|f| f.inliers >= MIN_INLIERS)
     } else {
-        vec![0]
+        None
+    };
+    if trace {
+        if let Some(f) = &fit {
+            eprintln!(
+                "embed: registered yaw {:.1}°, scale {:.4}, residual {:.5}, inliers {:.3}",
+                f.yaw.to_degrees(),
+                f.scale,
+                f.residual.sqrt(),
+                f.inliers
+            );
+        }
+    }
+    let yaw_of = |v: usize| (v % 4) as f64 * std::f64::consts::FRAC_PI_2;
+    let variants: Vec<(usize, M3)> = match &fit {
+        Some(f) => vec![(
+            0,
+            *nalgebra::Rotation3::from_axis_angle(&Unit::new_normalize(tgt_up), f.yaw).matrix()
+                * base,
+        )],
+        None => (0..if p.yaw_search { 8 } else { 1 })
+            .map(|v| {
+                let yaw =
+                    *nalgebra::Rotation3::from_axis_angle(&Unit::new_normalize(tgt_up), yaw_of(v))
+                        .matrix();
+                (
+                    v,
+                    if v >= 4 {
+                        yaw * mirror * base
+                    } else {
+                        yaw * base
+                    },
+                )
+            })
+            .collect(),
     };
     let centroid = skel.joints.iter().sum::<V3>() / nj as f64;
     let givens: Vec<(usize, Vec<V3>)> = variants
         .iter()
-        .map(|&v| {
-            let yaw = *nalgebra::Rotation3::from_axis_angle(
-                &Unit::new_normalize(tgt_up),
-                (v % 4) as f64 * std::f64::consts::FRAC_PI_2,
-            )
-            .matrix();
-            let m = if v >= 4 {
-                yaw * mirror * base
-            } else {
-                yaw * base
-            };
+        .map(|&(v, m)| {
             let q: Vec<V3> = skel.joints.iter().map(|j| m * (j - centroid)).collect();
             let (qlo, qhi) = crate::geom::bbox(&q).unwrap_or((V3::zeros(), V3::zeros()));
             let qside = (qhi - qlo).max();
@@ -489,6 +543,12 @@ pub fn embed(
         joints_total: nj,
         penalty: o.penalty,
         orientation,
+        yaw_deg: match &fit {
+            Some(f) => f.yaw.to_degrees(),
+            None => yaw_of(orientation).to_degrees(),
+        },
+        register_residual: fit.as_ref().map_or(0.0, |f| f.residual.sqrt() / 0.9),
+        register_inliers: fit.as_ref().map_or(0.0, |f| f.inliers),
         spheres: sph.len(),
         expansions,
     };
@@ -502,7 +562,7 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            5,
+            8,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )
@@ -521,8 +581,13 @@ impl Node for Embed {
         ctx.progress(
             1.0,
             format!(
-                "joints_embedded {} of {}, penalty {:.3}, {} spheres",
-                rep.joints_embedded, rep.joints_total, rep.penalty, rep.spheres
+                "joints_embedded {} of {}, penalty {:.3}, {} spheres, orientation {} (yaw {:.1}°)",
+                rep.joints_embedded,
+                rep.joints_total,
+                rep.penalty,
+                rep.spheres,
+                rep.orientation,
+                rep.yaw_deg
             ),
         );
         Outputs::new().with("rig", rig)
