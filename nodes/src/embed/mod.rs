@@ -380,13 +380,9 @@ pub fn embed(
         }
     }
     let yaw_of = |v: usize| (v % 4) as f64 * std::f64::consts::FRAC_PI_2;
-    let variants: Vec<(usize, M3)> = match &fit {
-        Some(f) => vec![(
-            0,
-            *nalgebra::Rotation3::from_axis_angle(&Unit::new_normalize(tgt_up), f.yaw).matrix()
-                * base,
-        )],
-        None => (0..if p.yaw_search { 8 } else { 1 })
+    // Orientation variants: (report index, rotation).
+    let yaw_variants = || -> Vec<(usize, M3)> {
+        (0..if p.yaw_search { 8 } else { 1 })
             .map(|v| {
                 let yaw =
                     *nalgebra::Rotation3::from_axis_angle(&Unit::new_normalize(tgt_up), yaw_of(v))
@@ -400,101 +396,134 @@ pub fn embed(
                     },
                 )
             })
-            .collect(),
-    };
-    let centroid = skel.joints.iter().sum::<V3>() / nj as f64;
-    let givens: Vec<(usize, Vec<V3>)> = variants
-        .iter()
-        .map(|&(v, m)| {
-            let q: Vec<V3> = skel.joints.iter().map(|j| m * (j - centroid)).collect();
-            let (qlo, qhi) = crate::geom::bbox(&q).unwrap_or((V3::zeros(), V3::zeros()));
-            let qside = (qhi - qlo).max();
-            let sc = if qside > 0.0 {
-                p.skeleton_fill * cside / qside
-            } else {
-                1.0
-            };
-            let qmid = (qlo + qhi) * 0.5;
-            (v, q.iter().map(|x| (x - qmid) * sc + cmid).collect())
-        })
-        .collect();
-    // Stage 1: the full skeleton in every orientation, first with an eighth of the expansion cap (a good
-    // orientation usually matches quickly), then with the whole cap if none matched.
-    let run = |cap: usize| -> Vec<(usize, Result<Oriented, String>)> {
-        let q = EmbedParams {
-            max_expansions: cap,
-            ..p.clone()
-        };
-        givens
-            .par_iter()
-            .map(|(v, g)| {
-                (
-                    *v,
-                    embed_oriented(g.clone(), &skel.parents, &sph, &adj, &paths, &q, None, 1),
-                )
-            })
             .collect()
     };
-    let full_found = |r: &[(usize, Result<Oriented, String>)]| {
-        r.iter().any(|(_, r)| r.as_ref().is_ok_and(|o| o.finished))
-    };
-    let mut results = run((p.max_expansions / 8).max(100).min(p.max_expansions));
-    if !full_found(&results) {
-        results = run(p.max_expansions);
-    }
-    // Stage 2: when no orientation matched the whole skeleton, continue partial matching on the
-    // `keep_orientations` that got furthest.
-    let results: Vec<(usize, Result<Oriented, String>)> = if full_found(&results) {
-        results
-    } else {
-        let mut ok: Vec<(usize, Oriented)> = results
-            .into_iter()
-            .filter_map(|(v, r)| r.ok().map(|o| (v, o)))
-            .collect();
-        ok.sort_by(|a, b| b.1.first_depth.cmp(&a.1.first_depth));
-        ok.truncate(p.keep_orientations.max(1));
-        ok.into_par_iter()
-            .map(|(v, o)| {
-                let given = o.given.clone();
-                (
-                    v,
-                    embed_oriented(
-                        given,
-                        &skel.parents,
-                        &sph,
-                        &adj,
-                        &paths,
-                        p,
-                        Some(o),
-                        usize::MAX,
-                    ),
-                )
-            })
-            .collect()
-    };
-    let mut best: Option<(usize, Oriented)> = None;
-    let mut last_err = String::new();
-    let mut expansions = 0;
-    for (v, r) in results {
-        match r {
-            Ok(o) if o.finished => {
-                expansions += o.expansions;
-                let better = match &best {
-                    None => true,
-                    Some((_, b)) => {
-                        o.count > b.count || (o.count == b.count && o.penalty < b.penalty)
-                    }
+    // Stages 1 and 2 over a set of orientations; the variant with the most embedded joints, then the lowest
+    // penalty: (variant, embedding, expansions).
+    let search = |variants: &[(usize, M3)]| -> Result<(usize, Oriented, usize), String> {
+        let centroid = skel.joints.iter().sum::<V3>() / nj as f64;
+        let givens: Vec<(usize, Vec<V3>)> = variants
+            .iter()
+            .map(|&(v, m)| {
+                let q: Vec<V3> = skel.joints.iter().map(|j| m * (j - centroid)).collect();
+                let (qlo, qhi) = crate::geom::bbox(&q).unwrap_or((V3::zeros(), V3::zeros()));
+                let qside = (qhi - qlo).max();
+                let sc = if qside > 0.0 {
+                    p.skeleton_fill * cside / qside
+                } else {
+                    1.0
                 };
-                if better {
-                    best = Some((v, o));
+                let qmid = (qlo + qhi) * 0.5;
+                (v, q.iter().map(|x| (x - qmid) * sc + cmid).collect())
+            })
+            .collect();
+        // Stage 1: the full skeleton in every orientation, first with an eighth of the expansion cap (a good
+        // orientation usually matches quickly), then with the whole cap if none matched.
+        let run = |cap: usize| -> Vec<(usize, Result<Oriented, String>)> {
+            let q = EmbedParams {
+                max_expansions: cap,
+                ..p.clone()
+            };
+            givens
+                .par_iter()
+                .map(|(v, g)| {
+                    (
+                        *v,
+                        embed_oriented(g.clone(), &skel.parents, &sph, &adj, &paths, &q, None, 1),
+                    )
+                })
+                .collect()
+        };
+        let full_found = |r: &[(usize, Result<Oriented, String>)]| {
+            r.iter().any(|(_, r)| r.as_ref().is_ok_and(|o| o.finished))
+        };
+        let mut results = run((p.max_expansions / 8).max(100).min(p.max_expansions));
+        if !full_found(&results) {
+            results = run(p.max_expansions);
+        }
+        // Stage 2: when no orientation matched the whole skeleton, continue partial matching on the
+        // `keep_orientations` that got furthest.
+        let mut last_err = String::new();
+        let results: Vec<(usize, Result<Oriented, String>)> = if full_found(&results) {
+            results
+        } else {
+            let mut ok: Vec<(usize, Oriented)> = Vec::new();
+            for (v, r) in results {
+                match r {
+                    Ok(o) => ok.push((v, o)),
+                    Err(e) => last_err = e,
                 }
             }
-            Ok(_) => {}
-            Err(e) => last_err = e,
+            ok.sort_by(|a, b| b.1.first_depth.cmp(&a.1.first_depth));
+            ok.truncate(p.keep_orientations.max(1));
+            ok.into_par_iter()
+                .map(|(v, o)| {
+                    let given = o.given.clone();
+                    (
+                        v,
+                        embed_oriented(
+                            given,
+                            &skel.parents,
+                            &sph,
+                            &adj,
+                            &paths,
+                            p,
+                            Some(o),
+                            usize::MAX,
+                        ),
+                    )
+                })
+                .collect()
+        };
+        let mut best: Option<(usize, Oriented)> = None;
+        let mut expansions = 0;
+        for (v, r) in results {
+            match r {
+                Ok(o) if o.finished => {
+                    expansions += o.expansions;
+                    let better = match &best {
+                        None => true,
+                        Some((_, b)) => {
+                            o.count > b.count || (o.count == b.count && o.penalty < b.penalty)
+                        }
+                    };
+                    if better {
+                        best = Some((v, o));
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => last_err = e,
+            }
         }
+        let (v, o) = best.ok_or_else(|| format!("no joint could be embedded: {last_err}"))?;
+        Ok((v, o, expansions))
+    };
+    // The registered orientation; the yaw search when there is none or nothing embeds in it.
+    let (fit, (orientation, mut o, expansions)) = match fit {
+        Some(f) => {
+            let m = *nalgebra::Rotation3::from_axis_angle(&Unit::new_normalize(tgt_up), f.yaw)
+                .matrix()
+                * base;
+            match search(&[(0, m)]) {
+                Ok(r) => (Some(f), r),
+                Err(e) => {
+                    if trace {
+                        eprintln!("embed: registered orientation failed ({e}); yaw search");
+                    }
+                    (None, search(&yaw_variants())?)
+                }
+            }
+        }
+        None => (None, search(&yaw_variants())?),
+    };
+    if trace {
+        eprintln!(
+            "embed: chosen orientation {orientation}{}, {} of {nj} joints, penalty {:.3}",
+            if fit.is_some() { " (registered)" } else { "" },
+            o.count,
+            o.penalty
+        );
     }
-    let (orientation, mut o) =
-        best.ok_or_else(|| format!("no joint could be embedded: {last_err}"))?;
 
     tick("discrete embedding");
     // 4. Refinement over the embedded joints.
@@ -562,7 +591,7 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            8,
+            9,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )
