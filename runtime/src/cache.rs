@@ -565,6 +565,21 @@ mod tests {
         );
     }
 
+    /// NICP's per-frame blobs carry their key: one copied over another's file is a miss, not the other frame.
+    #[test]
+    fn a_blob_copied_over_another_is_a_miss() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = Cache::with_disk(dir.path());
+        let (k1, k2) = (Digest::of(b"frame 1"), Digest::of(b"frame 2"));
+        c.put_blob(&k1, b"one").unwrap();
+        c.put_blob(&k2, b"two").unwrap();
+        fs::copy(c.disk_entry_path(&k1).unwrap(), c.disk_entry_path(&k2).unwrap()).unwrap();
+        let fresh = Cache::with_disk(dir.path());
+        assert_eq!(fresh.get_blob(&k2), None);
+        assert_eq!(fresh.get_blob(&k1).as_deref(), Some(&b"one"[..]));
+        assert_eq!(fresh.corrupt_seen.lock().unwrap().len(), 1);
+    }
+
     #[test]
     fn blob_roundtrip_and_corruption() {
         let dir = tempfile::tempdir().unwrap();
