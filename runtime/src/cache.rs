@@ -573,7 +573,11 @@ mod tests {
         let (k1, k2) = (Digest::of(b"frame 1"), Digest::of(b"frame 2"));
         c.put_blob(&k1, b"one").unwrap();
         c.put_blob(&k2, b"two").unwrap();
-        fs::copy(c.disk_entry_path(&k1).unwrap(), c.disk_entry_path(&k2).unwrap()).unwrap();
+        fs::copy(
+            c.disk_entry_path(&k1).unwrap(),
+            c.disk_entry_path(&k2).unwrap(),
+        )
+        .unwrap();
         let fresh = Cache::with_disk(dir.path());
         assert_eq!(fresh.get_blob(&k2), None);
         assert_eq!(fresh.get_blob(&k1).as_deref(), Some(&b"one"[..]));
