@@ -172,64 +172,25 @@ fn nicp_bench_runs() {
 
 #[test]
 fn watch_re_evaluates_on_change_and_survives_a_bad_edit() {
-    use std::io::{BufRead, BufReader};
-    use std::sync::mpsc;
     let dir = tempfile::tempdir().unwrap();
     let g = dir.path().join("g.ron");
     std::fs::write(&g, G).unwrap();
-    let mut child = Command::new(bin())
-        .args(["watch", "g.ron", "--no-cache"])
-        .current_dir(dir.path())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = mpsc::channel::<String>();
-    let out = child.stdout.take().unwrap();
-    let err = child.stderr.take().unwrap();
-    let tx2 = tx.clone();
-    std::thread::spawn(move || {
-        BufReader::new(out)
-            .lines()
-            .map_while(Result::ok)
-            .for_each(|l| drop(tx.send(l)))
-    });
-    std::thread::spawn(move || {
-        BufReader::new(err)
-            .lines()
-            .map_while(Result::ok)
-            .for_each(|l| drop(tx2.send(format!("ERR {l}"))))
-    });
-    let seen = std::cell::RefCell::new(Vec::<String>::new());
-    let wait_for = |pred: &dyn Fn(&str) -> bool| -> bool {
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
-        while std::time::Instant::now() < deadline {
-            if let Ok(l) = rx.recv_timeout(std::time::Duration::from_millis(200)) {
-                seen.borrow_mut().push(l.clone());
-                if pred(&l) {
-                    return true;
-                }
-            }
-        }
-        false
-    };
-    let ok1 = wait_for(&|l| l.starts_with("sum") && l.contains("out: 5"));
-    let ok1b = ok1 && wait_for(&|l| l.starts_with("watching"));
+    let mut w = Watch::start(&["watch", "g.ron", "--no-cache"], dir.path());
+    let ok1 = w.wait_for(20, &|l| l.starts_with("sum") && l.contains("out: 5"));
+    let ok1b = ok1 && w.wait_for(20, &|l| l.starts_with("watching"));
     std::fs::write(&g, G.replace("3.0", "4.0")).unwrap();
     let ok2 = ok1b
-        && wait_for(&|l| l.starts_with("sum") && l.contains("out: 6"))
-        && wait_for(&|l| l.starts_with("watching"));
+        && w.wait_for(20, &|l| l.starts_with("sum") && l.contains("out: 6"))
+        && w.wait_for(20, &|l| l.starts_with("watching"));
     std::fs::write(&g, "(version: 1, nodes: { oops").unwrap();
     // stdout and stderr are read by two threads, so "watching" may arrive before or after the error line.
-    let ok3 = ok2 && wait_for(&|l| l.starts_with("ERR") && l.contains("g.ron"));
+    let ok3 = ok2 && w.wait_for(20, &|l| l.starts_with("ERR") && l.contains("g.ron"));
     std::thread::sleep(std::time::Duration::from_millis(500));
     std::fs::write(&g, G.replace("3.0", "5.0")).unwrap();
-    let ok4 = ok3 && wait_for(&|l| l.starts_with("sum") && l.contains("out: 7"));
-    let _ = child.kill();
-    let _ = child.wait();
+    let ok4 = ok3 && w.wait_for(20, &|l| l.starts_with("sum") && l.contains("out: 7"));
     assert!(ok1 && ok1b, "first evaluation");
     assert!(ok2, "re-evaluation after an edit");
-    assert!(ok3, "a bad edit is reported; output: {:#?}", seen.borrow());
+    assert!(ok3, "a bad edit is reported; output: {:#?}", w.seen);
     assert!(ok4, "watching goes on after a bad edit");
 }
 
@@ -248,10 +209,73 @@ fn bench_rejects_zero_repetitions_without_a_panic() {
     }
 }
 
+/// A running `t4d-graph watch`: its stdout and stderr lines (stderr prefixed `ERR `) read by two threads.
+struct Watch {
+    child: std::process::Child,
+    lines: std::sync::mpsc::Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl Watch {
+    fn start(args: &[&str], cwd: &Path) -> Watch {
+        use std::io::{BufRead, BufReader};
+        let mut child = Command::new(bin())
+            .args(args)
+            .current_dir(cwd)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (tx, lines) = std::sync::mpsc::channel::<String>();
+        let (out, err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
+        let tx2 = tx.clone();
+        std::thread::spawn(move || {
+            BufReader::new(out)
+                .lines()
+                .map_while(Result::ok)
+                .for_each(|l| drop(tx.send(l)))
+        });
+        std::thread::spawn(move || {
+            BufReader::new(err)
+                .lines()
+                .map_while(Result::ok)
+                .for_each(|l| drop(tx2.send(format!("ERR {l}"))))
+        });
+        Watch {
+            child,
+            lines,
+            seen: Vec::new(),
+        }
+    }
+
+    /// Whether a line matching `pred` arrives within `secs`.
+    fn wait_for(&mut self, secs: u64, pred: &dyn Fn(&str) -> bool) -> bool {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+        while std::time::Instant::now() < deadline {
+            if let Ok(l) = self
+                .lines
+                .recv_timeout(std::time::Duration::from_millis(200))
+            {
+                self.seen.push(l.clone());
+                if pred(&l) {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+}
+
+impl Drop for Watch {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
 /// A `--report` that cannot be written is an error to show; `watch` goes on and re-evaluates the next edit.
 #[test]
 fn watch_survives_a_failed_report_write() {
-    use std::io::{BufRead, BufReader};
     let dir = tempfile::tempdir().unwrap();
     let g = dir.path().join("g.ron");
     std::fs::write(&g, G).unwrap();
@@ -260,48 +284,59 @@ fn watch_survives_a_failed_report_write() {
         "a file, so no folder can be made here",
     )
     .unwrap();
-    let mut child = Command::new(bin())
-        .args(["watch", "g.ron", "--no-cache", "--report", "blocker/r.json"])
-        .current_dir(dir.path())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = std::sync::mpsc::channel::<String>();
-    let (out, err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
-    let tx2 = tx.clone();
-    std::thread::spawn(move || {
-        BufReader::new(out)
-            .lines()
-            .map_while(Result::ok)
-            .for_each(|l| drop(tx.send(l)))
+    let mut w = Watch::start(
+        &["watch", "g.ron", "--no-cache", "--report", "blocker/r.json"],
+        dir.path(),
+    );
+    let reported = w.wait_for(20, &|l| {
+        l.starts_with("ERR") && l.contains("blocker/r.json")
     });
-    std::thread::spawn(move || {
-        BufReader::new(err)
-            .lines()
-            .map_while(Result::ok)
-            .for_each(|l| drop(tx2.send(format!("ERR {l}"))))
-    });
-    let mut seen = Vec::new();
-    let mut wait_for = |pred: &dyn Fn(&str) -> bool| -> bool {
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
-        while std::time::Instant::now() < deadline {
-            if let Ok(l) = rx.recv_timeout(std::time::Duration::from_millis(200)) {
-                seen.push(l.clone());
-                if pred(&l) {
-                    return true;
-                }
-            }
-        }
-        false
-    };
-    let reported = wait_for(&|l| l.starts_with("ERR") && l.contains("blocker/r.json"));
-    let watching = reported && wait_for(&|l| l.starts_with("watching"));
+    // stdout and stderr are read by two threads: "watching" may come before or after the error line.
+    let watching = reported
+        && (w.seen.iter().any(|l| l.starts_with("watching"))
+            || w.wait_for(20, &|l| l.starts_with("watching")));
     std::thread::sleep(std::time::Duration::from_millis(300));
     std::fs::write(&g, G.replace("3.0", "4.0")).unwrap();
-    let again = watching && wait_for(&|l| l.starts_with("sum") && l.contains("out: 6"));
-    let _ = child.kill();
-    let _ = child.wait();
-    assert!(reported, "the failed write is reported: {seen:#?}");
-    assert!(watching && again, "watch goes on: {seen:#?}");
+    let again = watching && w.wait_for(20, &|l| l.starts_with("sum") && l.contains("out: 6"));
+    assert!(reported, "the failed write is reported: {:#?}", w.seen);
+    assert!(watching && again, "watch goes on: {:#?}", w.seen);
+}
+
+/// An edit during a long evaluation (NICP on 30 frames) cancels it and starts over with the new graph, instead of
+/// finishing the stale one first.
+#[test]
+fn watch_cancels_an_evaluation_whose_inputs_changed() {
+    let dir = tempfile::tempdir().unwrap();
+    let fox = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/fox/Fox.glb");
+    let graph = |frames: u32| {
+        format!(
+            r#"(version: 1, nodes: {{
+    "source": (type: "LoadAnimatedMesh", params: {{ "path": "{}", "clip": "Walk", "frames": {frames} }}),
+    "render": (type: "RenderDepth"), "bp": (type: "BackProject"), "graph": (type: "DeformGraphBuild"),
+    "nicp": (type: "NICP"),
+}}, wires: [("source.sequence", "render.sequence"), ("render.video", "bp.video"), ("bp.mesh", "graph.mesh"),
+    ("bp.mesh", "nicp.mesh"), ("graph.graph", "nicp.graph"), ("bp.clouds", "nicp.clouds")])"#,
+            fox.display()
+        )
+    };
+    let g = dir.path().join("g.ron");
+    std::fs::write(&g, graph(30)).unwrap();
+    let mut w = Watch::start(&["watch", "g.ron", "--no-cache"], dir.path());
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    std::fs::write(&g, graph(2)).unwrap();
+    let cancelled = w.wait_for(60, &|l| l.contains("cancelled, starting over"));
+    let redone = cancelled && w.wait_for(120, &|l| l.starts_with("nicp") && l.contains("2 frames"));
+    assert!(
+        cancelled,
+        "the stale evaluation is cancelled: {:#?}",
+        w.seen
+    );
+    assert!(redone, "the new graph is evaluated: {:#?}", w.seen);
+    assert!(
+        !w.seen
+            .iter()
+            .any(|l| l.starts_with("nicp") && l.contains("30 frames")),
+        "the stale NICP never finished: {:#?}",
+        w.seen
+    );
 }
