@@ -33,7 +33,14 @@ pub struct GltfAsset {
 pub fn open(path: &Path) -> Result<GltfAsset, NodeError> {
     let bytes = crate::load_mesh::read_regular_file(path)?;
     // gltf-json 1.4's validator indexes `accessors[POSITION]` before checking the index exists, so a file whose
-    // POSITION names a missing accessor panics inside the crate (found by tests/tests/fuzz.rs): contain it.
+    // POSITION names a missing accessor panics inside the crate (found by tests/tests/fuzz.rs): check that first
+    // on the unvalidated JSON, and contain any other panic of the validator.
+    if position_names_a_missing_accessor(&bytes) {
+        return Err(NodeError::io(
+            path,
+            "not a valid glTF/glb file: a POSITION attribute names an accessor that does not exist",
+        ));
+    }
     let parsed = std::panic::catch_unwind(|| gltf::Gltf::from_slice(&bytes)).map_err(|_| {
         NodeError::io(
             path,
@@ -49,6 +56,27 @@ pub fn open(path: &Path) -> Result<GltfAsset, NodeError> {
         buffers,
         path: path.to_path_buf(),
         files,
+    })
+}
+
+/// Whether some primitive's POSITION names an accessor index beyond the file's accessors (JSON not validated).
+fn position_names_a_missing_accessor(bytes: &[u8]) -> bool {
+    let json: std::borrow::Cow<'_, [u8]> = if bytes.starts_with(b"glTF") {
+        match gltf::Glb::from_slice(bytes) {
+            Ok(glb) => glb.json,
+            Err(_) => return false,
+        }
+    } else {
+        std::borrow::Cow::Borrowed(bytes)
+    };
+    let Ok(root) = gltf::json::Root::from_slice(&json) else {
+        return false;
+    };
+    let positions = gltf::json::validation::Checked::Valid(gltf::json::mesh::Semantic::Positions);
+    root.meshes.iter().flat_map(|m| &m.primitives).any(|p| {
+        p.attributes
+            .get(&positions)
+            .is_some_and(|i| i.value() >= root.accessors.len())
     })
 }
 
