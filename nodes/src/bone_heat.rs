@@ -9,13 +9,13 @@
 //! Weights are clipped to [0, 1], entries < 1e-8 dropped, the 4 largest kept and normalised. Cotangent
 //! weights are clamped at 0 (obtuse triangles) so the matrix stays positive definite.
 //!
-//! The solve runs on the largest connected component; vertices of other components copy the weights of the
-//! nearest main-component vertex, and split (unwelded) vertices share their welded vertex's weights.
+//! The solve runs on the whole welded mesh: a character built of separate pieces gets each piece's weights
+//! from its own heat (the Laplacian has no entries between pieces). A piece from which no bone is visible
+//! uses its nearest bones instead; split (unwelded) vertices share their welded vertex's weights.
 
 use faer::linalg::solvers::Solve;
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Mat, Side};
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
@@ -54,8 +54,8 @@ pub fn bone_heat_weights(
     }
 
     let (welded, remap) = crate::geom::weld(mesh, 1e-7);
-    let (pos, tris, main_of) = crate::embed::largest_component(&welded);
-    let (lo, hi) = crate::geom::bbox(&pos).ok_or("bone heat: no finite vertices")?;
+    let (pos, tris) = (&welded.positions, &welded.triangles);
+    let (lo, hi) = crate::geom::bbox(pos).ok_or("bone heat: no finite vertices")?;
     let side = (hi - lo).max();
     if side <= 0.0 || tris.is_empty() {
         return Err("bone heat: degenerate target".into());
@@ -66,7 +66,7 @@ pub fn bone_heat_weights(
         .iter()
         .map(|(_, a, b)| ((a - lo) * s, (b - lo) * s))
         .collect();
-    let df = DistanceField::build(&npos, &tris, grid_res)?;
+    let df = DistanceField::build(&npos, tris, grid_res)?;
     let tol = df.h;
     let n = npos.len();
 
@@ -103,13 +103,20 @@ pub fn bone_heat_weights(
             }
         })
         .collect();
-    let any_visible = heat.iter().any(|h| h.0 > 0.0);
+    // Per connected piece: does any of its vertices see a bone?
+    let (piece, pieces) = crate::geom::components(n, tris);
+    let mut piece_visible = vec![false; pieces];
+    for (i, h) in heat.iter().enumerate() {
+        if h.0 > 0.0 {
+            piece_visible[piece[i] as usize] = true;
+        }
+    }
 
     // Cotangent Laplacian (clamped) and vertex areas.
     let mut area = vec![0.0; n];
     let mut trip: Vec<Triplet<usize, usize, f64>> = Vec::with_capacity(tris.len() * 12 + n);
     let mut diag = vec![0.0; n];
-    for t in &tris {
+    for t in tris {
         let p = t.map(|i| npos[i as usize]);
         let a2 = (p[1] - p[0]).cross(&(p[2] - p[0])).norm();
         for k in 0..3 {
@@ -133,10 +140,10 @@ pub fn bone_heat_weights(
     let hval: Vec<f64> = (0..n)
         .map(|i| {
             let a = area[i].max(1e-12);
-            if any_visible {
+            if piece_visible[piece[i] as usize] {
                 a * heat[i].0
             } else {
-                // Nothing visible anywhere (open or inside-out mesh): use the nearest bones.
+                // Nothing visible from this piece (open or inside-out mesh): use the nearest bones.
                 let v = &npos[i];
                 let (a0, b0) = nb[heat[i].1[0]];
                 let (q, _) = closest_point_segment(v, &a0, &b0);
@@ -180,26 +187,8 @@ pub fn bone_heat_weights(
         })
         .collect();
 
-    // Back to the welded vertices (other components: nearest main vertex), then to the given vertices.
-    let pts: Vec<[f64; 3]> = npos.iter().map(|p| [p.x, p.y, p.z]).collect();
-    let tree: ImmutableKdTree<f64, 3> =
-        ImmutableKdTree::new_from_slice(&pts).map_err(|e| format!("kd-tree: {e:?}"))?;
-    let welded_w: Vec<usize> = (0..welded.positions.len())
-        .map(|v| match main_of[v] {
-            Some(i) => i as usize,
-            None => {
-                let p = (welded.positions[v] - lo) * s;
-                tree.query(&[p.x, p.y, p.z])
-                    .nearest_one::<SquaredEuclidean<f64>>()
-                    .execute()
-                    .item as usize
-            }
-        })
-        .collect();
-    Ok(remap
-        .iter()
-        .map(|&w| main_w[welded_w[w as usize]].clone())
-        .collect())
+    // Back to the given (possibly split) vertices.
+    Ok(remap.iter().map(|&w| main_w[w as usize].clone()).collect())
 }
 
 t4d_runtime::params! {
@@ -216,7 +205,7 @@ impl Node for BoneHeat {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "BoneHeat",
-            1,
+            2,
             "Embedding",
             "Bone-heat skinning weights (Pinocchio) for a rig's mesh and joints.",
         )

@@ -2,7 +2,11 @@
 //! uniform grid instead of an adaptive octree).
 //!
 //! Inside/outside comes from ray parity along the three grid axes (a majority vote over the axes whose ray
-//! crossed the surface an even number of times, so small holes only spoil the lines through them); the
+//! crossed the surface an even number of times, so small holes only spoil the lines through them). A mesh of
+//! several connected components (a character built of separate pieces) is the *union* of their interiors:
+//! parity is kept per component, a point is inside when it is inside any of them, a component with an odd
+//! crossing count spoils only its own stretch of the line, and triangles that lie inside another piece (both
+//! sides inside the union) are left out of the distances, so the depth is that of the union's surface. The
 //! magnitude is the exact point–triangle distance, computed for every grid point within 1.5 cells of a
 //! triangle, then propagated into the interior by closest-triangle transport in order of increasing distance
 //! (each interior point takes the best of its neighbours' closest triangles). Outside points beyond the band
@@ -121,6 +125,8 @@ impl DistanceField {
             .iter()
             .map(|t| t.map(|i| positions[i as usize]))
             .collect();
+        let (vcomp, ncomp) = crate::geom::components(n, triangles);
+        let tcomp: Vec<u32> = triangles.iter().map(|t| vcomp[t[0] as usize]).collect();
 
         // --- Inside/outside by ray parity along each axis, majority of the consistent axes.
         let mut inside_votes = vec![0u8; total];
@@ -130,8 +136,8 @@ impl DistanceField {
             let (b, c) = ((a + 1) % 3, (a + 2) % 3);
             let nb = dims[b];
             let nc = dims[c];
-            let mut lines: Vec<Vec<f64>> = vec![Vec::new(); nb * nc];
-            for t in &tris {
+            let mut lines: Vec<Vec<(f64, u32)>> = vec![Vec::new(); nb * nc];
+            for (t, &tc) in tris.iter().zip(&tcomp) {
                 let (mut bmin, mut bmax) = (f64::MAX, f64::MIN);
                 let (mut cmin, mut cmax) = (f64::MAX, f64::MIN);
                 for v in t {
@@ -163,28 +169,72 @@ impl DistanceField {
                             continue;
                         }
                         let xa = l0 * t[0][a] + l1 * t[1][a] + l2 * t[2][a];
-                        lines[jb + jc * nb].push(xa);
+                        lines[jb + jc * nb].push((xa, tc));
                     }
                 }
             }
+            let mut odd = vec![false; ncomp];
             for jc in 0..nc {
                 for jb in 0..nb {
                     let xs = &mut lines[jb + jc * nb];
-                    if xs.len() % 2 == 1 {
+                    if ncomp == 1 && xs.len() % 2 == 1 {
                         continue; // the line went through a hole: no vote
                     }
-                    xs.sort_by(|p, q| p.total_cmp(q));
+                    xs.sort_by(|p, q| p.0.total_cmp(&q.0));
+                    // Components crossed an odd number of times (through a hole): their crossings are dropped
+                    // and the stretch between their first and last crossing gets no vote from this line.
+                    let mut spoilt: Vec<(f64, f64)> = Vec::new();
+                    if ncomp > 1 {
+                        for &(_, cc) in xs.iter() {
+                            odd[cc as usize] ^= true;
+                        }
+                        let mut bad: Vec<u32> = xs
+                            .iter()
+                            .filter(|&&(_, cc)| odd[cc as usize])
+                            .map(|&(_, cc)| cc)
+                            .collect();
+                        bad.sort_unstable();
+                        bad.dedup();
+                        for &cc in &bad {
+                            let (lo_x, hi_x) = xs
+                                .iter()
+                                .filter(|&&(_, c2)| c2 == cc)
+                                .fold((f64::MAX, f64::MIN), |(l, u), &(x, _)| (l.min(x), u.max(x)));
+                            spoilt.push((lo_x, hi_x));
+                        }
+                        for &(_, cc) in xs.iter() {
+                            odd[cc as usize] = false;
+                        }
+                        if !bad.is_empty() {
+                            xs.retain(|&(_, cc)| !bad.contains(&cc));
+                        }
+                    }
+                    // Sweep: per-component parity; inside while any component is entered an odd number of times.
                     let mut k = 0;
+                    let mut open = 0usize;
                     for ja in 0..dims[a] {
                         let x = origin[a] + ja as f64 * h;
-                        while k < xs.len() && xs[k] < x {
+                        while k < xs.len() && xs[k].0 < x {
+                            let cc = xs[k].1 as usize;
+                            odd[cc] ^= true;
+                            if odd[cc] {
+                                open += 1;
+                            } else {
+                                open -= 1;
+                            }
                             k += 1;
+                        }
+                        if spoilt.iter().any(|&(l, u)| x >= l && x <= u) {
+                            continue;
                         }
                         let idx = ja * stride[a] + jb * stride[b] + jc * stride[c];
                         valid_votes[idx] += 1;
-                        if k % 2 == 1 {
+                        if open > 0 {
                             inside_votes[idx] += 1;
                         }
+                    }
+                    for &(_, cc) in xs.iter() {
+                        odd[cc as usize] = false;
                     }
                 }
             }
@@ -198,7 +248,36 @@ impl DistanceField {
         let mut best = vec![f64::INFINITY; total];
         let mut closest = vec![u32::MAX; total];
         let pad = 1.5 * h;
+        // Several pieces: a triangle with the union's inside one cell away on both sides is inside another
+        // piece, not on the union's surface.
+        let inside_at = |p: &V3| -> bool {
+            let u = (p - origin) / h;
+            let g = [0, 1, 2].map(|a| u[a].round());
+            if (0..3).any(|a| !(g[a] >= 0.0 && g[a] < dims[a] as f64)) {
+                return false;
+            }
+            inside[g[0] as usize + dims[0] * (g[1] as usize + dims[1] * g[2] as usize)]
+        };
+        let internal: Vec<bool> = tris
+            .iter()
+            .map(|t| {
+                if ncomp == 1 {
+                    return false;
+                }
+                let nrm = (t[1] - t[0]).cross(&(t[2] - t[0]));
+                let l = nrm.norm();
+                if l <= 0.0 || !l.is_finite() {
+                    return false;
+                }
+                let c = (t[0] + t[1] + t[2]) / 3.0;
+                let off = nrm * (h / l);
+                inside_at(&(c + off)) && inside_at(&(c - off))
+            })
+            .collect();
         for (ti, t) in tris.iter().enumerate() {
+            if internal[ti] {
+                continue;
+            }
             let tlo = t[0].inf(&t[1]).inf(&t[2]);
             let thi = t[0].sup(&t[1]).sup(&t[2]);
             let r: [(usize, usize); 3] = [0, 1, 2].map(|a| {
@@ -380,6 +459,45 @@ mod tests {
             [3, 7, 5],
         ];
         (p, t)
+    }
+
+    fn join(parts: &[(Vec<V3>, Vec<[u32; 3]>)]) -> (Vec<V3>, Vec<[u32; 3]>) {
+        let (mut p, mut t) = (Vec::new(), Vec::new());
+        for (pp, tt) in parts {
+            let off = p.len() as u32;
+            p.extend(pp.iter().copied());
+            t.extend(tt.iter().map(|x| x.map(|i| i + off)));
+        }
+        (p, t)
+    }
+
+    #[test]
+    fn overlapping_pieces_are_their_union() {
+        // Two boxes overlapping in x ∈ [0.8, 1.2]: the union is the box [0, 2] × [0, 0.5]², so depth at the
+        // overlap's centre is that of the union (0.25), not the distance to the inner faces (0.2).
+        let (p, t) = join(&[
+            box_mesh(V3::zeros(), V3::new(1.2, 0.5, 0.5)),
+            box_mesh(V3::new(0.8, 0.0, 0.0), V3::new(2.0, 0.5, 0.5)),
+        ]);
+        let df = DistanceField::build(&p, &t, 80).unwrap();
+        let c = V3::new(1.0, 0.25, 0.25);
+        assert!((df.eval(&c) - 0.25).abs() < 0.01, "{}", df.eval(&c));
+        assert!((df.eval(&V3::new(1.9, 0.25, 0.25)) - 0.1).abs() < 0.01);
+        assert!((df.eval(&V3::new(0.1, 0.25, 0.25)) - 0.1).abs() < 0.01);
+        assert!(df.segment_inside(&V3::new(0.3, 0.25, 0.25), &V3::new(1.7, 0.25, 0.25), 0.2));
+        assert!(df.eval(&V3::new(2.2, 0.25, 0.25)) < 0.0);
+    }
+
+    #[test]
+    fn separate_pieces_are_each_inside() {
+        let (p, t) = join(&[
+            box_mesh(V3::zeros(), V3::new(1.0, 0.5, 0.5)),
+            box_mesh(V3::new(1.2, 0.0, 0.0), V3::new(2.0, 0.5, 0.5)),
+        ]);
+        let df = DistanceField::build(&p, &t, 80).unwrap();
+        assert!((df.eval(&V3::new(0.5, 0.25, 0.25)) - 0.25).abs() < 0.01);
+        assert!((df.eval(&V3::new(1.6, 0.25, 0.25)) - 0.25).abs() < 0.01);
+        assert!(df.eval(&V3::new(1.1, 0.25, 0.25)) < 0.0);
     }
 
     #[test]

@@ -110,38 +110,6 @@ fn align(from: &V3, to: &V3) -> M3 {
     }
 }
 
-/// The largest connected component of a welded mesh: (positions, triangles, welded index → component index).
-pub fn largest_component(welded: &Mesh) -> (Vec<V3>, Vec<[u32; 3]>, Vec<Option<u32>>) {
-    let n = welded.positions.len();
-    let (comp, count) = crate::geom::components(n, &welded.triangles);
-    let mut tri_count = vec![0usize; count];
-    for t in &welded.triangles {
-        tri_count[comp[t[0] as usize] as usize] += 1;
-    }
-    let best = (0..count).max_by_key(|&c| tri_count[c]).unwrap_or(0) as u32;
-    let mut map = vec![None; n];
-    let mut pos = Vec::new();
-    for v in 0..n {
-        if comp[v] == best && count > 0 {
-            map[v] = Some(pos.len() as u32);
-            pos.push(welded.positions[v]);
-        }
-    }
-    let tris = welded
-        .triangles
-        .iter()
-        .filter(|t| comp[t[0] as usize] == best)
-        .filter_map(|t| {
-            Some([
-                map[t[0] as usize]?,
-                map[t[1] as usize]?,
-                map[t[2] as usize]?,
-            ])
-        })
-        .collect();
-    (pos, tris, map)
-}
-
 /// Check a target mesh: non-empty, finite, valid indices.
 pub fn validate_mesh(m: &Mesh, what: &str) -> Result<(), String> {
     if m.positions.is_empty() || m.triangles.is_empty() {
@@ -312,31 +280,34 @@ pub fn embed(
             eprintln!("embed: {what} at {:.3} s", t0.elapsed().as_secs_f64());
         }
     };
-    // 1. Weld, largest component, normalise.
+    // 1. Weld, normalise. Every component counts: a character built of separate pieces (RobotExpressive: 63)
+    // is the union of their interiors.
     let (welded, _) = crate::geom::weld(target, 1e-7);
-    let (pos, tris, _) = largest_component(&welded);
-    let (lo, hi) = crate::geom::bbox(&pos).ok_or("target has no finite vertices")?;
+    let (pos, tris) = (&welded.positions, &welded.triangles);
+    let (lo, hi) = crate::geom::bbox(pos).ok_or("target has no finite vertices")?;
     let side = (hi - lo).max();
     if side <= 0.0 || tris.is_empty() {
-        return Err("target's largest component is degenerate".into());
+        return Err("target is degenerate (no extent or no triangles)".into());
     }
     let s = 0.9 / side;
     let npos: Vec<V3> = pos.iter().map(|v| (v - lo) * s).collect();
+    let pieces = crate::geom::components(npos.len(), tris).1;
 
     // 2. Distance field, medial spheres, graph.
-    let df = DistanceField::build(&npos, &tris, p.grid_res)?;
+    let df = DistanceField::build(&npos, tris, p.grid_res)?;
     tick("distance field");
     let samples = spheres::medial_samples(&df, 0.75 * df.h);
     if samples.is_empty() {
-        return Err(
-            "no medial samples: the target's largest component is not closed or too thin for grid_res"
-                .into(),
-        );
+        return Err("no medial samples: the target is not closed or too thin for grid_res".into());
     }
     tick("medial samples");
     let sph = spheres::pack_spheres(&samples, p.max_spheres.clamp(1, 65000));
     tick("packing");
-    let adj = spheres::connect_spheres(&df, &sph)?;
+    let mut adj = spheres::connect_spheres(&df, &sph)?;
+    if pieces > 1 {
+        // Separate pieces leave gaps no inside segment crosses: link the sphere graph across them.
+        spheres::bridge_components(&sph, &mut adj);
+    }
     tick("sphere graph");
     let centers: Vec<V3> = sph.iter().map(|s| s.center).collect();
     let paths = ShortestPaths::new(&centers, &adj);
@@ -351,16 +322,7 @@ pub fn embed(
     let mirror = M3::identity() - 2.0 * perp * perp.transpose();
     let fit = if p.register && !skel.rest_vertices.is_empty() {
         let pts: Vec<V3> = skel.rest_vertices.iter().map(|v| base * v).collect();
-        // The whole target (every component: the source saw them all), in the normalised frame.
-        let all: Vec<V3> = welded.positions.iter().map(|v| (v - lo) * s).collect();
-        let full_df;
-        let reg_df = if all.len() == npos.len() {
-            &df
-        } else {
-            full_df = DistanceField::build(&all, &welded.triangles, p.grid_res)?;
-            &full_df
-        };
-        register::register_yaw(&pts, &all, &tgt_up, reg_df, 12, 0.03)
+        register::register_yaw(&pts, &npos, &tgt_up, &df, 12, 0.03)
             .into_iter()
             .next()
             // A fit that leaves most of the captured surface off the target is no orientation estimate.
@@ -591,7 +553,7 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            9,
+            10,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )
@@ -900,26 +862,49 @@ mod tests {
 
     #[test]
     fn two_component_target_embeds() {
+        // A limb of two separate pieces with a gap between them (how RobotExpressive is built): the skeleton
+        // embeds across both, and the far piece is weighted to the bone inside it, not to the near piece's.
         let mut mesh = cylinder(1.0, 0.1, 0.02);
-        let (bp, bt) = (
-            voxel_mesh(V3::new(2.0, 0.0, 0.0), V3::new(2.1, 0.1, 0.1), 0.05, |_| {
-                true
-            }),
-            (),
+        let far = voxel_mesh(
+            V3::new(1.0, -0.14, -0.14),
+            V3::new(2.1, 0.14, 0.14),
+            0.02,
+            |p| p.x > 1.06 && p.x < 2.0 && p.y * p.y + p.z * p.z < 0.01,
         );
-        let _ = bt;
         let off = mesh.positions.len() as u32;
-        mesh.positions.extend(bp.positions);
+        mesh.positions.extend(far.positions);
         mesh.triangles
-            .extend(bp.triangles.iter().map(|t| t.map(|i| i + off)));
+            .extend(far.triangles.iter().map(|t| t.map(|i| i + off)));
+        assert_eq!(
+            crate::geom::components(mesh.positions.len(), &mesh.triangles).1,
+            2
+        );
         let sk = skeleton(
             vec![V3::zeros(), V3::x(), V3::new(2.0, 0.0, 0.0)],
             vec![None, Some(0), Some(1)],
         );
         let (rig, rep) = embed(&sk, &mesh, &EmbedParams::default()).unwrap();
         assert_eq!(rep.joints_embedded, 3);
-        assert!(rig.joints.iter().all(|j| j.x < 1.05));
+        // Either way round (the target is symmetric), the joints span both pieces.
+        let xs: Vec<f64> = rig.joints.iter().map(|j| j.x).collect();
+        assert!(
+            xs.iter().any(|&x| x > 1.7) && xs.iter().any(|&x| x < 0.3),
+            "{xs:?}"
+        );
         check_weights(&rig);
+        // Every vertex follows a bone that runs through its own stretch of the limb.
+        for (v, w) in mesh.positions.iter().zip(&rig.weights) {
+            let j = w[0].0 as usize;
+            let p = rig.parents[j].expect("weights name bones") as usize;
+            let (a, b) = (
+                rig.joints[p].x.min(rig.joints[j].x),
+                rig.joints[p].x.max(rig.joints[j].x),
+            );
+            assert!(
+                v.x > a - 0.2 && v.x < b + 0.2,
+                "vertex {v:?} on bone {a:.2}..{b:.2}"
+            );
+        }
     }
 
     #[test]

@@ -149,6 +149,64 @@ pub struct ShortestPaths {
     pub next: Vec<u32>,
 }
 
+/// Link the sphere graph's connected components into one (a character built of separate pieces has a gap
+/// between pieces that no inside segment crosses): Kruskal over the components, each pair joined by its two
+/// spheres with the smallest surface gap |c_a − c_b| − r_a − r_b. Returns the number of edges added.
+pub fn bridge_components(spheres: &[Sphere], adj: &mut [Vec<u32>]) -> usize {
+    let n = spheres.len().min(adj.len());
+    let (comp, count) = crate::ssdr::graph_components(&adj[..n]);
+    if count <= 1 {
+        return 0;
+    }
+    // Closest pair per pair of components.
+    let k = count as usize;
+    let mut best: std::collections::HashMap<(usize, usize), (f64, u32, u32)> =
+        std::collections::HashMap::new();
+    for i in 0..n {
+        for j in 0..i {
+            let (ci, cj) = (comp[i] as usize, comp[j] as usize);
+            if ci == cj {
+                continue;
+            }
+            let gap = (spheres[i].center - spheres[j].center).norm()
+                - spheres[i].radius
+                - spheres[j].radius;
+            let e = best
+                .entry((ci.min(cj), ci.max(cj)))
+                .or_insert((f64::INFINITY, 0, 0));
+            if gap < e.0 {
+                *e = (gap, i as u32, j as u32);
+            }
+        }
+    }
+    let mut cand: Vec<(f64, u32, u32, usize, usize)> = best
+        .into_iter()
+        .filter(|(_, v)| v.0.is_finite())
+        .map(|((a, b), (g, i, j))| (g, i, j, a, b))
+        .collect();
+    // Deterministic order: by gap, then by the component pair.
+    cand.sort_by(|x, y| x.0.total_cmp(&y.0).then((x.3, x.4).cmp(&(y.3, y.4))));
+    let mut root: Vec<usize> = (0..k).collect();
+    fn find(r: &mut [usize], mut x: usize) -> usize {
+        while r[x] != x {
+            r[x] = r[r[x]];
+            x = r[x];
+        }
+        x
+    }
+    let mut added = 0;
+    for (_, i, j, a, b) in cand {
+        let (ra, rb) = (find(&mut root, a), find(&mut root, b));
+        if ra != rb {
+            root[ra] = rb;
+            adj[i as usize].push(j);
+            adj[j as usize].push(i);
+            added += 1;
+        }
+    }
+    added
+}
+
 #[derive(PartialEq)]
 struct Item(f64, u32);
 impl Eq for Item {}
@@ -218,5 +276,36 @@ impl ShortestPaths {
             out.push(v);
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sphere(x: f64, r: f64) -> Sphere {
+        Sphere {
+            center: V3::new(x, 0.0, 0.0),
+            radius: r,
+        }
+    }
+
+    #[test]
+    fn bridges_join_components_at_their_closest_spheres() {
+        // Three groups along x: {0, 1}, {2}, {3, 4}; gaps 2→3 smallest between group 2 and 3.
+        let sph = [
+            sphere(0.0, 0.1),
+            sphere(0.2, 0.1),
+            sphere(1.0, 0.1),
+            sphere(1.5, 0.2),
+            sphere(3.0, 0.1),
+        ];
+        let mut adj = vec![vec![1], vec![0], vec![], vec![4], vec![3]];
+        assert_eq!(bridge_components(&sph, &mut adj), 2);
+        assert!(adj[1].contains(&2) && adj[2].contains(&1), "{adj:?}");
+        assert!(adj[2].contains(&3) && adj[3].contains(&2), "{adj:?}");
+        assert_eq!(adj.iter().map(Vec::len).sum::<usize>(), 2 * 4);
+        // Already connected: nothing added.
+        assert_eq!(bridge_components(&sph, &mut adj), 0);
     }
 }
