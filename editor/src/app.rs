@@ -324,6 +324,28 @@ impl EditorApp {
                 });
             s.tick(busy);
         }
+        // Undo/redo: a held pointer button keeps a drag (slider, node) one step.
+        let held = ui.input(|i| i.pointer.any_down());
+        self.model.history.set_gesture(held);
+        // Not while a text field has the keyboard: it has its own undo.
+        let typing = ui.memory(|m| m.focused().is_some());
+        let (undo, redo) = if typing {
+            (false, false)
+        } else {
+            ui.input_mut(|i| {
+                let redo = i.consume_key(
+                    egui::Modifiers::COMMAND | egui::Modifiers::SHIFT,
+                    egui::Key::Z,
+                ) || i.consume_key(egui::Modifiers::COMMAND, egui::Key::Y);
+                let undo = i.consume_key(egui::Modifiers::COMMAND, egui::Key::Z);
+                (undo, redo)
+            })
+        };
+        if redo {
+            self.model.redo();
+        } else if undo {
+            self.model.undo();
+        }
         egui::Panel::top("toolbar").show(ui, |ui| self.toolbar(ui));
         egui::Panel::bottom("status")
             .resizable(true)
@@ -386,6 +408,21 @@ impl EditorApp {
             if save.clicked() && !self.save_path.trim().is_empty() {
                 let p = PathBuf::from(self.save_path.trim());
                 self.save_as(&p);
+            }
+            ui.separator();
+            if ui
+                .add_enabled(self.model.can_undo(), egui::Button::new("Undo"))
+                .on_hover_text("undo the last edit (Ctrl+Z)")
+                .clicked()
+            {
+                self.model.undo();
+            }
+            if ui
+                .add_enabled(self.model.can_redo(), egui::Button::new("Redo"))
+                .on_hover_text("redo (Ctrl+Shift+Z or Ctrl+Y)")
+                .clicked()
+            {
+                self.model.redo();
             }
             ui.separator();
             ui.label("update");

@@ -2,6 +2,7 @@
 //! the latest evaluation. Everything the UI does goes through these methods, so the logic is testable without
 //! a window.
 
+use crate::history::{History, Snapshot};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -142,6 +143,8 @@ pub struct EditorModel {
     /// Generation of the latest finished evaluation.
     pub finished_gen: u64,
     pub mode: UpdateMode,
+    /// Undo/redo of every edit of the document.
+    pub history: History,
 }
 
 impl EditorModel {
@@ -162,6 +165,7 @@ impl EditorModel {
             last_cooked: Vec::new(),
             finished_gen: 0,
             mode: UpdateMode::Auto,
+            history: History::default(),
         }
     }
 
@@ -184,6 +188,7 @@ impl EditorModel {
         }
         self.path = Some(path.to_path_buf());
         self.dirty = false;
+        self.history.reset();
         self.selected = None;
         self.states.clear();
         self.outputs.clear();
@@ -196,6 +201,8 @@ impl EditorModel {
     pub fn open_text(&mut self, text: &str, base_dir: PathBuf) -> Result<(), String> {
         let g = Graph::parse(text, None, base_dir).map_err(|e| e.to_string())?;
         self.graph = g;
+        self.history.reset();
+        self.dirty = false;
         self.load_errors.clear();
         self.states.clear();
         self.outputs.clear();
@@ -212,7 +219,8 @@ impl EditorModel {
             .filter(|p| !p.as_os_str().is_empty())
             .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
         let mut graph = self.graph.clone();
-        if absolute(&new_base) != absolute(&graph.base_dir) {
+        let moved = absolute(&new_base) != absolute(&graph.base_dir);
+        if moved {
             rebase_paths(&mut graph, &self.registry, &new_base);
         }
         let text = graph.to_ron(&self.registry);
@@ -221,12 +229,21 @@ impl EditorModel {
             .map_err(|e| format!("saving {}: {e}", path.display()))?;
         if self.path.as_deref() != Some(path) {
             // Relative paths now resolve against the new file's folder (and were rebased to keep their targets).
-            graph.base_dir = new_base;
+            graph.base_dir = new_base.clone();
             graph.file = Some(path.to_path_buf());
             self.graph = graph;
+            // The history follows the document: its graphs' relative paths resolve against the new folder too.
+            for g in self.history.graphs_mut() {
+                if moved {
+                    rebase_paths(g, &self.registry, &new_base);
+                }
+                g.base_dir = new_base.clone();
+                g.file = Some(path.to_path_buf());
+            }
             self.path = Some(path.to_path_buf());
             self.changed(false);
         }
+        self.history.mark_saved();
         self.dirty = false;
         self.message = Some((format!("saved {}", path.display()), false));
         Ok(())
@@ -285,8 +302,57 @@ impl EditorModel {
     }
 
     fn edited(&mut self, structure: bool) {
-        self.dirty = true;
+        self.dirty = !self.history.is_saved();
         self.changed(structure);
+    }
+
+    /// Record the state before an edit keyed `key` (see [`History::record`]).
+    fn record(&mut self, key: &str) {
+        self.history.record(key, &self.graph, &self.selected);
+    }
+
+    pub fn can_undo(&self) -> bool {
+        !self.history.undo.is_empty()
+    }
+
+    pub fn can_redo(&self) -> bool {
+        !self.history.redo.is_empty()
+    }
+
+    /// Undo the last edit; returns whether there was one. Evaluation catches up incrementally (what was
+    /// computed before the edit is still cached).
+    pub fn undo(&mut self) -> bool {
+        let (g, sel) = (self.graph.clone(), self.selected.clone());
+        match self.history.undo(g, sel) {
+            Some(s) => {
+                self.restore(s);
+                self.message = Some(("undone".into(), false));
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Redo the last undone edit; returns whether there was one.
+    pub fn redo(&mut self) -> bool {
+        let (g, sel) = (self.graph.clone(), self.selected.clone());
+        match self.history.redo(g, sel) {
+            Some(s) => {
+                self.restore(s);
+                self.message = Some(("redone".into(), false));
+                true
+            }
+            None => false,
+        }
+    }
+
+    fn restore(&mut self, s: Snapshot) {
+        self.graph = s.graph;
+        self.selected = s
+            .selected
+            .filter(|id| self.graph.nodes.contains_key(id.as_str()));
+        self.dirty = !self.history.is_saved();
+        self.changed(true);
     }
 
     /// Node types by palette category, filtered by a case-insensitive search of name, category and doc.
@@ -318,6 +384,7 @@ impl EditorModel {
             })
             .find(|id| !self.graph.nodes.contains_key(id))
             .unwrap_or(stem);
+        self.record(&format!("add:{id}"));
         self.graph.nodes.insert(
             id.clone(),
             NodeDecl {
@@ -334,9 +401,11 @@ impl EditorModel {
     }
 
     pub fn remove_node(&mut self, id: &str) {
-        if self.graph.nodes.remove(id).is_none() {
+        if !self.graph.nodes.contains_key(id) {
             return;
         }
+        self.record(&format!("remove:{id}"));
+        self.graph.nodes.remove(id);
         self.graph
             .wires
             .retain(|w| w.from.node != id && w.to.node != id);
@@ -425,6 +494,7 @@ impl EditorModel {
         if self.graph.wires.contains(&w) {
             return Ok(());
         }
+        self.record(&format!("connect:{}", w.to));
         self.graph.wires.retain(|x| x.to != w.to);
         self.message = Some((format!("connected {} → {}", w.from, w.to), false));
         self.graph.wires.push(w);
@@ -434,6 +504,10 @@ impl EditorModel {
 
     /// Remove every wire into `to`.
     pub fn disconnect_input(&mut self, to: &PortRef) {
+        if !self.graph.wires.iter().any(|w| &w.to == to) {
+            return;
+        }
+        self.record(&format!("disconnect:{to}"));
         let n = self.graph.wires.len();
         self.graph.wires.retain(|w| &w.to != to);
         if self.graph.wires.len() != n {
@@ -443,6 +517,10 @@ impl EditorModel {
 
     /// Remove every wire out of `from`.
     pub fn disconnect_output(&mut self, from: &PortRef) {
+        if !self.graph.wires.iter().any(|w| &w.from == from) {
+            return;
+        }
+        self.record(&format!("disconnect:{from}"));
         let n = self.graph.wires.len();
         self.graph.wires.retain(|w| &w.from != from);
         if self.graph.wires.len() != n {
@@ -451,6 +529,15 @@ impl EditorModel {
     }
 
     pub fn disconnect(&mut self, from: &PortRef, to: &PortRef) {
+        if !self
+            .graph
+            .wires
+            .iter()
+            .any(|w| &w.from == from && &w.to == to)
+        {
+            return;
+        }
+        self.record(&format!("disconnect:{from}>{to}"));
         let n = self.graph.wires.len();
         self.graph
             .wires
@@ -486,9 +573,6 @@ impl EditorModel {
             .check(value)
             .map_err(|e| format!("`{id}`.{name}: {e}"))?;
         let default = spec.default.clone();
-        let Some(n) = self.graph.nodes.get_mut(id) else {
-            return Err(format!("no node `{id}`"));
-        };
         let old = n
             .params
             .get(name)
@@ -497,6 +581,10 @@ impl EditorModel {
         if old == v {
             return Ok(());
         }
+        self.record(&format!("param:{id}.{name}"));
+        let Some(n) = self.graph.nodes.get_mut(id) else {
+            return Err(format!("no node `{id}`"));
+        };
         if v == default {
             n.params.remove(name);
         } else {
@@ -529,26 +617,29 @@ impl EditorModel {
                 "`{id}` cannot be bypassed: its outputs have no input of the same type"
             ));
         }
-        let Some(n) = self.graph.nodes.get_mut(id) else {
-            return Err(format!("no node `{id}`"));
-        };
-        if n.bypass != on {
-            n.bypass = on;
-            self.edited(false);
+        match self.graph.nodes.get(id) {
+            None => return Err(format!("no node `{id}`")),
+            Some(n) if n.bypass == on => return Ok(()),
+            Some(_) => {}
         }
+        self.record(&format!("bypass:{id}"));
+        if let Some(n) = self.graph.nodes.get_mut(id) {
+            n.bypass = on;
+        }
+        self.edited(false);
         Ok(())
     }
 
     /// Move a node (layout only: no re-evaluation).
     pub fn set_position(&mut self, id: &str, pos: [f32; 2]) {
-        if let Some(p) = self.graph.layout.get_mut(id) {
-            if (p[0] - pos[0]).abs() > 0.01 || (p[1] - pos[1]).abs() > 0.01 {
-                *p = pos;
-                self.dirty = true;
-            }
-        } else if self.graph.nodes.contains_key(id) {
+        let moved = match self.graph.layout.get(id) {
+            Some(p) => (p[0] - pos[0]).abs() > 0.01 || (p[1] - pos[1]).abs() > 0.01,
+            None => self.graph.nodes.contains_key(id),
+        };
+        if moved {
+            self.record(&format!("move:{id}"));
             self.graph.layout.insert(id.to_string(), pos);
-            self.dirty = true;
+            self.dirty = !self.history.is_saved();
         }
     }
 

@@ -2,63 +2,20 @@
 //! palette, connect two pins by dragging, refuse a mismatched wire, open a file holding a bad wire, and change
 //! a param and see that only the downstream nodes re-cooked.
 
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
 use egui::accesskit::{Action, ActionData, ActionRequest};
 use egui_kittest::kittest::{NodeT, Queryable};
-use egui_kittest::Harness;
+
 use t4d_editor::model::{Badge, UpdateMode};
 use t4d_editor::{AppOptions, EditorApp};
 
+mod common;
+use common::{drag_wire, empty_dir, harness, settle};
+
 fn app() -> EditorApp {
     EditorApp::new(Arc::new(t4d_nodes::registry()), AppOptions::default())
-}
-
-fn harness(app: EditorApp) -> Harness<'static, EditorApp> {
-    Harness::builder()
-        .with_size(egui::vec2(1400.0, 900.0))
-        .build_ui_state(|ui, app: &mut EditorApp| app.ui(ui), app)
-}
-
-/// Let the worker finish and the UI catch up.
-fn settle(h: &mut Harness<'static, EditorApp>) {
-    h.run_steps(2);
-    assert!(
-        h.state_mut().wait_idle(Duration::from_secs(20)),
-        "evaluation did not finish"
-    );
-    h.run_steps(3);
-}
-
-/// A folder that holds none of the files the nodes' default paths name, so file-reading nodes fail fast.
-fn empty_dir() -> PathBuf {
-    std::env::temp_dir()
-}
-
-/// Drag from one pin to another with the pointer, as a user would.
-fn drag_wire(h: &mut Harness<'static, EditorApp>, from: (&str, &str), to: (&str, &str)) {
-    let a = h
-        .state()
-        .canvas
-        .pin_screen_pos(from.0, true, from.1)
-        .unwrap_or_else(|| panic!("no pin {}.{}", from.0, from.1));
-    let b = h
-        .state()
-        .canvas
-        .pin_screen_pos(to.0, false, to.1)
-        .unwrap_or_else(|| panic!("no pin {}.{}", to.0, to.1));
-    h.hover_at(a);
-    h.run_steps(1);
-    h.drag_at(a);
-    h.run_steps(1);
-    for k in 1..=4 {
-        h.hover_at(a + (b - a) * (k as f32 / 4.0));
-        h.run_steps(1);
-    }
-    h.drop_at(b);
-    h.run_steps(3);
 }
 
 #[test]
