@@ -365,9 +365,9 @@ impl<'a> Reader<'a> {
 }
 
 /// Write `bytes` to `path` atomically: a temporary file in the same folder, then rename. The temporary name is
-/// unique per write (`.<name>.tmp<pid>-<n>`), so two writers of one path never share it, and it is removed on
-/// any error (a full disk leaves nothing behind). Temporaries of killed processes are removed by
-/// [`sweep_temps`].
+/// unique per write and machine (`.<name>.tmp<pid>-<n>@<host>`), so two writers of one path never share it, even
+/// on storage that several machines share (a cluster's cache folder), and it is removed on any error (a full disk
+/// leaves nothing behind). Temporaries of killed processes are removed by [`sweep_temps`].
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let tmp = temp_path(path)?;
     let written = (|| {
@@ -435,16 +435,51 @@ fn temp_path(path: &Path) -> std::io::Result<PathBuf> {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     let n = TEMP_SEQ.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-    Ok(dir.join(format!(".{name}.tmp{}-{n}", std::process::id())))
+    Ok(dir.join(format!(
+        ".{name}.tmp{}-{n}@{}",
+        std::process::id(),
+        this_host()
+    )))
 }
 
-/// The writer's process id, if `name` is one of our temporaries (`.<name>.tmp<pid>` or `.<name>.tmp<pid>-<n>`).
-fn temp_owner(name: &str) -> Option<u32> {
+/// This machine's host name as it goes into temporary names (letters, digits, `-`, `_` and `.` only; `localhost`
+/// when unknown).
+fn this_host() -> &'static str {
+    static HOST: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    HOST.get_or_init(|| {
+        let raw = fs::read_to_string("/proc/sys/kernel/hostname")
+            .or_else(|_| fs::read_to_string("/etc/hostname"))
+            .ok()
+            .or_else(|| std::env::var("HOSTNAME").ok())
+            .or_else(|| std::env::var("COMPUTERNAME").ok())
+            .unwrap_or_default();
+        let h: String = raw
+            .trim()
+            .chars()
+            .filter(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+            .collect();
+        if h.is_empty() {
+            "localhost".into()
+        } else {
+            h
+        }
+    })
+}
+
+/// The writer's process id and host, if `name` is one of our temporaries (`.<name>.tmp<pid>`,
+/// `.<name>.tmp<pid>-<n>` or `.<name>.tmp<pid>-<n>@<host>`; no host: written by an older version on this machine).
+fn temp_owner(name: &str) -> Option<(u32, Option<&str>)> {
     if !name.starts_with('.') {
         return None;
     }
-    let i = name.rfind(".tmp")?;
-    let tail = &name[i + 4..];
+    // The host has no `@` (see `this_host`); the file's own name may.
+    let (stem, host) = match name.rsplit_once('@') {
+        Some((_, "")) => return None,
+        Some((s, h)) if s.contains(".tmp") => (s, Some(h)),
+        _ => (name, None),
+    };
+    let i = stem.rfind(".tmp")?;
+    let tail = &stem[i + 4..];
     let pid = tail.split('-').next()?;
     let seq_ok = tail
         .split_once('-')
@@ -452,16 +487,18 @@ fn temp_owner(name: &str) -> Option<u32> {
     if pid.is_empty() || !pid.bytes().all(|b| b.is_ascii_digit()) || !seq_ok || i <= 1 {
         return None;
     }
-    pid.parse().ok()
+    Some((pid.parse().ok()?, host))
 }
 
-/// Whether process `pid` may still be writing (on Linux, whether it exists; elsewhere, always assumed alive
-/// unless the file is older than a day).
-fn writer_alive(pid: u32, path: &Path) -> bool {
-    if pid == std::process::id() {
+/// Whether process `pid` on `host` may still be writing. On this machine under Linux: whether it exists. On
+/// another machine (a shared cache folder) or another system: assumed alive unless the file is older than a day,
+/// so that one machine never removes a temporary that another is still writing.
+fn writer_alive(pid: u32, host: Option<&str>, path: &Path) -> bool {
+    let local = host.is_none_or(|h| h == this_host());
+    if local && pid == std::process::id() {
         return true;
     }
-    if cfg!(target_os = "linux") {
+    if local && cfg!(target_os = "linux") {
         return Path::new(&format!("/proc/{pid}")).exists();
     }
     fs::metadata(path)
@@ -491,8 +528,8 @@ pub fn sweep_temps(dir: &Path, depth: usize) -> Vec<PathBuf> {
             continue;
         }
         let name = e.file_name().to_string_lossy().into_owned();
-        if let Some(pid) = temp_owner(&name) {
-            if !writer_alive(pid, &p) && fs::remove_file(&p).is_ok() {
+        if let Some((pid, host)) = temp_owner(&name) {
+            if !writer_alive(pid, host, &p) && fs::remove_file(&p).is_ok() {
                 removed.push(p);
             }
         }
@@ -506,28 +543,53 @@ mod tests {
 
     #[test]
     fn temp_names_are_recognised_and_swept() {
-        assert_eq!(temp_owner(".a.glb.tmp123-4"), Some(123));
-        assert_eq!(temp_owner(".a.glb.tmp123"), Some(123));
+        assert_eq!(temp_owner(".a.glb.tmp123-4"), Some((123, None)));
+        assert_eq!(temp_owner(".a.glb.tmp123"), Some((123, None)));
+        assert_eq!(
+            temp_owner(".a.glb.tmp123-4@node-7"),
+            Some((123, Some("node-7")))
+        );
+        assert_eq!(temp_owner(".a.glb.tmp123-4@"), None);
+        assert_eq!(
+            temp_owner(".a@b.glb.tmp12-4@h.tmp"),
+            Some((12, Some("h.tmp")))
+        );
+        assert_eq!(temp_owner(".a@b.glb.tmp12-4"), Some((12, None)));
         assert_eq!(temp_owner("a.glb.tmp123"), None);
         assert_eq!(temp_owner(".a.glb.tmpx"), None);
         assert_eq!(temp_owner(".a.glb.tmp1-"), None);
         assert_eq!(temp_owner(".tmp12"), None);
         let dir = tempfile::tempdir().unwrap();
-        // A pid far above any real one (Linux's maximum is 2^22), and our own (alive: kept).
-        let dead = dir.path().join(".x.glb.tmp4294967-0");
-        let mine = dir
+        // A pid far above any real one (Linux's maximum is 2^22), here and in the old format (dead: removed); our
+        // own (alive: kept); and a dead pid on another machine sharing the folder (its writer may be alive: kept).
+        let dead = dir
             .path()
-            .join(format!(".x.glb.tmp{}-9", std::process::id()));
+            .join(format!(".x.glb.tmp4294967-0@{}", this_host()));
+        let dead_old = dir.path().join(".y.glb.tmp4294967-0");
+        let mine = dir.path().join(format!(
+            ".x.glb.tmp{}-9@{}",
+            std::process::id(),
+            this_host()
+        ));
+        let remote = dir.path().join(".x.glb.tmp4294967-3@another-node");
         let other = dir.path().join("x.glb");
-        for p in [&dead, &mine, &other] {
+        for p in [&dead, &dead_old, &mine, &remote, &other] {
             fs::write(p, b"t").unwrap();
         }
         let sub = dir.path().join("ab");
         fs::create_dir_all(&sub).unwrap();
         fs::write(sub.join(".k.t4d.tmp4294967-1"), b"t").unwrap();
         let removed = sweep_temps(dir.path(), 1);
-        assert_eq!(removed.len(), 2, "{removed:?}");
-        assert!(!dead.exists() && mine.exists() && other.exists());
+        assert_eq!(removed.len(), 3, "{removed:?}");
+        assert!(!dead.exists() && !dead_old.exists());
+        assert!(mine.exists() && remote.exists() && other.exists());
+        // Our own temporaries carry this host, and are recognised as ours.
+        let t = temp_path(&dir.path().join("z.bin")).unwrap();
+        let name = t.file_name().unwrap().to_string_lossy().into_owned();
+        assert_eq!(
+            temp_owner(&name),
+            Some((std::process::id(), Some(this_host())))
+        );
     }
 
     #[test]
@@ -563,6 +625,54 @@ mod tests {
             b"glb",
             "nothing replaced when one write fails"
         );
+    }
+
+    /// Writers of one entry at once (here: threads with caches of their own, as processes on a cluster sharing
+    /// the folder) never let a reader see half an entry: every read is a miss or the whole, checked value.
+    #[test]
+    fn concurrent_writers_and_readers_of_one_entry() {
+        let dir = tempfile::tempdir().unwrap();
+        let key = Digest::of(b"shared node");
+        let payload: Vec<u8> = (0..200_000u32).map(|i| (i % 251) as u8).collect();
+        let bad = std::sync::atomic::AtomicUsize::new(0);
+        std::thread::scope(|s| {
+            for _ in 0..4 {
+                s.spawn(|| {
+                    let c = Cache::with_disk(dir.path());
+                    for _ in 0..20 {
+                        c.put_blob(&key, &payload).unwrap();
+                    }
+                });
+            }
+            for _ in 0..4 {
+                s.spawn(|| {
+                    for _ in 0..50 {
+                        let c = Cache::with_disk(dir.path());
+                        match c.get_blob(&key) {
+                            Some(b) if b == payload => {}
+                            Some(_) => {
+                                bad.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                            }
+                            None => {}
+                        }
+                        if !c.corrupt_seen.lock().unwrap().is_empty() {
+                            bad.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                        }
+                    }
+                });
+            }
+        });
+        assert_eq!(bad.into_inner(), 0);
+        let fresh = Cache::with_disk(dir.path());
+        assert_eq!(fresh.get_blob(&key).as_deref(), Some(payload.as_slice()));
+        // No temporary is left behind, and exactly one entry exists.
+        let mut files = Vec::new();
+        for d in fs::read_dir(dir.path()).unwrap().flatten() {
+            for f in fs::read_dir(d.path()).unwrap().flatten() {
+                files.push(f.file_name().to_string_lossy().into_owned());
+            }
+        }
+        assert_eq!(files, vec![format!("{}.t4d", key.hex())], "{files:?}");
     }
 
     /// NICP's per-frame blobs carry their key: one copied over another's file is a miss, not the other frame.

@@ -58,6 +58,9 @@ impl NodeStatus {
 pub struct NodeResult {
     pub type_name: String,
     pub status: NodeStatus,
+    /// For a failed node: whether the failure may pass on a retry ([`NodeError::is_transient`]: the system
+    /// refused to read or write a file), as opposed to bad input or params that fail the same way every time.
+    pub transient: bool,
     pub key: Option<Digest>,
     pub outputs: BTreeMap<String, Value>,
 }
@@ -91,6 +94,7 @@ impl EvalResult {
                 let mut o = serde_json::json!({ "id": id, "type": r.type_name, "status": r.status.label(), "ms": ms });
                 if let NodeStatus::Failed { error } = &r.status {
                     o["error"] = serde_json::Value::String(error.clone());
+                    o["transient"] = serde_json::Value::Bool(r.transient);
                 }
                 if let NodeStatus::Blocked { by } = &r.status {
                     o["blocked_by"] = serde_json::Value::String(by.clone());
@@ -315,6 +319,7 @@ impl Evaluator {
         let result = |status, key, outputs| NodeResult {
             type_name: type_name.clone(),
             status,
+            transient: false,
             key,
             outputs,
         };
@@ -557,7 +562,12 @@ impl Evaluator {
                 });
                 return result(NodeStatus::Cancelled, Some(key), BTreeMap::new());
             }
-            Ok(Err(e)) => return fail(e.to_string()),
+            Ok(Err(e)) => {
+                return NodeResult {
+                    transient: e.is_transient(),
+                    ..fail(e.to_string())
+                }
+            }
             Err(panic) => {
                 let msg = panic
                     .downcast_ref::<&str>()
@@ -644,7 +654,7 @@ impl Evaluator {
     }
 
     /// Remove the temporaries that killed runs left in the cache folder and in the graph's output folders (only
-    /// our own `.<name>.tmp<pid>-<n>` pattern, only of dead writers), once per folder and evaluator.
+    /// our own `.<name>.tmp<pid>-<n>@<host>` pattern, only of dead writers), once per folder and evaluator.
     fn sweep_temps(&self, graph: &Graph) {
         let mut dirs: Vec<(PathBuf, usize)> = Vec::new();
         if let Some(d) = self.cache.disk_dir() {

@@ -115,7 +115,8 @@ pub enum NodeError {
     /// Bad input data or params; the message names the file / param.
     #[error("{0}")]
     Invalid(String),
-    /// Reading or writing a file failed.
+    /// Reading or writing a file failed: the system refused (see [`NodeError::is_transient`]), or the file's
+    /// content is not what the node reads.
     #[error("{path}: {msg}")]
     Io { path: PathBuf, msg: String },
     /// The evaluation was cancelled.
@@ -135,6 +136,12 @@ impl NodeError {
             path: path.as_ref().to_path_buf(),
             msg: e.to_string(),
         }
+    }
+    /// Whether the same cook may succeed on a retry: the operating system refused to read or write a file (an
+    /// `std::io::Error` from the system, shown as `… (os error N)`: a full disk, a network file system that went
+    /// away, a file removed meanwhile), as opposed to bad content or params, which fail the same way every time.
+    pub fn is_transient(&self) -> bool {
+        matches!(self, NodeError::Io { msg, .. } if msg.contains("(os error "))
     }
 }
 
@@ -327,5 +334,16 @@ impl CookCtx {
         if let Ok(mut w) = self.written.lock() {
             w.push(path.into());
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn only_system_io_errors_are_transient() {
+        let full = std::io::Error::from_raw_os_error(28);
+        assert!(super::NodeError::io("/out/a.glb", full).is_transient());
+        assert!(!super::NodeError::io("/in/a.glb", "not a valid glTF/glb file").is_transient());
+        assert!(!super::NodeError::invalid("bad").is_transient());
     }
 }
