@@ -13,10 +13,10 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
-use t4d_nodes::types::Metrics;
-use t4d_runtime::{Cache, Evaluator, Graph, NodeStatus, Registry};
+use t4d_runtime::{Cache, Evaluator, Graph, Registry};
+
+use crate::common::{bar_chart, progress_bar, BarGroup, Outcome};
 
 /// Which half of the suite a case belongs to. Tune on `Tuning` only; `Check` measures generalisation.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, PartialOrd, Ord)]
@@ -279,13 +279,7 @@ impl Suite {
             .filter(|&m| sel.methods.is_empty() || sel.methods.contains(&self.file.methods[m].0))
             .collect();
         let total = (cases.len() * methods.len()) as u64;
-        let pb = ProgressBar::new(total);
-        pb.set_style(
-            ProgressStyle::with_template(
-                "{bar:30} {pos}/{len} cases×methods, {elapsed} elapsed, ETA {eta} {msg}",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
+        let pb = progress_bar(total, "cases×methods");
         let ev = Evaluator::new(registry.clone(), cache);
         let targets = vec!["evaluate".to_string(), "tracking".to_string()];
         let mut rows = Vec::new();
@@ -309,38 +303,8 @@ impl Suite {
                 match res {
                     Err(e) => row.error = Some(e.to_string()),
                     Ok(res) => {
-                        let failed: Vec<String> = res
-                            .nodes
-                            .iter()
-                            .filter_map(|(id, n)| match &n.status {
-                                NodeStatus::Failed { error } => {
-                                    Some(format!("node `{id}`: {error}"))
-                                }
-                                _ => None,
-                            })
-                            .collect();
-                        let metrics = |id: &str| {
-                            res.output(id, "metrics")
-                                .and_then(|v| v.get::<Metrics>())
-                                .cloned()
-                        };
-                        if let Some(m) = metrics("evaluate") {
-                            row.values.extend(m.values);
-                        }
-                        if let Some(m) = metrics("tracking") {
-                            for (k, out) in [
-                                ("mean_error_pct", "track_mean_pct"),
-                                ("worst_frame_error_pct", "track_worst_pct"),
-                            ] {
-                                if let Some(v) = m.values.get(k) {
-                                    row.values.insert(out.into(), *v);
-                                }
-                            }
-                        }
-                        row.ok = failed.is_empty();
-                        if !failed.is_empty() {
-                            row.error = Some(failed.join("; "));
-                        }
+                        let o = Outcome::of(&res);
+                        (row.ok, row.error, row.values) = (o.ok, o.error, o.values);
                     }
                 }
                 if let Some(e) = &row.error {
@@ -545,21 +509,12 @@ pub fn case_table(file: &SuiteFile) -> String {
     s
 }
 
-/// Colours of the methods in the plot, in table order (blue, orange, green, grey, purple).
-pub const COLOURS: [([u8; 3], &str); 5] = [
-    ([31, 119, 180], "blue"),
-    ([255, 127, 14], "orange"),
-    ([44, 160, 44], "green"),
-    ([127, 127, 127], "grey"),
-    ([148, 103, 189], "purple"),
-];
-
 /// A bar chart of one metric (e.g. `re_ratio`) per case (numbered 1… in table order, tuning half then check
-/// half, the halves separated by a gap) and method (coloured bars), with dashed lines at 1 (the no-motion
-/// floor) and 0.5 (the goal). Bars are clipped at `ymax` (a clipped bar gets a black cap).
+/// half, the halves separated by a gap) and method (coloured bars, [`crate::common::COLOURS`]), with dashed lines at 1 (the
+/// no-motion floor) and 0.5 (the goal). Bars are clipped at `ymax` (a clipped bar gets a black cap).
 pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<u8>> {
     let methods = methods_run(file, rows);
-    let mut cases: Vec<(&Case, bool)> = Vec::new();
+    let mut groups: Vec<BarGroup> = Vec::new();
     for half in [Half::Tuning, Half::Check] {
         let mut first = true;
         for c in file
@@ -567,85 +522,22 @@ pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<
             .iter()
             .filter(|c| c.half == half && rows.iter().any(|r| r.case == c.id))
         {
-            cases.push((c, first && half == Half::Check && !cases.is_empty()));
+            let values = methods
+                .iter()
+                .map(|m| {
+                    rows.iter()
+                        .find(|r| r.case == c.id && r.method == *m && r.ok)
+                        .and_then(|r| r.values.get(key).copied())
+                })
+                .collect();
+            groups.push(BarGroup {
+                values,
+                gap_before: first && half == Half::Check && !groups.is_empty(),
+            });
             first = false;
         }
     }
-    let nm = methods.len().max(1) as i64;
-    let bar = 6i64;
-    let group = nm * bar + 6;
-    let gap = 24i64;
-    let (left, right, top, bottom) = (50i64, 16i64, 16i64, 40i64);
-    let n = cases.len() as i64;
-    let w = (left + right + n * group + gap).max(200);
-    let h = 360i64;
-    let mut cv = t4d_nodes::evaluate::Canvas::new(w as usize, h as usize);
-    let plot_h = h - top - bottom;
-    let y_of = |v: f64| top + plot_h - ((v / ymax).clamp(0.0, 1.0) * plot_h as f64).round() as i64;
-    // grid and labels every 0.5
-    let mut g = 0.0;
-    while g <= ymax + 1e-9 {
-        let y = y_of(g);
-        let c = if (g - 1.0).abs() < 1e-9 || (g - 0.5).abs() < 1e-9 {
-            [90, 90, 90]
-        } else {
-            [225, 225, 225]
-        };
-        let mut x = left;
-        while x < w - right {
-            let dash = (g - 1.0).abs() < 1e-9 || (g - 0.5).abs() < 1e-9;
-            let len = if dash { 6 } else { w };
-            cv.rect(x, y, (x + len - 1).min(w - right), y, c);
-            x += if dash { 10 } else { w };
-        }
-        cv.text(6, y - 5, &format!("{g:.1}"), 2, [0, 0, 0]);
-        g += 0.5;
-    }
-    cv.rect(left, top, left, top + plot_h, [0, 0, 0]);
-    cv.rect(left, top + plot_h, w - right, top + plot_h, [0, 0, 0]);
-    let mut x = left + 4;
-    for (i, (c, gap_before)) in cases.iter().enumerate() {
-        if *gap_before {
-            cv.rect(
-                x + gap / 2 - 1,
-                top,
-                x + gap / 2,
-                top + plot_h,
-                [160, 160, 160],
-            );
-            x += gap;
-        }
-        for (k, m) in methods.iter().enumerate() {
-            let v = rows
-                .iter()
-                .find(|r| r.case == c.id && r.method == *m && r.ok)
-                .and_then(|r| r.values.get(key).copied());
-            if let Some(v) = v.filter(|v| v.is_finite()) {
-                let x0 = x + k as i64 * bar;
-                cv.rect(
-                    x0,
-                    y_of(v),
-                    x0 + bar - 2,
-                    top + plot_h - 1,
-                    COLOURS[k % COLOURS.len()].0,
-                );
-                if v > ymax {
-                    cv.rect(x0, top, x0 + bar - 2, top + 2, [0, 0, 0]);
-                }
-            }
-        }
-        let label = format!("{}", i + 1);
-        let tw = label.len() as i64 * 4 * 2;
-        cv.text(
-            x + (nm * bar - tw) / 2,
-            top + plot_h + 8,
-            &label,
-            2,
-            [0, 0, 0],
-        );
-        x += group;
-    }
-    Ok(cv.png()?)
+    bar_chart(&groups, methods.len(), ymax)
 }
 
 #[cfg(test)]
