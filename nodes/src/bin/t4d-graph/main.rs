@@ -10,6 +10,8 @@ use clap::{Parser, Subcommand};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use t4d_runtime::{Cache, EvalResult, Evaluator, Event, EventSink, Graph, NodeStatus, Registry};
 
+mod batch;
+mod common;
 mod suite;
 
 #[derive(Parser)]
@@ -101,6 +103,11 @@ enum Cmd {
         #[arg(long)]
         no_cache: bool,
     },
+    /// A dataset: every case of MANIFEST (a RON list of graphs and overrides) into OUT/<case-id>/, several at once
+    /// with one shared cache, then OUT/summary.csv, summary.md and plot.png; or one case (--index, for a cluster's
+    /// array task), the summary alone (--collect), or a Slurm job array (--slurm [--submit]).
+    /// Exit codes: 0 ok, 1 a case failed on bad input, 2 invalid manifest or usage, 75 transient (retry).
+    Batch(batch::BatchArgs),
     /// Benchmarks: `overhead` (runtime cost of a cached 200-node graph) or `nicp` (NICP frames per second on a
     /// synthetic 12k-vertex bend: ~300 nodes, 5000 samples, default params).
     Bench {
@@ -161,6 +168,7 @@ fn run(cli: Cli) -> Result<i32> {
             Ok(0)
         }
         Cmd::Compare { graphs, args, json } => compare(&graphs, &registry, &args, json),
+        Cmd::Batch(args) => Ok(batch::run(&registry, &args)),
         Cmd::Suite {
             suite,
             half,
@@ -206,7 +214,7 @@ fn run(cli: Cli) -> Result<i32> {
             println!("{table}");
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let mut legend = String::new();
-            for ((m, _), (_, colour)) in s.file.methods.iter().zip(suite::COLOURS.iter().cycle()) {
+            for ((m, _), (_, colour)) in s.file.methods.iter().zip(common::COLOURS.iter().cycle()) {
                 legend += &format!("{m} {colour}, ");
             }
             for (key, name) in [("re_ratio", "plot_re.png"), ("lpe_ratio", "plot_lpe.png")] {
@@ -261,25 +269,12 @@ fn load_graph(path: &Path, registry: &Registry, args: &EvalArgs) -> Result<Graph
 }
 
 fn evaluator(registry: &Arc<Registry>, graph: &Path, args: &EvalArgs) -> Evaluator {
-    let cache = if args.no_cache {
-        Cache::memory_only()
-    } else {
-        let dir = args
-            .cache_dir
+    let dir = (!args.no_cache).then(|| {
+        args.cache_dir
             .clone()
-            .unwrap_or_else(|| graph.parent().unwrap_or(Path::new(".")).join(".t4d-cache"));
-        let c = Cache::with_disk(dir);
-        match c.check_disk() {
-            Ok(()) => c,
-            Err(e) => {
-                eprintln!(
-                    "warning: the disk cache is unusable ({e}); running with a memory cache only"
-                );
-                Cache::memory_only()
-            }
-        }
-    };
-    Evaluator::new(registry.clone(), Arc::new(cache))
+            .unwrap_or_else(|| graph.parent().unwrap_or(Path::new(".")).join(".t4d-cache"))
+    });
+    Evaluator::new(registry.clone(), Arc::new(common::open_cache(dir)))
 }
 
 /// Progress bars for cooking nodes, driven by runtime events.
