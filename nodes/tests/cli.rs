@@ -1,36 +1,10 @@
 //! The `t4d-graph` command line: exit codes, error messages, --set, --report, caching across processes.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-fn bin() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_t4d-graph"))
-}
-
-fn run(args: &[&str], cwd: &Path) -> (i32, String, String) {
-    let out = Command::new(bin())
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run t4d-graph");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-const G: &str = r#"// two constants and a sum
-(
-    version: 1,
-    nodes: {
-        "x": (type: "Constant", params: { "value": 2.0 }),
-        "y": (type: "Constant", params: { "value": 3.0 }),
-        "sum": (type: "Add"),
-    },
-    wires: [("x.out", "sum.a"), ("y.out", "sum.b")],
-)
-"#;
+mod common;
+use common::{bin, run, G};
 
 #[test]
 fn eval_report_set_and_second_process_cache() {
