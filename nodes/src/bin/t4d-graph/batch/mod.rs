@@ -298,8 +298,9 @@ pub fn run_case(
     let attempt =
         std::env::var("SLURM_RESTART_COUNT").map_or(String::new(), |n| format!(", restart {n}"));
     eprintln!(
-        "[{}] case {i} of {}: {} on {host}{attempt}",
+        "[{}] case {} of {} (index {i}): {} on {host}{attempt}",
         case.id,
+        i + 1,
         m.cases.len(),
         case.graph_path.display()
     );

@@ -89,7 +89,7 @@ pub fn scripts(m: &Manifest, args: &BatchArgs, cache_dir: Option<&Path>) -> Resu
 {head}
 # Exit codes: 0 ok, 1 bad input (permanent), 2 invalid manifest (permanent), 75 transient (retry).
 export RAYON_NUM_THREADS=\"${{SLURM_CPUS_PER_TASK:-{cpus}}}\"
-{exe_sh} batch {manifest_sh} --index --out {out_sh} {cache} --resume -q
+{exe_sh} batch {manifest_sh} --index --out {out_sh} {cache} --resume
 rc=$?
 # A transient failure requeues the task (at most {retries} times); its finished nodes come from the cache.
 if [ \"$rc\" -eq {transient} ] && [ \"${{SLURM_RESTART_COUNT:-0}}\" -lt {retries} ]; then
