@@ -2,7 +2,8 @@
 # Issue 15: the example batch as a Slurm job array on a one-node Slurm cluster started here (munged, slurmctld and
 # slurmd with a generated slurm.conf under a temp folder; installs slurm-wlm and munge from apt when missing).
 #  1. `t4d-graph batch graphs/batch/quality.ron --slurm --submit`, wait for the array and the collecting job,
-#     then check every case's outputs (`--collect` verifies each report and file digest) and the summary.
+#     then check every case's outputs (`--collect` verifies each report and file digest) and the summary, and
+#     that a local `--resume` of the finished batch does nothing, in < 1 s.
 #  2. A two-case batch on a fresh cache: scancel array task 1 mid-run (after some of its nodes cooked), check
 #     that it left no report, requeue it, wait, and check that its outputs are complete and that every node
 #     that had cooked before the kill came from the disk cache on the second attempt (its report.json).
@@ -136,6 +137,13 @@ for d in $(awk -F, 'NR > 1 {print $1}' "$out1/summary.csv"); do
 done
 "$bin" batch "$manifest" --out "$out1" --collect -q >/dev/null || fail "--collect: not every case is complete and valid"
 echo "ok: $cases cases, every output and report valid, summary.csv/md and plot.png written by the collect job"
+# A local --resume of the finished batch does nothing, in < 1 s.
+t0=$(date +%s.%N)
+"$bin" batch "$manifest" --out "$out1" --cache-dir "$cache1" --resume > "$work/resume.txt"
+secs=$(awk -v a="$t0" -v b="$(date +%s.%N)" 'BEGIN { printf "%.3f", b - a }')
+grep -q "0 case(s) run, 0 failed, $cases skipped" "$work/resume.txt" || { cat "$work/resume.txt"; fail "--resume ran cases"; }
+awk -v s="$secs" 'BEGIN { exit !(s < 1.0) }' || fail "--resume with nothing to do took $secs s"
+echo "ok: --resume of the finished batch did nothing in $secs s"
 
 # --- 2. scancel one array task mid-run, requeue it ---------------------------------------------------------
 m2="$work/two.ron"
