@@ -2,7 +2,7 @@
 //!
 //! `NICP_PARAMS='"w_arap": 0.005' FRAMES=60 FRAME=14 cargo test --release --workspace --test nicp_diag -- --ignored --nocapture`
 //!
-//! Env: `NICP_PARAMS`, `GRAPH_PARAMS`, `RENDER_PARAMS`, `BP_PARAMS` (RON param entries of those nodes), `FRAMES`,
+//! Env: `MODEL` (a glTF path, default the bundled Fox), `CLIP` (default `Walk`), `FPS`, `SCALE`, `NICP_PARAMS`, `GRAPH_PARAMS`, `RENDER_PARAMS`, `BP_PARAMS` (RON param entries of those nodes), `FRAMES`,
 //! `FRAME` (the frame to analyse; default the worst), `ORACLE` (also fit the graph to the true positions and compare
 //! Eq. 4 there). Prints the per-frame error, iterations, the graph's components, the mean error vector, the error of
 //! visible and occluded vertices along and across the camera ray, errors by height band and side, and writes `/tmp/diag/frameN.png`: a side view with the true positions in grey,
@@ -29,9 +29,15 @@ fn nicp_diag() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(60);
+    let model = std::env::var("MODEL")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| repo().join("data/fox/Fox.glb"));
+    let clip = std::env::var("CLIP").unwrap_or_else(|_| "Walk".into());
+    let fps = std::env::var("FPS").unwrap_or_else(|_| "30.0".into());
+    let scale = std::env::var("SCALE").unwrap_or_else(|_| "1.0".into());
     let text = format!(
         r#"(version: 1, nodes: {{
-            "source": (type: "LoadAnimatedMesh", params: {{ "path": "{}", "clip": "Walk", "frames": {frames} }}),
+            "source": (type: "LoadAnimatedMesh", params: {{ "path": "{}", "clip": "{clip}", "frames": {frames}, "fps": {fps}, "scale": {scale} }}),
             "render": (type: "RenderDepth", params: {{ {rp} }}),
             "bp": (type: "BackProject", params: {{ {bpp} }}),
             "graph": (type: "DeformGraphBuild", params: {{ {gp} }}),
@@ -42,7 +48,7 @@ fn nicp_diag() {
             ("bp.mesh", "graph.mesh"), ("bp.mesh", "nicp.mesh"), ("graph.graph", "nicp.graph"), ("bp.clouds", "nicp.clouds"),
             ("nicp.trajectory", "err.trajectory"), ("bp.mesh", "err.mesh"), ("render.video", "err.video"), ("source.sequence", "err.truth"),
         ])"#,
-        repo().join("data/fox/Fox.glb").display()
+        model.display()
     );
     let dir = Path::new("/tmp/diag");
     std::fs::create_dir_all(dir).unwrap();
