@@ -101,6 +101,9 @@ pub struct EditorApp {
     pub stats: Option<FrameStats>,
     /// Every node id that cooked since this was last cleared (tests).
     pub cooked_log: Vec<String>,
+    /// Every event the evaluator sent since this was last cleared (tests).
+    pub event_log: Vec<t4d_runtime::Event>,
+    pub profiler: crate::profiler::Profiler,
 }
 
 impl EditorApp {
@@ -133,6 +136,8 @@ impl EditorApp {
             disk_changed: false,
             stats: None,
             cooked_log: Vec::new(),
+            event_log: Vec::new(),
+            profiler: crate::profiler::Profiler::default(),
         }
     }
 
@@ -188,6 +193,7 @@ impl EditorApp {
                         self.cooked_log.push(node.clone());
                     }
                     self.model.apply_event(&e);
+                    self.event_log.push(e);
                 }
             }
             FromWorker::Done(g, r) => {
@@ -380,6 +386,12 @@ impl EditorApp {
         egui::CentralPanel::default().show(ui, |ui| {
             self.canvas.show(ui, &mut self.model);
         });
+        let mut open = self.profiler.open;
+        egui::Window::new("Profiler")
+            .open(&mut open)
+            .default_size([620.0, 320.0])
+            .show(ui.ctx(), |ui| self.profiler.show(ui, &mut self.model));
+        self.profiler.open = open;
         if self.running {
             // Keep badges moving while the worker reports progress.
             ui.ctx().request_repaint_after(Duration::from_millis(100));
@@ -442,6 +454,8 @@ impl EditorApp {
             {
                 self.worker.cancel();
             }
+            ui.toggle_value(&mut self.profiler.open, "Profiler")
+                .on_hover_text("per-node cook counts, times, cache state and output sizes");
             if ui
                 .button("Fit")
                 .on_hover_text("fit the graph in view")

@@ -14,6 +14,7 @@ pub mod canvas;
 pub mod history;
 pub mod inspector;
 pub mod model;
+pub mod profiler;
 pub mod viewport;
 pub mod watch;
 pub mod worker;

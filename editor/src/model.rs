@@ -103,6 +103,11 @@ pub struct NodeState {
     pub stale: bool,
     /// Warnings of the latest evaluation (an unusable cache, a recomputed corrupt entry, …).
     pub warnings: Vec<String>,
+    /// Real cooks since the document was opened, and their total time.
+    pub cooks: u32,
+    pub total_cook_ms: f64,
+    /// Cache hits since the document was opened.
+    pub hits: u32,
 }
 
 impl Default for NodeState {
@@ -112,6 +117,9 @@ impl Default for NodeState {
             last_cook_ms: None,
             stale: false,
             warnings: Vec::new(),
+            cooks: 0,
+            total_cook_ms: 0.0,
+            hits: 0,
         }
     }
 }
@@ -789,8 +797,11 @@ impl EditorModel {
             Event::Cooked { ms, .. } => {
                 s.badge = Badge::Cooked { ms: *ms };
                 s.last_cook_ms = Some(*ms);
+                s.cooks += 1;
+                s.total_cook_ms += *ms;
             }
             Event::CacheHit { level, .. } => {
+                s.hits += 1;
                 s.badge = Badge::Cached {
                     disk: matches!(level, t4d_runtime::CacheLevel::Disk),
                 }

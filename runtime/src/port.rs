@@ -135,6 +135,8 @@ pub struct Value {
     digest: Digest,
     summary: Arc<str>,
     details: Option<Arc<serde_json::Value>>,
+    /// Size of the encoding in bytes (what the disk cache stores).
+    bytes: u64,
     data: Arc<dyn Any + Send + Sync>,
 }
 
@@ -169,6 +171,7 @@ impl Value {
                 digest,
                 summary,
                 details,
+                bytes: bytes.len() as u64,
                 data: Arc::new(v),
             },
             bytes,
@@ -188,8 +191,14 @@ impl Value {
             digest: Digest::of(bytes),
             summary,
             details,
+            bytes: bytes.len() as u64,
             data: Arc::new(v),
         })
+    }
+
+    /// Size of the value's encoding in bytes.
+    pub fn encoded_bytes(&self) -> u64 {
+        self.bytes
     }
 
     pub fn port_type(&self) -> PortType {
