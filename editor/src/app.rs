@@ -104,6 +104,8 @@ pub struct EditorApp {
     /// Every event the evaluator sent since this was last cleared (tests).
     pub event_log: Vec<t4d_runtime::Event>,
     pub profiler: crate::profiler::Profiler,
+    /// The last copied nodes (graph RON), also put on the system clipboard.
+    pub clipboard: Option<String>,
 }
 
 impl EditorApp {
@@ -138,6 +140,7 @@ impl EditorApp {
             cooked_log: Vec::new(),
             event_log: Vec::new(),
             profiler: crate::profiler::Profiler::default(),
+            clipboard: None,
         }
     }
 
@@ -352,6 +355,9 @@ impl EditorApp {
         } else if undo {
             self.model.undo();
         }
+        if !typing {
+            self.clipboard_keys(ui);
+        }
         egui::Panel::top("toolbar").show(ui, |ui| self.toolbar(ui));
         egui::Panel::bottom("status")
             .resizable(true)
@@ -395,6 +401,63 @@ impl EditorApp {
         if self.running {
             // Keep badges moving while the worker reports progress.
             ui.ctx().request_repaint_after(Duration::from_millis(100));
+        }
+    }
+
+    /// The nodes an edit command applies to: the canvas selection, else the inspected node.
+    pub fn selection(&self) -> Vec<String> {
+        let s = self.canvas.selected_ids();
+        if s.is_empty() {
+            self.model.selected.iter().cloned().collect()
+        } else {
+            s
+        }
+    }
+
+    /// Ctrl+C / Ctrl+V / Ctrl+D and Delete on the selected nodes (the platform's copy and paste events too).
+    fn clipboard_keys(&mut self, ui: &mut Ui) {
+        let (copy, paste, dup, del) = ui.input_mut(|i| {
+            let mut copy = i.consume_key(egui::Modifiers::COMMAND, egui::Key::C);
+            let mut paste: Option<Option<String>> = i
+                .consume_key(egui::Modifiers::COMMAND, egui::Key::V)
+                .then_some(None);
+            i.events.retain(|e| match e {
+                egui::Event::Copy => {
+                    copy = true;
+                    false
+                }
+                egui::Event::Paste(t) if t.trim_start().starts_with('(') => {
+                    paste = Some(Some(t.clone()));
+                    false
+                }
+                _ => true,
+            });
+            let dup = i.consume_key(egui::Modifiers::COMMAND, egui::Key::D);
+            let del = i.consume_key(egui::Modifiers::NONE, egui::Key::Delete);
+            (copy, paste, dup, del)
+        });
+        let sel = self.selection();
+        if copy {
+            if let Some(t) = self.model.copy_nodes(&sel) {
+                ui.ctx().copy_text(t.clone());
+                self.model.message = Some((format!("copied {} node(s)", sel.len()), false));
+                self.clipboard = Some(t);
+            }
+        }
+        if let Some(text) = paste {
+            if let Some(t) = text.or_else(|| self.clipboard.clone()) {
+                if let Err(e) = self.model.paste_nodes(&t, [60.0, 60.0]) {
+                    self.model.message = Some((e, true));
+                }
+            }
+        }
+        if dup {
+            if let Err(e) = self.model.duplicate_nodes(&sel) {
+                self.model.message = Some((e, true));
+            }
+        }
+        if del {
+            self.model.remove_nodes(&sel);
         }
     }
 

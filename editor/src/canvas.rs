@@ -106,6 +106,14 @@ impl Canvas {
         Some(self.to_global * r.center())
     }
 
+    /// Ids of the nodes selected on the canvas (click, Ctrl+click, Shift+drag for a box).
+    pub fn selected_ids(&self) -> Vec<String> {
+        self.last_selection
+            .iter()
+            .filter_map(|n| self.snarl.get_node(*n).map(|v| v.id.clone()))
+            .collect()
+    }
+
     /// Bring the snarl in line with the model.
     pub fn sync(&mut self, model: &EditorModel) {
         if self.synced_rev == model.structure_rev {

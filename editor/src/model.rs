@@ -424,6 +424,118 @@ impl EditorModel {
         self.edited(true);
     }
 
+    /// Remove several nodes (and their wires) as one undoable step.
+    pub fn remove_nodes(&mut self, ids: &[String]) {
+        let ids: Vec<&String> = ids
+            .iter()
+            .filter(|id| self.graph.nodes.contains_key(id.as_str()))
+            .collect();
+        if ids.is_empty() {
+            return;
+        }
+        self.record(&format!("remove:{}", ids.len()));
+        for id in ids {
+            self.graph.nodes.remove(id.as_str());
+            self.graph
+                .wires
+                .retain(|w| &w.from.node != id && &w.to.node != id);
+            self.graph.layout.remove(id.as_str());
+            if self.selected.as_ref() == Some(id) {
+                self.selected = None;
+            }
+        }
+        self.edited(true);
+    }
+
+    /// The nodes `ids` with their params, the wires between them and their positions, as graph RON (what Copy
+    /// puts on the clipboard). `None` when none of them exists.
+    pub fn copy_nodes(&self, ids: &[String]) -> Option<String> {
+        let mut g = Graph::new(self.graph.base_dir.clone());
+        for id in ids {
+            if let Some(n) = self.graph.nodes.get(id) {
+                g.nodes.insert(id.clone(), n.clone());
+                if let Some(p) = self.graph.layout.get(id) {
+                    g.layout.insert(id.clone(), *p);
+                }
+            }
+        }
+        if g.nodes.is_empty() {
+            return None;
+        }
+        g.wires = self
+            .graph
+            .wires
+            .iter()
+            .filter(|w| g.nodes.contains_key(&w.from.node) && g.nodes.contains_key(&w.to.node))
+            .cloned()
+            .collect();
+        Some(g.to_ron(&self.registry))
+    }
+
+    /// Paste graph RON (from [`Self::copy_nodes`]) as new nodes, moved by `offset`: fresh ids, the same params,
+    /// the wires between the pasted nodes. One undoable step; the pasted nodes' new ids are returned and the last
+    /// one is selected.
+    pub fn paste_nodes(&mut self, text: &str, offset: [f32; 2]) -> Result<Vec<String>, String> {
+        let g = Graph::parse(text, None, self.graph.base_dir.clone())
+            .map_err(|e| format!("paste: not a graph: {e}"))?;
+        if g.nodes.is_empty() {
+            return Err("paste: no nodes".into());
+        }
+        if let Some((id, n)) = g
+            .nodes
+            .iter()
+            .find(|(_, n)| self.registry.info(&n.type_name).is_none())
+        {
+            return Err(format!(
+                "paste: `{id}` has an unknown type `{}`",
+                n.type_name
+            ));
+        }
+        self.record("paste");
+        let mut new_id: BTreeMap<String, String> = BTreeMap::new();
+        for (id, n) in &g.nodes {
+            let stem = id.trim_end_matches(|c: char| c.is_ascii_digit());
+            let stem = if stem.is_empty() { id.as_str() } else { stem };
+            let fresh = (2..)
+                .map(|i| format!("{stem}{i}"))
+                .find(|c| !self.graph.nodes.contains_key(c) && !new_id.values().any(|v| v == c))
+                .unwrap_or_else(|| format!("{stem}_copy"));
+            self.graph.nodes.insert(fresh.clone(), n.clone());
+            let p = g.layout.get(id).copied().unwrap_or([0.0, 0.0]);
+            self.graph
+                .layout
+                .insert(fresh.clone(), [p[0] + offset[0], p[1] + offset[1]]);
+            new_id.insert(id.clone(), fresh);
+        }
+        for w in &g.wires {
+            if let (Some(f), Some(t)) = (new_id.get(&w.from.node), new_id.get(&w.to.node)) {
+                self.graph.wires.push(Wire {
+                    from: PortRef {
+                        node: f.clone(),
+                        port: w.from.port.clone(),
+                    },
+                    to: PortRef {
+                        node: t.clone(),
+                        port: w.to.port.clone(),
+                    },
+                });
+            }
+        }
+        let ids: Vec<String> = new_id.into_values().collect();
+        self.selected = ids.last().cloned();
+        self.edited(true);
+        self.message = Some((format!("pasted {} node(s)", ids.len()), false));
+        Ok(ids)
+    }
+
+    /// Copy and paste in one step (Ctrl+D).
+    pub fn duplicate_nodes(&mut self, ids: &[String]) -> Result<Vec<String>, String> {
+        let text = self
+            .copy_nodes(ids)
+            .ok_or_else(|| "duplicate: nothing selected".to_string())?;
+        self.paste_nodes(&text, [40.0, 40.0])
+    }
+
     /// Port type of `node.port` as an output (`output = true`) or input.
     pub fn port_type(&self, port: &PortRef, output: bool) -> Option<PortType> {
         let info = self
