@@ -106,6 +106,32 @@ pub struct EditorApp {
     pub profiler: crate::profiler::Profiler,
     /// The last copied nodes (graph RON), also put on the system clipboard.
     pub clipboard: Option<String>,
+    /// A pinned viewport (node id and its view), shown beside the selected node's.
+    pub pinned: Option<(String, Viewport)>,
+}
+
+/// Under a view: the evaluation metrics among the outputs (PJE, RE, LPE and their ratios to the floor, strain).
+fn metrics_line(ui: &mut Ui, outs: &std::collections::BTreeMap<String, t4d_runtime::Value>) {
+    const KEYS: [&str; 6] = [
+        "pje",
+        "re",
+        "lpe",
+        "re_ratio",
+        "lpe_ratio",
+        "strain_p99_mean",
+    ];
+    for v in outs.values() {
+        let Some(m) = v.get::<t4d_nodes::types::Metrics>() else {
+            continue;
+        };
+        let shown: Vec<String> = KEYS
+            .iter()
+            .filter_map(|k| m.values.get(*k).map(|x| format!("{k} {x:.3}")))
+            .collect();
+        if !shown.is_empty() {
+            ui.label(RichText::new(shown.join("  ")).small());
+        }
+    }
 }
 
 impl EditorApp {
@@ -141,6 +167,7 @@ impl EditorApp {
             event_log: Vec::new(),
             profiler: crate::profiler::Profiler::default(),
             clipboard: None,
+            pinned: None,
         }
     }
 
@@ -377,17 +404,7 @@ impl EditorApp {
                     .max_height(h * 0.42)
                     .show(ui, |ui| crate::inspector::show(ui, &mut self.model));
                 ui.separator();
-                ui.label(RichText::new("Viewport").strong());
-                match self.model.selected.clone() {
-                    Some(id) => {
-                        let outs = self.model.outputs.get(&id).cloned().unwrap_or_default();
-                        let surface = self.input_mesh(&id);
-                        self.viewport.show(ui, &id, &outs, surface);
-                    }
-                    None => {
-                        ui.label("Select a node to see its output.");
-                    }
-                }
+                self.viewports(ui);
             });
         egui::CentralPanel::default().show(ui, |ui| {
             self.canvas.show(ui, &mut self.model);
@@ -401,6 +418,80 @@ impl EditorApp {
         if self.running {
             // Keep badges moving while the worker reports progress.
             ui.ctx().request_repaint_after(Duration::from_millis(100));
+        }
+    }
+
+    /// The viewport of the selected node, and beside it the pinned one (same camera, same timeline frame).
+    fn viewports(&mut self, ui: &mut Ui) {
+        let selected = self.model.selected.clone();
+        ui.horizontal(|ui| {
+            ui.label(RichText::new("Viewport").strong());
+            match (&self.pinned, &selected) {
+                (Some((p, _)), _) => {
+                    if ui
+                        .button(format!("unpin `{p}`"))
+                        .on_hover_text("back to one view")
+                        .clicked()
+                    {
+                        self.pinned = None;
+                    }
+                }
+                (None, Some(id)) => {
+                    if ui
+                        .button("pin")
+                        .on_hover_text(
+                            "keep this view; select another node to see both side by side",
+                        )
+                        .clicked()
+                    {
+                        let mut v = self.viewport.clone();
+                        v.salt = "pinned";
+                        self.pinned = Some((id.clone(), v));
+                    }
+                }
+                _ => {}
+            }
+        });
+        let Some(id) = selected else {
+            ui.label("Select a node to see its output.");
+            return;
+        };
+        let outs = self.model.outputs.get(&id).cloned().unwrap_or_default();
+        let surface = self.input_mesh(&id);
+        let pinned_id = self.pinned.as_ref().map(|p| p.0.clone());
+        match pinned_id {
+            Some(pid) if pid != id => {
+                let pouts = self.model.outputs.get(&pid).cloned().unwrap_or_default();
+                let psurface = self.input_mesh(&pid);
+                let Some((_, pv)) = self.pinned.as_mut() else {
+                    return;
+                };
+                let before = (pv.orbit, pv.frame);
+                pv.playing = false; // one clock: the selected view's
+                ui.columns(2, |cols| {
+                    cols[0].label(format!("pinned `{pid}`"));
+                    pv.show(&mut cols[0], &pid, &pouts, psurface);
+                    metrics_line(&mut cols[0], &pouts);
+                    cols[1].label(format!("`{id}`"));
+                    self.viewport.show(&mut cols[1], &id, &outs, surface);
+                    metrics_line(&mut cols[1], &outs);
+                });
+                // Whichever view the user moved leads; the other follows.
+                if pv.orbit != before.0 {
+                    self.viewport.orbit = pv.orbit;
+                } else {
+                    pv.orbit = self.viewport.orbit;
+                }
+                if pv.frame != before.1 {
+                    self.viewport.frame = pv.frame;
+                } else {
+                    pv.frame = self.viewport.frame;
+                }
+            }
+            _ => {
+                self.viewport.show(ui, &id, &outs, surface);
+                metrics_line(ui, &outs);
+            }
         }
     }
 

@@ -17,7 +17,7 @@ const MAX_TRIANGLES: usize = 400_000;
 const MAX_POINTS: usize = 20_000;
 
 /// Orbit camera.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Orbit {
     pub yaw: f32,
     pub pitch: f32,
@@ -388,6 +388,7 @@ fn rank(t: PortType) -> usize {
 }
 
 /// The viewport's state between frames.
+#[derive(Clone)]
 pub struct Viewport {
     pub orbit: Orbit,
     pub frame: usize,
@@ -402,6 +403,8 @@ pub struct Viewport {
     /// The rasterised surface of the current frame.
     surface_tex: Option<egui::TextureHandle>,
     pub port: Option<String>,
+    /// Distinguishes the widgets of two viewports side by side.
+    pub salt: &'static str,
 }
 
 impl Default for Viewport {
@@ -417,6 +420,7 @@ impl Default for Viewport {
             depth_tex: None,
             surface_tex: None,
             port: None,
+            salt: "viewport",
         }
     }
 }
@@ -467,7 +471,7 @@ impl Viewport {
             .unwrap_or_default();
         ui.horizontal(|ui| {
             ui.label("output");
-            egui::ComboBox::from_id_salt("viewport-port")
+            egui::ComboBox::from_id_salt((self.salt, "port"))
                 .selected_text(&port)
                 .show_ui(ui, |ui| {
                     for k in outputs.keys() {
