@@ -108,6 +108,38 @@ pub struct EditorApp {
     pub clipboard: Option<String>,
     /// A pinned viewport (node id and its view), shown beside the selected node's.
     pub pinned: Option<(String, Viewport)>,
+    /// The file dialog (pure egui) and what its pick is for.
+    pub dialog: egui_file_dialog::FileDialog,
+    pub dialog_for: Option<DialogFor>,
+    /// The folder dialogs open in (default: the graph's folder).
+    pub dialog_dir: Option<PathBuf>,
+}
+
+/// `path` relative to `base` when it lies inside it (so the graph stays movable), else as given.
+pub fn relative_to(base: &Path, path: &Path) -> String {
+    // A file to be written need not exist yet: canonicalise its folder.
+    let abs = |p: &Path| {
+        std::fs::canonicalize(p).unwrap_or_else(|_| match (p.parent(), p.file_name()) {
+            (Some(d), Some(f)) => {
+                std::fs::canonicalize(d).map_or_else(|_| p.to_path_buf(), |d| d.join(f))
+            }
+            _ => p.to_path_buf(),
+        })
+    };
+    let (b, p) = (abs(base), abs(path));
+    match p.strip_prefix(&b) {
+        Ok(r) if !r.as_os_str().is_empty() => r.display().to_string(),
+        _ => path.display().to_string(),
+    }
+}
+
+/// What a file dialog's pick is for.
+#[derive(Clone, Debug, PartialEq)]
+pub enum DialogFor {
+    Open,
+    SaveAs,
+    /// A path param (node id, param name).
+    Param(String, String),
 }
 
 /// Under a view: the evaluation metrics among the outputs (PJE, RE, LPE and their ratios to the floor, strain).
@@ -168,6 +200,9 @@ impl EditorApp {
             profiler: crate::profiler::Profiler::default(),
             clipboard: None,
             pinned: None,
+            dialog: egui_file_dialog::FileDialog::new(),
+            dialog_for: None,
+            dialog_dir: None,
         }
     }
 
@@ -386,6 +421,7 @@ impl EditorApp {
             self.clipboard_keys(ui);
         }
         egui::Panel::top("toolbar").show(ui, |ui| self.toolbar(ui));
+        self.file_dialogs(ui);
         egui::Panel::bottom("status")
             .resizable(true)
             .default_size(90.0)
@@ -552,6 +588,104 @@ impl EditorApp {
         }
     }
 
+    /// Open a file dialog for `what`: graph files for Open / Save As; for a path param, files with the
+    /// extension of its current value (inputs) or a save dialog (outputs).
+    pub fn open_dialog(&mut self, what: DialogFor) {
+        let dir = self.dialog_dir.clone().unwrap_or_else(|| {
+            let b = self.model.graph.base_dir.clone();
+            if b.as_os_str().is_empty() {
+                PathBuf::from(".")
+            } else {
+                b
+            }
+        });
+        let mut d = egui_file_dialog::FileDialog::new().initial_directory(dir);
+        let save = match &what {
+            DialogFor::Open => {
+                d = d
+                    .add_file_filter_extensions("graphs (*.ron)", vec!["ron"])
+                    .default_file_filter("graphs (*.ron)");
+                false
+            }
+            DialogFor::SaveAs => {
+                d = d
+                    .add_save_extension("graph (*.ron)", "ron")
+                    .default_save_extension("graph (*.ron)");
+                true
+            }
+            DialogFor::Param(node, param) => {
+                let cur = match self.model.param(node, param) {
+                    Some(t4d_runtime::ParamValue::Str(s)) => s,
+                    _ => String::new(),
+                };
+                let output =
+                    self.model.param_kind(node, param) == Some(t4d_runtime::ParamKind::OutputPath);
+                let ext = Path::new(&cur)
+                    .extension()
+                    .and_then(|e| e.to_str())
+                    .map(str::to_lowercase);
+                if let Some(e) = ext {
+                    let name = format!("*.{e}");
+                    d = if output {
+                        d.add_save_extension(&name, &e)
+                            .default_save_extension(&name)
+                    } else {
+                        let filter = egui_file_dialog::Filter::new(move |p: &Path| {
+                            p.extension()
+                                .and_then(|x| x.to_str())
+                                .is_some_and(|x| x.eq_ignore_ascii_case(&e))
+                        });
+                        d.add_file_filter(&name, filter).default_file_filter(&name)
+                    };
+                }
+                if let Some(f) = Path::new(&cur).file_name().and_then(|f| f.to_str()) {
+                    d = d.default_file_name(f);
+                }
+                output
+            }
+        };
+        self.dialog = d;
+        if save {
+            self.dialog.save_file();
+        } else {
+            self.dialog.pick_file();
+        }
+        self.dialog_for = Some(what);
+    }
+
+    /// Show the open dialog, take requests from the inspector, and apply a pick.
+    fn file_dialogs(&mut self, ui: &mut Ui) {
+        let key = crate::inspector::path_dialog_key();
+        if let Some((node, param)) = ui
+            .ctx()
+            .data_mut(|d| d.remove_temp::<(String, String)>(key))
+        {
+            self.open_dialog(DialogFor::Param(node, param));
+        }
+        self.dialog.update(ui.ctx());
+        let Some(path) = self.dialog.take_picked() else {
+            return;
+        };
+        match self.dialog_for.take() {
+            Some(DialogFor::Open) => {
+                self.open_path = path.display().to_string();
+                self.open(&path);
+            }
+            Some(DialogFor::SaveAs) => {
+                self.save_path = path.display().to_string();
+                self.save_as(&path);
+            }
+            Some(DialogFor::Param(node, param)) => {
+                let v =
+                    t4d_runtime::ParamValue::Str(relative_to(&self.model.graph.base_dir, &path));
+                if let Err(e) = self.model.set_param(&node, &param, v) {
+                    self.model.message = Some((e, true));
+                }
+            }
+            None => {}
+        }
+    }
+
     fn toolbar(&mut self, ui: &mut Ui) {
         ui.horizontal(|ui| {
             ui.label("graph");
@@ -559,6 +693,13 @@ impl EditorApp {
             if ui.button("Open").clicked() {
                 let p = PathBuf::from(self.open_path.trim());
                 self.open(&p);
+            }
+            if ui
+                .button("Open…")
+                .on_hover_text("choose a graph file")
+                .clicked()
+            {
+                self.open_dialog(DialogFor::Open);
             }
             if ui
                 .add_enabled(self.model.path.is_some(), egui::Button::new("Reload"))
@@ -574,6 +715,13 @@ impl EditorApp {
             if save.clicked() && !self.save_path.trim().is_empty() {
                 let p = PathBuf::from(self.save_path.trim());
                 self.save_as(&p);
+            }
+            if ui
+                .button("Save As…")
+                .on_hover_text("choose where to save")
+                .clicked()
+            {
+                self.open_dialog(DialogFor::SaveAs);
             }
             ui.separator();
             if ui

@@ -273,6 +273,17 @@ fn param_widget(
                 } else if r.has_focus() {
                     ui.ctx().data_mut(|d| d.insert_temp(key, t.clone()));
                 }
+                if ui
+                    .small_button("…")
+                    .on_hover_text(if spec.kind == ParamKind::InputPath {
+                        "choose a file"
+                    } else {
+                        "choose where to write"
+                    })
+                    .clicked()
+                {
+                    request_path_dialog(ui.ctx(), id, spec.name);
+                }
                 if spec.kind == ParamKind::InputPath && !s.is_empty() {
                     let full = model.graph.resolve_path(s);
                     if full.exists() {
@@ -296,4 +307,13 @@ fn param_widget(
             None
         }
     }
+}
+
+/// Where the inspector asks the app for a file dialog on a path param: (node id, param name).
+pub fn path_dialog_key() -> egui::Id {
+    egui::Id::new("t4d-path-dialog-request")
+}
+
+fn request_path_dialog(ctx: &egui::Context, node: &str, param: &str) {
+    ctx.data_mut(|d| d.insert_temp(path_dialog_key(), (node.to_string(), param.to_string())));
 }
