@@ -19,6 +19,8 @@ pub struct AppOptions {
     pub cache: Arc<Cache>,
     /// Watch the graph file and its inputs for changes.
     pub watch: bool,
+    /// Where the recent-files list is kept (`None`: in memory only, e.g. tests).
+    pub recent_file: Option<PathBuf>,
 }
 
 impl Default for AppOptions {
@@ -26,6 +28,7 @@ impl Default for AppOptions {
         AppOptions {
             cache: Arc::new(Cache::memory_only()),
             watch: false,
+            recent_file: None,
         }
     }
 }
@@ -113,6 +116,7 @@ pub struct EditorApp {
     pub dialog_for: Option<DialogFor>,
     /// The folder dialogs open in (default: the graph's folder).
     pub dialog_dir: Option<PathBuf>,
+    pub recent: crate::recent::Recent,
 }
 
 /// `path` relative to `base` when it lies inside it (so the graph stays movable), else as given.
@@ -203,6 +207,7 @@ impl EditorApp {
             dialog: egui_file_dialog::FileDialog::new(),
             dialog_for: None,
             dialog_dir: None,
+            recent: crate::recent::Recent::load(opts.recent_file.clone()),
         }
     }
 
@@ -215,6 +220,15 @@ impl EditorApp {
         self.save_path = self.open_path.clone();
         self.canvas.reset();
         self.rewatch(&Default::default());
+        if self.model.load_errors.is_empty() {
+            self.remember(path);
+        }
+    }
+
+    fn remember(&mut self, path: &Path) {
+        if let Err(e) = self.recent.add(path) {
+            self.model.message = Some((e, true));
+        }
     }
 
     pub fn save_as(&mut self, path: &Path) {
@@ -223,6 +237,7 @@ impl EditorApp {
                 self.disk_text = std::fs::read_to_string(path).ok();
                 self.disk_changed = false;
                 self.rewatch(&Default::default());
+                self.remember(path);
             }
             Err(e) => self.model.message = Some((e, true)),
         }
@@ -700,6 +715,19 @@ impl EditorApp {
                 .clicked()
             {
                 self.open_dialog(DialogFor::Open);
+            }
+            let mut reopen = None;
+            ui.add_enabled_ui(!self.recent.paths.is_empty(), |ui| {
+                ui.menu_button("Recent", |ui| {
+                    for p in &self.recent.paths {
+                        if ui.button(p.display().to_string()).clicked() {
+                            reopen = Some(p.clone());
+                        }
+                    }
+                });
+            });
+            if let Some(p) = reopen {
+                self.open(&p);
             }
             if ui
                 .add_enabled(self.model.path.is_some(), egui::Button::new("Reload"))

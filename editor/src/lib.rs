@@ -15,6 +15,7 @@ pub mod history;
 pub mod inspector;
 pub mod model;
 pub mod profiler;
+pub mod recent;
 pub mod viewport;
 pub mod watch;
 pub mod worker;

@@ -239,6 +239,7 @@ fn main() {
         AppOptions {
             cache: Arc::new(cache),
             watch: !args.no_watch,
+            recent_file: recent_file(),
         },
     );
     if let Some(g) = &args.graph {
@@ -276,5 +277,14 @@ fn main() {
     ) {
         eprintln!("error: {e}");
         std::process::exit(1);
+    }
+}
+
+/// The recent-files list's place (`T4D_EDITOR_RECENT` overrides it; empty = keep none).
+fn recent_file() -> Option<std::path::PathBuf> {
+    match std::env::var_os("T4D_EDITOR_RECENT") {
+        Some(v) if v.is_empty() => None,
+        Some(v) => Some(v.into()),
+        None => t4d_editor::recent::default_file(),
     }
 }

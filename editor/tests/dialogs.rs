@@ -50,7 +50,10 @@ fn open_picks_a_graph_and_a_path_param_gets_a_filtered_pick() {
     // Open… → the dialog lists the graph (and only *.ron files) → pick it.
     h.get_by_label("Open…").click();
     h.run_steps(3);
-    assert!(h.query_by_label_contains("Open File").is_some(), "the dialog is shown");
+    assert!(
+        h.query_by_label_contains("Open File").is_some(),
+        "the dialog is shown"
+    );
     wait_for(&mut h, "g.ron");
     assert!(
         h.query_by_label_contains("notes.txt").is_none(),
@@ -75,5 +78,45 @@ fn open_picks_a_graph_and_a_path_param_gets_a_filtered_pick() {
     assert_eq!(
         h.state().model.param("m", "path"),
         Some(ParamValue::Str("horse.glb".into()))
+    );
+}
+
+#[test]
+fn recent_files_list_reopens_a_graph() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = dir.path().join("g.ron");
+    std::fs::write(&g, r#"(version: 1, nodes: { "a": (type: "Constant") })"#).unwrap();
+    let list = dir.path().join("cfg/recent.txt");
+    let mut a = EditorApp::new(
+        Arc::new(t4d_nodes::registry()),
+        AppOptions {
+            recent_file: Some(list.clone()),
+            ..AppOptions::default()
+        },
+    );
+    a.open(&g);
+    assert!(std::fs::read_to_string(&list).unwrap().contains("g.ron"));
+    // A new editor lists it and reopens it from the Recent menu.
+    let b = EditorApp::new(
+        Arc::new(t4d_nodes::registry()),
+        AppOptions {
+            recent_file: Some(list),
+            ..AppOptions::default()
+        },
+    );
+    let mut h = harness(b);
+    h.run_steps(2);
+    assert!(h.state().model.path.is_none());
+    h.get_by_label("Recent").click();
+    h.run_steps(2);
+    h.get_by_label_contains("g.ron").click();
+    h.run_steps(3);
+    assert_eq!(
+        h.state()
+            .model
+            .path
+            .as_deref()
+            .map(|p| std::fs::canonicalize(p).unwrap()),
+        Some(std::fs::canonicalize(&g).unwrap())
     );
 }
