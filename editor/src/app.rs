@@ -517,27 +517,36 @@ impl EditorApp {
                 let Some((_, pv)) = self.pinned.as_mut() else {
                     return;
                 };
-                let before = (pv.orbit, pv.frame);
                 pv.playing = false; // one clock: the selected view's
+                let main = &mut self.viewport;
                 ui.columns(2, |cols| {
+                    // The selected view first (it advances the timeline), then the pinned one in step with it;
+                    // whichever view the user moves leads, the other follows.
+                    cols[1].label(format!("`{id}`"));
+                    let (o, f) = (main.orbit, main.frame);
+                    main.show(&mut cols[1], &id, &outs, surface);
+                    metrics_line(&mut cols[1], &outs);
+                    if main.orbit != o {
+                        pv.orbit = main.orbit;
+                    }
+                    if main.frame != f {
+                        pv.frame = main.frame;
+                    }
                     cols[0].label(format!("pinned `{pid}`"));
+                    let (o, f) = (pv.orbit, pv.frame);
                     pv.show(&mut cols[0], &pid, &pouts, psurface);
                     metrics_line(&mut cols[0], &pouts);
-                    cols[1].label(format!("`{id}`"));
-                    self.viewport.show(&mut cols[1], &id, &outs, surface);
-                    metrics_line(&mut cols[1], &outs);
+                    if pv.orbit != o {
+                        main.orbit = pv.orbit;
+                    } else {
+                        pv.orbit = main.orbit;
+                    }
+                    if pv.frame != f {
+                        main.frame = pv.frame;
+                    } else {
+                        pv.frame = main.frame;
+                    }
                 });
-                // Whichever view the user moved leads; the other follows.
-                if pv.orbit != before.0 {
-                    self.viewport.orbit = pv.orbit;
-                } else {
-                    pv.orbit = self.viewport.orbit;
-                }
-                if pv.frame != before.1 {
-                    self.viewport.frame = pv.frame;
-                } else {
-                    pv.frame = self.viewport.frame;
-                }
             }
             _ => {
                 self.viewport.show(ui, &id, &outs, surface);

@@ -4,6 +4,8 @@
 //!   --no-cache             keep the cache in memory only (default: `.t4d-cache` beside the graph, as the CLI)
 //!   --no-watch             do not reload when the graph file or its inputs change on disk
 //!   --select NODE          select a node (its output shows in the viewport)
+//!   --pin NODE             pin NODE's viewport beside the selected node's (side by side)
+//!   --profiler             open the profiler panel
 //!   --size WxH             window size in points (default 1600x900)
 //!   --measure-fps SECS     repaint continuously and report frame rates on stderr (overall and while NICP
 //!                          cooks), then quit when the evaluation is done or after SECS
@@ -24,6 +26,8 @@ struct Args {
     no_cache: bool,
     no_watch: bool,
     select: Option<String>,
+    pin: Option<String>,
+    profiler: bool,
     size: (f32, f32),
     measure_fps: Option<f64>,
     screenshot: Option<PathBuf>,
@@ -45,6 +49,8 @@ fn parse_args() -> Result<Args, String> {
             "--no-cache" => a.no_cache = true,
             "--no-watch" => a.no_watch = true,
             "--select" => a.select = Some(val("--select")?),
+            "--pin" => a.pin = Some(val("--pin")?),
+            "--profiler" => a.profiler = true,
             "--size" => {
                 let v = val("--size")?;
                 let (w, h) = v
@@ -252,6 +258,16 @@ fn main() {
             eprintln!("warning: --select {s}: no such node");
         }
     }
+    if let Some(p) = &args.pin {
+        if app.model.graph.nodes.contains_key(p) {
+            let mut v = app.viewport.clone();
+            v.salt = "pinned";
+            app.pinned = Some((p.clone(), v));
+        } else {
+            eprintln!("warning: --pin {p}: no such node");
+        }
+    }
+    app.profiler.open = args.profiler;
     if args.measure_fps.is_some() {
         app.stats = Some(FrameStats::default());
     }
