@@ -232,3 +232,42 @@ fn the_unsaved_marker_follows_the_history_across_a_save() {
         format!("// Saved by t4d-editor.\n{}\n", ron(&h))
     );
 }
+
+#[test]
+fn a_slider_drag_is_one_step() {
+    // NICP's `iterations` (1–200) is a slider.
+    let mut a = app(r#"(version: 1, nodes: { "nicp": (type: "NICP") })"#);
+    a.model.mode = UpdateMode::Manual;
+    a.model.selected = Some("nicp".into());
+    let mut h = harness(a);
+    h.run_steps(3);
+    let before = ron(&h);
+    let slider = h
+        .get_all_by_label("iterations")
+        .max_by(|x, y| x.rect().width().total_cmp(&y.rect().width()))
+        .expect("the iterations slider")
+        .rect();
+    let p = slider.left_center() + egui::vec2(8.0, 0.0);
+    h.hover_at(p);
+    h.run_steps(1);
+    h.drag_at(p);
+    h.run_steps(1);
+    for k in 1..=6 {
+        h.hover_at(p + egui::vec2(10.0 * k as f32, 0.0));
+        h.run_steps(1);
+    }
+    h.drop_at(p + egui::vec2(60.0, 0.0));
+    h.run_steps(2);
+    let v = h.state().model.param("nicp", "iterations");
+    assert!(
+        matches!(v, Some(ParamValue::Int(i)) if i != 20),
+        "the drag moved the slider: {v:?}"
+    );
+    assert_eq!(
+        h.state().model.history.undo.len(),
+        1,
+        "one step for the drag"
+    );
+    ctrl_z(&mut h);
+    assert_eq!(ron(&h), before);
+}
