@@ -45,9 +45,6 @@ pub struct Canvas {
     /// Node rectangles in graph space from the last frame.
     rects: Rc<RefCell<HashMap<String, Rect>>>,
     last_selection: Vec<NodeId>,
-    /// Node positions on the canvas as of the last frame: a change there is the user's move (into the model),
-    /// a change of the model's layout alone is an undo or a scripted move (onto the canvas).
-    shown_pos: HashMap<String, Pos2>,
     widget: SnarlWidget,
 }
 
@@ -81,7 +78,6 @@ impl Canvas {
             fit_frames: 0,
             rects: Rc::default(),
             last_selection: Vec::new(),
-            shown_pos: HashMap::new(),
             widget: SnarlWidget::new().id_salt("t4d-canvas").style(style()),
         }
     }
@@ -143,13 +139,7 @@ impl Canvas {
                     self.snarl.remove_node(n);
                 }
             }
-            if let Some(n) = self.ids.get(id) {
-                // The layout may have changed under the canvas (undo/redo of a move).
-                if let (Some(p), Some(node)) =
-                    (model.graph.layout.get(id), self.snarl.get_node_info_mut(*n))
-                {
-                    node.pos = Pos2::new(p[0], p[1]);
-                }
+            if self.ids.contains_key(id) {
                 continue;
             }
             let info = model.registry.info(&decl.type_name);
@@ -211,6 +201,16 @@ impl Canvas {
     /// Draw the canvas and apply the user's edits to the model.
     pub fn show(&mut self, ui: &mut Ui, model: &mut EditorModel) {
         self.sync(model);
+        // The layout is the truth (an undo may have moved a node); what the user drags changes it below.
+        let mut shown: Vec<(String, NodeId, Pos2)> = Vec::with_capacity(self.ids.len());
+        for (id, &n) in &self.ids {
+            if let Some(node) = self.snarl.get_node_info_mut(n) {
+                if let Some(l) = model.graph.layout.get(id) {
+                    node.pos = Pos2::new(l[0], l[1]);
+                }
+                shown.push((id.clone(), n, node.pos));
+            }
+        }
         if self.fit_requested {
             self.fit_requested = false;
             self.fit_frames = 3;
@@ -230,19 +230,13 @@ impl Canvas {
             self.to_global = t;
         }
         self.show_bad_wires(ui, model);
-        // Positions: the user's moves into the layout, layout changes (undo) onto the canvas.
-        let ids: Vec<(String, NodeId)> = self.ids.iter().map(|(k, v)| (k.clone(), *v)).collect();
-        self.shown_pos.retain(|id, _| self.ids.contains_key(id));
-        for (id, n) in ids {
-            let Some(node) = self.snarl.get_node_info_mut(n) else {
-                continue;
-            };
-            let user_moved = self.shown_pos.get(&id).is_some_and(|p| *p != node.pos);
-            match model.graph.layout.get(&id) {
-                Some(l) if !user_moved => node.pos = Pos2::new(l[0], l[1]),
-                _ => model.set_position(&id, [node.pos.x, node.pos.y]),
+        // The user's moves (and nodes without a position yet) into the layout.
+        for (id, n, before) in shown {
+            if let Some(node) = self.snarl.get_node_info(n) {
+                if node.pos != before || !model.graph.layout.contains_key(&id) {
+                    model.set_position(&id, [node.pos.x, node.pos.y]);
+                }
             }
-            self.shown_pos.insert(id, node.pos);
         }
         // Selection.
         let sel = self.widget.get_selected_nodes(ui);

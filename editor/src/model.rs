@@ -330,28 +330,35 @@ impl EditorModel {
     /// Undo the last edit; returns whether there was one. Evaluation catches up incrementally (what was
     /// computed before the edit is still cached).
     pub fn undo(&mut self) -> bool {
-        let (g, sel) = (self.graph.clone(), self.selected.clone());
-        match self.history.undo(g, sel) {
-            Some(s) => {
-                self.restore(s);
-                self.message = Some(("undone".into(), false));
-                true
-            }
-            None => false,
-        }
+        self.step(false)
     }
 
     /// Redo the last undone edit; returns whether there was one.
     pub fn redo(&mut self) -> bool {
-        let (g, sel) = (self.graph.clone(), self.selected.clone());
-        match self.history.redo(g, sel) {
-            Some(s) => {
-                self.restore(s);
-                self.message = Some(("redone".into(), false));
-                true
-            }
-            None => false,
+        self.step(true)
+    }
+
+    fn step(&mut self, redo: bool) -> bool {
+        if !(if redo {
+            self.can_redo()
+        } else {
+            self.can_undo()
+        }) {
+            return false;
         }
+        let (g, sel) = (std::mem::take(&mut self.graph), self.selected.take());
+        let s = if redo {
+            self.history.redo(g, sel)
+        } else {
+            self.history.undo(g, sel)
+        };
+        let Some(s) = s else {
+            return false;
+        };
+        self.restore(s);
+        let what = if redo { "redone" } else { "undone" };
+        self.message = Some((what.into(), false));
+        true
     }
 
     fn restore(&mut self, s: Snapshot) {

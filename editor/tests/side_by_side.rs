@@ -7,7 +7,7 @@ use egui_kittest::kittest::Queryable;
 use t4d_editor::{AppOptions, EditorApp};
 
 mod common;
-use common::{harness, settle};
+use common::{harness, pointer_drag, settle};
 
 #[test]
 fn a_pinned_view_and_the_selected_view_share_camera_and_frame() {
@@ -41,16 +41,7 @@ fn a_pinned_view_and_the_selected_view_share_camera_and_frame() {
     // Orbit the pinned view with the pointer: the selected view follows, and the reverse.
     let r = h.get_by_label("pinned `walk`").rect();
     let p = egui::pos2(r.center().x, r.bottom() + 160.0);
-    h.hover_at(p);
-    h.run_steps(1);
-    h.drag_at(p);
-    h.run_steps(1);
-    for k in 1..=4 {
-        h.hover_at(p + egui::vec2(15.0 * k as f32, 5.0 * k as f32));
-        h.run_steps(1);
-    }
-    h.drop_at(p + egui::vec2(60.0, 20.0));
-    h.run_steps(2);
+    pointer_drag(&mut h, p, p + egui::vec2(60.0, 20.0), 4);
     let st = h.state();
     let pv = &st.pinned.as_ref().unwrap().1;
     assert_eq!(pv.orbit, st.viewport.orbit, "one camera");

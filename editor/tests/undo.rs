@@ -12,7 +12,7 @@ use t4d_editor::model::UpdateMode;
 use t4d_editor::{AppOptions, EditorApp};
 
 mod common;
-use common::{drag_wire, harness, set_value_widget, settle};
+use common::{drag_wire, harness, pointer_drag, set_value_widget, settle};
 use t4d_runtime::{ParamValue, PortRef};
 
 fn app(text: &str) -> EditorApp {
@@ -136,16 +136,7 @@ fn a_drag_is_one_step() {
     // Drag the value widget with the pointer, over several frames.
     let r = h.get_by_label("value").rect();
     let p = r.center();
-    h.hover_at(p);
-    h.run_steps(1);
-    h.drag_at(p);
-    h.run_steps(1);
-    for k in 1..=6 {
-        h.hover_at(p + egui::vec2(12.0 * k as f32, 0.0));
-        h.run_steps(1);
-    }
-    h.drop_at(p + egui::vec2(72.0, 0.0));
-    h.run_steps(2);
+    pointer_drag(&mut h, p, p + egui::vec2(72.0, 0.0), 6);
     let v = h.state().model.param("a", "value");
     assert_ne!(
         v,
@@ -248,16 +239,7 @@ fn a_slider_drag_is_one_step() {
         .expect("the iterations slider")
         .rect();
     let p = slider.left_center() + egui::vec2(8.0, 0.0);
-    h.hover_at(p);
-    h.run_steps(1);
-    h.drag_at(p);
-    h.run_steps(1);
-    for k in 1..=6 {
-        h.hover_at(p + egui::vec2(10.0 * k as f32, 0.0));
-        h.run_steps(1);
-    }
-    h.drop_at(p + egui::vec2(60.0, 0.0));
-    h.run_steps(2);
+    pointer_drag(&mut h, p, p + egui::vec2(60.0, 0.0), 6);
     let v = h.state().model.param("nicp", "iterations");
     assert!(
         matches!(v, Some(ParamValue::Int(i)) if i != 20),

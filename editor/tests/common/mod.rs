@@ -42,16 +42,27 @@ pub fn drag_wire(h: &mut Harness<'static, EditorApp>, from: (&str, &str), to: (&
         .canvas
         .pin_screen_pos(to.0, false, to.1)
         .unwrap_or_else(|| panic!("no pin {}.{}", to.0, to.1));
+    pointer_drag(h, a, b, 4);
+    h.run_steps(1);
+}
+
+/// Press the primary button at `a`, move to `b` over `steps` frames and release, as a user's drag.
+pub fn pointer_drag(
+    h: &mut Harness<'static, EditorApp>,
+    a: egui::Pos2,
+    b: egui::Pos2,
+    steps: usize,
+) {
     h.hover_at(a);
     h.run_steps(1);
     h.drag_at(a);
     h.run_steps(1);
-    for k in 1..=4 {
-        h.hover_at(a + (b - a) * (k as f32 / 4.0));
+    for k in 1..=steps {
+        h.hover_at(a + (b - a) * (k as f32 / steps as f32));
         h.run_steps(1);
     }
     h.drop_at(b);
-    h.run_steps(3);
+    h.run_steps(2);
 }
 
 /// Set a numeric widget (found by its label) through AccessKit, as a screen reader or a typed value would.

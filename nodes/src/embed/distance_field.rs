@@ -42,6 +42,8 @@ pub struct DistanceField {
     pub dims: [usize; 3],
     /// Per grid point (x fastest): distance to the surface, positive inside.
     pub depth: Vec<f64>,
+    /// Connected pieces of the mesh (the interior is their union).
+    pub pieces: usize,
 }
 
 /// Closest point on triangle (a, b, c) to p (Ericson, Real-Time Collision Detection §5.1.5).
@@ -383,6 +385,7 @@ impl DistanceField {
             h,
             dims,
             depth,
+            pieces: ncomp,
         })
     }
 

@@ -291,7 +291,6 @@ pub fn embed(
     }
     let s = 0.9 / side;
     let npos: Vec<V3> = pos.iter().map(|v| (v - lo) * s).collect();
-    let pieces = crate::geom::components(npos.len(), tris).1;
 
     // 2. Distance field, medial spheres, graph.
     let df = DistanceField::build(&npos, tris, p.grid_res)?;
@@ -304,7 +303,7 @@ pub fn embed(
     let sph = spheres::pack_spheres(&samples, p.max_spheres.clamp(1, 65000));
     tick("packing");
     let mut adj = spheres::connect_spheres(&df, &sph)?;
-    if pieces > 1 {
+    if df.pieces > 1 {
         // Separate pieces leave gaps no inside segment crosses: link the sphere graph across them.
         spheres::bridge_components(&sph, &mut adj);
     }
