@@ -157,18 +157,26 @@ impl Evaluator {
         &self.registry
     }
 
-    /// Validate and evaluate `targets` (all sinks when empty).
+    /// Validate and evaluate `targets` (all sinks when empty). Groups are inlined first
+    /// ([`Graph::flatten`]): their members report as `group/node`, and each group node gets a result of its own
+    /// (its outputs, and the status of its members taken together).
     pub fn evaluate(&self, graph: &Graph, targets: &[String]) -> Result<EvalResult, GraphErrors> {
         graph.validate(&self.registry)?;
         let start = Instant::now();
+        let flat = graph.flatten(&self.registry)?;
         let targets: Vec<String> = if targets.is_empty() {
             graph.sinks()
         } else {
             targets.to_vec()
         };
         let mut bad = Vec::new();
+        let mut flat_targets = Vec::new();
         for t in &targets {
-            if !graph.nodes.contains_key(t) {
+            if let Some(g) = flat.groups.get(t) {
+                flat_targets.extend(g.members.iter().cloned());
+            } else if flat.graph.nodes.contains_key(t) {
+                flat_targets.push(t.clone());
+            } else {
                 bad.push(crate::graph::GraphError {
                     file: graph
                         .file
@@ -186,6 +194,18 @@ impl Evaluator {
         if !bad.is_empty() {
             return Err(GraphErrors(bad));
         }
+        let mut res = self.evaluate_flat(&flat.graph, &flat_targets, start);
+        res.input_files.extend(graph.group_files());
+        for (id, g) in &flat.groups {
+            if let Some(r) = group_result(g, &res.nodes) {
+                res.nodes.insert(id.clone(), r);
+            }
+        }
+        Ok(res)
+    }
+
+    /// Evaluate a validated graph without groups.
+    fn evaluate_flat(&self, graph: &Graph, targets: &[String], start: Instant) -> EvalResult {
         self.sweep_temps(graph);
         // Needed set: the targets and everything upstream of them.
         let mut inputs_of: BTreeMap<&str, Vec<(&str, &str, &str)>> = BTreeMap::new(); // to_node -> (to_port, from_node, from_port)
@@ -299,11 +319,11 @@ impl Evaluator {
             }
         });
         let nodes = results.into_inner().unwrap_or_default();
-        Ok(EvalResult {
+        EvalResult {
             nodes,
             input_files: input_files.into_inner().unwrap_or_default(),
             total_ms: start.elapsed().as_secs_f64() * 1e3,
-        })
+        }
     }
 
     fn run_node(
@@ -753,6 +773,67 @@ impl Evaluator {
         }
         d
     }
+}
+
+/// The result of a group node: its outputs, and its members' statuses taken together (failed or blocked inside:
+/// blocked by that member; else computed if any member cooked, the sum of their times; else cached). `None` when
+/// none of its members was evaluated.
+fn group_result(g: &crate::group::FlatGroup, nodes: &BTreeMap<String, NodeResult>) -> Option<NodeResult> {
+    let members: Vec<(&String, &NodeResult)> = g
+        .members
+        .iter()
+        .filter_map(|m| nodes.get(m).map(|r| (m, r)))
+        .collect();
+    if members.is_empty() {
+        return None;
+    }
+    let mut status = NodeStatus::Cached {
+        level: CacheLevel::Memory,
+    };
+    let mut cooked_ms = None;
+    for (id, r) in &members {
+        match &r.status {
+            NodeStatus::Failed { .. } => {
+                status = NodeStatus::Blocked { by: id.to_string() };
+                break;
+            }
+            NodeStatus::Blocked { by } => {
+                status = NodeStatus::Blocked { by: by.clone() };
+                break;
+            }
+            NodeStatus::Cancelled => {
+                status = NodeStatus::Cancelled;
+                break;
+            }
+            NodeStatus::Computed { ms } => *cooked_ms.get_or_insert(0.0) += ms,
+            NodeStatus::Cached {
+                level: CacheLevel::Disk,
+            } => {
+                status = NodeStatus::Cached {
+                    level: CacheLevel::Disk,
+                }
+            }
+            NodeStatus::Cached { .. } => {}
+        }
+    }
+    if let (Some(ms), NodeStatus::Cached { .. }) = (cooked_ms, &status) {
+        status = NodeStatus::Computed { ms };
+    }
+    let outputs = g
+        .outputs
+        .iter()
+        .filter_map(|(name, r)| {
+            let v = nodes.get(&r.node)?.outputs.get(&r.port)?;
+            Some((name.clone(), v.clone()))
+        })
+        .collect();
+    Some(NodeResult {
+        type_name: g.type_name.clone(),
+        status,
+        transient: members.iter().any(|(_, r)| r.transient),
+        key: None,
+        outputs,
+    })
 }
 
 fn up_status_cancelled(results: &Mutex<BTreeMap<String, NodeResult>>, node: &str) -> bool {

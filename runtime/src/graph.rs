@@ -24,7 +24,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::group::{is_group_type, GroupInput, Groups, Interface};
 use crate::params::{ParamKind, ParamValue};
+use crate::port::PortType;
 use crate::registry::Registry;
 
 /// The graph-file format version this runtime reads and writes.
@@ -83,6 +85,10 @@ pub struct Graph {
     pub file: Option<PathBuf>,
     /// The source text, for locating errors.
     source: Option<String>,
+    /// Its interface, when the graph is a group (see [`crate::group`]).
+    pub interface: Interface,
+    /// The groups its nodes use, loaded ([`Graph::refresh_groups`]).
+    pub(crate) groups: Groups,
 }
 
 /// A problem found while loading or validating a graph.
@@ -183,10 +189,52 @@ impl<'de> Deserialize<'de> for RawParam {
     }
 }
 
+/// A group input in the file: one inner port, a list, or the full form with a type.
+#[derive(Deserialize, Serialize)]
+#[serde(untagged)]
+enum FileGroupInput {
+    One(String),
+    Many(Vec<String>),
+    Full(FileGroupPort),
+}
+
+#[derive(Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+struct FileGroupPort {
+    #[serde(default)]
+    to: Vec<String>,
+    #[serde(rename = "type", default, skip_serializing_if = "Option::is_none")]
+    ty: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    optional: Option<bool>,
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    doc: String,
+}
+
 #[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct FileGraph {
     version: u32,
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    doc: String,
+    #[serde(
+        default,
+        skip_serializing_if = "BTreeMap::is_empty",
+        deserialize_with = "unique_map"
+    )]
+    inputs: BTreeMap<String, FileGroupInput>,
+    #[serde(
+        default,
+        skip_serializing_if = "BTreeMap::is_empty",
+        deserialize_with = "unique_map"
+    )]
+    outputs: BTreeMap<String, String>,
+    #[serde(
+        default,
+        skip_serializing_if = "BTreeMap::is_empty",
+        deserialize_with = "unique_map"
+    )]
+    params: BTreeMap<String, String>,
     #[serde(default)]
     #[serde(deserialize_with = "unique_map")]
     nodes: BTreeMap<String, FileNode>,
@@ -261,8 +309,23 @@ impl Graph {
         Graph::parse(&text, Some(path), base)
     }
 
-    /// Parse graph text.
+    /// Parse graph text, and load the groups its nodes use (see [`crate::group`]; their problems are reported
+    /// by [`Graph::validate`]).
     pub fn parse(text: &str, file: Option<&Path>, base_dir: PathBuf) -> Result<Graph, GraphErrors> {
+        let stack: Vec<PathBuf> = file
+            .and_then(|f| std::fs::canonicalize(f).ok())
+            .into_iter()
+            .collect();
+        Graph::parse_nested(text, file, base_dir, &stack)
+    }
+
+    /// [`Graph::parse`] inside the group files `stack` (outermost first), to catch a group that contains itself.
+    pub(crate) fn parse_nested(
+        text: &str,
+        file: Option<&Path>,
+        base_dir: PathBuf,
+        stack: &[PathBuf],
+    ) -> Result<Graph, GraphErrors> {
         let fname = file.map_or_else(|| "<graph>".to_string(), |f| f.display().to_string());
         let fg: FileGraph = ron::Options::default().from_str(text).map_err(|e| {
             let (line, col) = (e.span.start.line, e.span.start.col);
@@ -330,6 +393,70 @@ impl Graph {
             .into_iter()
             .map(|(k, (x, y))| (k, [x, y]))
             .collect();
+        g.interface.doc = fg.doc;
+        for (name, fi) in fg.inputs {
+            let (to, ty, optional, doc) = match fi {
+                FileGroupInput::One(s) => (vec![s], None, None, String::new()),
+                FileGroupInput::Many(v) => (v, None, None, String::new()),
+                FileGroupInput::Full(p) => (p.to, p.ty, p.optional, p.doc),
+            };
+            let ty = match ty {
+                None => None,
+                Some(t) => match PortType::ALL.iter().find(|p| p.name() == t) {
+                    Some(p) => Some(*p),
+                    None => {
+                        errors.push(g.error_at(
+                            &["inputs", &format!("\"{name}\"")],
+                            format!(
+                                "group input `{name}`: unknown port type `{t}`{}",
+                                suggest(&t, PortType::ALL.iter().map(|p| p.name()))
+                            ),
+                        ));
+                        None
+                    }
+                },
+            };
+            let mut refs = Vec::new();
+            for r in to {
+                match PortRef::parse(&r) {
+                    Some(p) => refs.push(p),
+                    None => errors.push(g.error_at(
+                        &["inputs", &format!("\"{name}\"")],
+                        format!("group input `{name}`: {r:?} is not of the form \"node.port\""),
+                    )),
+                }
+            }
+            g.interface.inputs.insert(
+                name,
+                GroupInput {
+                    to: refs,
+                    ty,
+                    optional,
+                    doc,
+                },
+            );
+        }
+        for (section, map) in [("outputs", fg.outputs), ("params", fg.params)] {
+            for (name, r) in map {
+                match PortRef::parse(&r) {
+                    Some(p) if section == "outputs" => {
+                        g.interface.outputs.insert(name, p);
+                    }
+                    Some(p) => {
+                        g.interface.params.insert(name, p);
+                    }
+                    None => errors.push(g.error_at(
+                        &[section, &format!("\"{name}\"")],
+                        format!(
+                            "group {} `{name}`: {r:?} is not of the form \"node.{}\"",
+                            &section[..section.len() - 1],
+                            if section == "outputs" { "port" } else { "param" }
+                        ),
+                    )),
+                }
+            }
+        }
+        g.resolve_groups(stack);
         if errors.is_empty() {
             Ok(g)
         } else {
@@ -350,12 +477,14 @@ impl Graph {
             .nodes
             .iter()
             .map(|(id, n)| {
-                let info = registry.info(&n.type_name);
+                let exposed = self.node_info(registry, &n.type_name);
                 let params = n
                     .params
                     .iter()
                     .filter(|(k, v)| {
-                        info.and_then(|i| i.param_spec(k))
+                        // A group's inner `node.param` has no default of its own here: always written.
+                        exposed
+                            .and_then(|i| i.param_spec(k))
                             .is_none_or(|s| &s.default != *v)
                     })
                     .map(|(k, v)| {
@@ -378,8 +507,38 @@ impl Graph {
                 )
             })
             .collect();
+        let iface = &self.interface;
         let fg = FileGraph {
             version: GRAPH_VERSION,
+            doc: iface.doc.clone(),
+            inputs: iface
+                .inputs
+                .iter()
+                .map(|(k, gi)| {
+                    let to: Vec<String> = gi.to.iter().map(PortRef::to_string).collect();
+                    let v = if gi.ty.is_none() && gi.optional.is_none() && gi.doc.is_empty() {
+                        FileGroupInput::Many(to)
+                    } else {
+                        FileGroupInput::Full(FileGroupPort {
+                            to,
+                            ty: gi.ty.map(|t| t.name().to_string()),
+                            optional: gi.optional,
+                            doc: gi.doc.clone(),
+                        })
+                    };
+                    (k.clone(), v)
+                })
+                .collect(),
+            outputs: iface
+                .outputs
+                .iter()
+                .map(|(k, r)| (k.clone(), r.to_string()))
+                .collect(),
+            params: iface
+                .params
+                .iter()
+                .map(|(k, r)| (k.clone(), r.to_string()))
+                .collect(),
             nodes,
             wires: self
                 .wires
@@ -403,7 +562,7 @@ impl Graph {
     }
 
     /// An error located at the first occurrence of `needles[last]` after the previous needles, in order.
-    fn error_at(&self, needles: &[&str], message: String) -> GraphError {
+    pub(crate) fn error_at(&self, needles: &[&str], message: String) -> GraphError {
         let (line, col) = self
             .source
             .as_deref()
@@ -418,10 +577,80 @@ impl Graph {
 
     /// Check the graph against the registry: node types, params, ports, wire types, required inputs, cycles.
     pub fn validate(&self, registry: &Registry) -> Result<(), GraphErrors> {
+        let mut errors = self.validate_with(registry, &BTreeSet::new());
+        if errors.is_empty() {
+            Ok(())
+        } else {
+            errors.sort_by_key(|e| (e.line, e.col));
+            Err(GraphErrors(errors))
+        }
+    }
+
+    /// Problems of a group node's type: its file could not be loaded, or its inside is invalid. `None` when the
+    /// node is no group or a valid one.
+    fn group_errors(
+        &self,
+        registry: &Registry,
+        id: &str,
+        type_name: &str,
+    ) -> Option<Vec<GraphError>> {
+        if !is_group_type(type_name) {
+            return None;
+        }
+        match self.groups.get(type_name) {
+            None => Some(vec![self.error_at(
+                &["nodes", &format!("\"{id}\"")],
+                format!("node `{id}` ({type_name}): group not loaded (internal: refresh_groups was not called)"),
+            )]),
+            // Located at the first node that uses the group: reported there only.
+            Some(Err(e)) => Some(
+                if self.nodes.iter().find(|(_, n)| n.type_name == type_name).map(|(k, _)| k.as_str())
+                    == Some(id)
+                {
+                    e.0.clone()
+                } else {
+                    vec![]
+                },
+            ),
+            Some(Ok(def)) => match def.info(registry) {
+                Ok(_) => None,
+                Err(e) => Some(self.within(id, type_name, e.clone()).0),
+            },
+        }
+    }
+
+    /// [`Graph::validate`]'s checks; `external` lists inner inputs fed from outside (a group's inputs).
+    pub(crate) fn validate_with(
+        &self,
+        registry: &Registry,
+        external: &BTreeSet<(String, String)>,
+    ) -> Vec<GraphError> {
         let mut errors = Vec::new();
         for (id, n) in &self.nodes {
             let node_key = format!("\"{id}\"");
-            let Some(info) = registry.info(&n.type_name) else {
+            if id.contains('/') || id.contains('.') {
+                errors.push(self.error_at(
+                    &["nodes", &node_key],
+                    format!(
+                        "node `{id}`: a node id cannot contain `/` (the members of a group are `group/node`) or `.` \
+                         (wires are `node.port`)"
+                    ),
+                ));
+            }
+            if let Some(e) = self.group_errors(registry, id, &n.type_name) {
+                errors.extend(e);
+                continue;
+            }
+            if n.bypass && is_group_type(&n.type_name) {
+                errors.push(self.error_at(
+                    &["nodes", &node_key],
+                    format!(
+                        "node `{id}` ({}): a group cannot be bypassed (bypass the nodes inside it)",
+                        n.type_name
+                    ),
+                ));
+            }
+            let Some(info) = self.node_info(registry, &n.type_name) else {
                 let hint = suggest(&n.type_name, registry.type_names().iter().copied());
                 errors.push(self.error_at(
                     &["nodes", &node_key, &format!("\"{}\"", n.type_name)],
@@ -430,7 +659,7 @@ impl Graph {
                 continue;
             };
             for (k, v) in &n.params {
-                match info.param_spec(k) {
+                match self.param_spec_of(registry, &n.type_name, k) {
                     None => {
                         let hint = suggest(k, info.params.iter().map(|p| p.name));
                         errors.push(self.error_at(
@@ -461,11 +690,11 @@ impl Graph {
             let from_info = self
                 .nodes
                 .get(&w.from.node)
-                .and_then(|n| registry.info(&n.type_name));
+                .and_then(|n| self.node_info(registry, &n.type_name));
             let to_info = self
                 .nodes
                 .get(&w.to.node)
-                .and_then(|n| registry.info(&n.type_name));
+                .and_then(|n| self.node_info(registry, &n.type_name));
             if !self.nodes.contains_key(&w.from.node) {
                 err(
                     &w.from,
@@ -519,18 +748,36 @@ impl Graph {
                 err(
                     &w.to,
                     format!(
-                        "wire {} → {}: type mismatch, {} carries {} but {} expects {}",
-                        w.from, w.to, w.from, out.ty, w.to, inp.ty
+                        "wire {} → {}: type mismatch, {} carries {} but {} expects {}{}",
+                        w.from,
+                        w.to,
+                        w.from,
+                        out.ty,
+                        w.to,
+                        inp.ty,
+                        self.across_boundary(&w.to)
+                    ),
+                );
+            }
+            if external.contains(&(w.to.node.clone(), w.to.port.clone())) {
+                err(
+                    &w.to,
+                    format!(
+                        "input {} has a wire (from {}) and is also fed by a group input",
+                        w.to, w.from
                     ),
                 );
             }
         }
         for (id, n) in &self.nodes {
-            let Some(info) = registry.info(&n.type_name) else {
+            let Some(info) = self.node_info(registry, &n.type_name) else {
                 continue;
             };
             for p in &info.inputs {
-                if !p.optional && !connected.contains_key(&(id.as_str(), p.name)) {
+                if !p.optional
+                    && !connected.contains_key(&(id.as_str(), p.name))
+                    && !external.contains(&(id.clone(), p.name.to_string()))
+                {
                     errors.push(self.error_at(
                         &["nodes", &format!("\"{id}\"")],
                         format!(
@@ -549,12 +796,31 @@ impl Graph {
                 format!("cycle through nodes {}", cycle.join(" → ")),
             ));
         }
-        if errors.is_empty() {
-            Ok(())
-        } else {
-            errors.sort_by_key(|e| (e.line, e.col));
-            Err(GraphErrors(errors))
-        }
+        errors
+    }
+
+    /// For an input of a group node: which inner inputs it feeds, for messages.
+    fn across_boundary(&self, to: &PortRef) -> String {
+        let Some(def) = self
+            .nodes
+            .get(&to.node)
+            .and_then(|n| self.group(&n.type_name))
+        else {
+            return String::new();
+        };
+        let Some(gi) = def.graph.interface.inputs.get(&to.port) else {
+            return String::new();
+        };
+        let inner: Vec<String> = gi.to.iter().map(PortRef::to_string).collect();
+        let at = def.graph.error_at(&["inputs", &format!("\"{}\"", to.port)], String::new());
+        format!(
+            " (the group input `{}` feeds {} in {}:{}:{})",
+            to.port,
+            inner.join(", "),
+            at.file,
+            at.line,
+            at.col
+        )
     }
 
     /// Output paths that would destroy something: the graph file itself, an input of the graph (or a file inside
@@ -563,7 +829,7 @@ impl Graph {
         let mut inputs: Vec<(&str, &str, PathBuf)> = Vec::new();
         let mut outputs: Vec<(&str, &str, PathBuf)> = Vec::new();
         for (id, n) in &self.nodes {
-            let Some(info) = registry.info(&n.type_name) else {
+            let Some(info) = self.node_info(registry, &n.type_name) else {
                 continue;
             };
             for spec in &info.params {
@@ -675,7 +941,8 @@ impl Graph {
     }
 
     /// Set a param from a command-line string, parsed by the param's type. Relative paths resolve against
-    /// `cwd`.
+    /// `cwd`. `ID.type=TYPE` swaps the node's type (keeping the params the new type has); on a group node, a
+    /// param is an exposed one or any inner `node.param`, also written `ID/node.param`.
     pub fn set_param_cli(
         &mut self,
         registry: &Registry,
@@ -685,28 +952,40 @@ impl Graph {
         let (lhs, value) = assignment
             .split_once('=')
             .ok_or_else(|| format!("--set {assignment:?}: expected ID.PARAM=VALUE"))?;
-        let (id, param) = lhs
-            .split_once('.')
-            .ok_or_else(|| format!("--set {assignment:?}: expected ID.PARAM=VALUE"))?;
-        if !self.nodes.contains_key(id) {
+        let (id, param) = match lhs.split_once('/') {
+            // `group/node.param` is the group node's param `node.param`.
+            Some((g, rest)) if rest.contains('.') => (g.to_string(), rest.replace('/', ".")),
+            _ => {
+                let (id, param) = lhs
+                    .split_once('.')
+                    .ok_or_else(|| format!("--set {assignment:?}: expected ID.PARAM=VALUE"))?;
+                (id.to_string(), param.to_string())
+            }
+        };
+        let id = id.as_str();
+        let param = param.as_str();
+        let Some(node) = self.nodes.get(id) else {
             return Err(format!(
                 "--set {lhs}: no node `{id}`{}",
                 suggest(id, self.nodes.keys().map(String::as_str))
             ));
-        }
-        let Some(node) = self.nodes.get_mut(id) else {
-            return Err(format!("--set {lhs}: no node `{id}`"));
         };
-        let info = registry
-            .info(&node.type_name)
-            .ok_or_else(|| format!("--set {lhs}: unknown node type `{}`", node.type_name))?;
-        let spec = info.param_spec(param).ok_or_else(|| {
-            format!(
-                "--set {lhs}: node `{id}` ({}) has no param `{param}`{}",
-                info.type_name,
-                suggest(param, info.params.iter().map(|p| p.name))
-            )
-        })?;
+        let type_name = node.type_name.clone();
+        let info = self
+            .node_info(registry, &type_name)
+            .ok_or_else(|| format!("--set {lhs}: unknown or invalid node type `{type_name}`"))?;
+        if param == "type" && info.param_spec("type").is_none() {
+            return self.set_type(registry, id, value, lhs);
+        }
+        let spec = self
+            .param_spec_of(registry, &type_name, param)
+            .ok_or_else(|| {
+                format!(
+                    "--set {lhs}: node `{id}` ({}) has no param `{param}`{}",
+                    info.type_name,
+                    suggest(param, info.params.iter().map(|p| p.name))
+                )
+            })?;
         let mut v = spec
             .parse_cli(value)
             .map_err(|e| format!("--set {lhs}: {e}"))?;
@@ -718,7 +997,55 @@ impl Graph {
                 }
             }
         }
-        node.params.insert(param.to_string(), v);
+        if let Some(node) = self.nodes.get_mut(id) {
+            node.params.insert(param.to_string(), v);
+        }
+        Ok(())
+    }
+
+    /// Swap node `id` to `type_name` (a registered type or a group), keeping the params the new type has.
+    fn set_type(
+        &mut self,
+        registry: &Registry,
+        id: &str,
+        type_name: &str,
+        lhs: &str,
+    ) -> Result<(), String> {
+        let Some(node) = self.nodes.get_mut(id) else {
+            return Err(format!("--set {lhs}: no node `{id}`"));
+        };
+        let old = std::mem::replace(&mut node.type_name, type_name.to_string());
+        self.refresh_groups();
+        let known = if is_group_type(type_name) {
+            match self.groups.get(type_name) {
+                Some(Ok(def)) => def.info(registry).map(|_| ()).map_err(|e| e.to_string()),
+                Some(Err(e)) => Err(e.to_string()),
+                None => Err("not loaded".into()),
+            }
+        } else if registry.info(type_name).is_some() {
+            Ok(())
+        } else {
+            Err(format!(
+                "unknown node type{}",
+                suggest(type_name, registry.type_names().into_iter())
+            ))
+        };
+        if let Err(e) = known {
+            if let Some(node) = self.nodes.get_mut(id) {
+                node.type_name = old;
+            }
+            self.refresh_groups();
+            return Err(format!("--set {lhs}={type_name}: {e}"));
+        }
+        let keep: BTreeMap<String, ParamValue> = self.nodes[id]
+            .params
+            .iter()
+            .filter(|(k, _)| self.param_spec_of(registry, type_name, k).is_some())
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        if let Some(node) = self.nodes.get_mut(id) {
+            node.params = keep;
+        }
         Ok(())
     }
 
