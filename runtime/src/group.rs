@@ -234,6 +234,29 @@ pub fn discover_near(base_dir: &Path) -> Vec<(String, PathBuf)> {
     out
 }
 
+/// The node type a group presents, as a graph in `base_dir` would load it (for palettes and swap menus).
+pub fn load_info(
+    type_name: &str,
+    base_dir: &Path,
+    registry: &Registry,
+) -> Result<NodeInfo, GraphErrors> {
+    let mut probe = Graph::new(base_dir);
+    probe.nodes.insert(
+        "group".into(),
+        crate::graph::NodeDecl {
+            type_name: type_name.to_string(),
+            params: BTreeMap::new(),
+            bypass: false,
+        },
+    );
+    probe.refresh_groups();
+    match probe.groups.get(type_name) {
+        Some(Ok(def)) => def.info(registry).cloned().map_err(Clone::clone),
+        Some(Err(e)) => Err(e.clone()),
+        None => Err(GraphErrors(vec![])),
+    }
+}
+
 impl Graph {
     /// Load every group the nodes refer to that is not loaded yet, and forget the ones no node uses.
     pub fn refresh_groups(&mut self) {
