@@ -778,7 +778,10 @@ impl Evaluator {
 /// The result of a group node: its outputs, and its members' statuses taken together (failed or blocked inside:
 /// blocked by that member; else computed if any member cooked, the sum of their times; else cached). `None` when
 /// none of its members was evaluated.
-fn group_result(g: &crate::group::FlatGroup, nodes: &BTreeMap<String, NodeResult>) -> Option<NodeResult> {
+fn group_result(
+    g: &crate::group::FlatGroup,
+    nodes: &BTreeMap<String, NodeResult>,
+) -> Option<NodeResult> {
     let members: Vec<(&String, &NodeResult)> = g
         .members
         .iter()

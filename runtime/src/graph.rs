@@ -450,7 +450,11 @@ impl Graph {
                         format!(
                             "group {} `{name}`: {r:?} is not of the form \"node.{}\"",
                             &section[..section.len() - 1],
-                            if section == "outputs" { "port" } else { "param" }
+                            if section == "outputs" {
+                                "port"
+                            } else {
+                                "param"
+                            }
                         ),
                     )),
                 }
@@ -709,7 +713,14 @@ impl Graph {
                 );
                 continue;
             }
-            let (Some(fi), Some(ti)) = (from_info, to_info) else {
+            let Some(ti) = to_info else {
+                continue;
+            };
+            let Some(fi) = from_info else {
+                // The source's type is unknown or invalid (reported there): the input still counts as connected.
+                if ti.input_spec(&w.to.port).is_some() {
+                    connected.insert((&w.to.node, &w.to.port), wi);
+                }
                 continue;
             };
             let Some(inp) = ti.input_spec(&w.to.port) else {
@@ -812,7 +823,9 @@ impl Graph {
             return String::new();
         };
         let inner: Vec<String> = gi.to.iter().map(PortRef::to_string).collect();
-        let at = def.graph.error_at(&["inputs", &format!("\"{}\"", to.port)], String::new());
+        let at = def
+            .graph
+            .error_at(&["inputs", &format!("\"{}\"", to.port)], String::new());
         format!(
             " (the group input `{}` feeds {} in {}:{}:{})",
             to.port,

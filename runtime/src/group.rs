@@ -332,9 +332,8 @@ impl Graph {
         let base = file.parent().map(Path::to_path_buf).unwrap_or_default();
         let mut inner_stack = stack.to_vec();
         inner_stack.push(canonical);
-        let graph = Graph::parse_nested(&text, Some(&file), base, &inner_stack).map_err(|e| {
-            self.within(&user, type_name, e)
-        })?;
+        let graph = Graph::parse_nested(&text, Some(&file), base, &inner_stack)
+            .map_err(|e| self.within(&user, type_name, e))?;
         if !graph.interface.is_group() {
             return Err(here(format!(
                 "{} declares no `inputs` or `outputs`, so it cannot be used as a group",
@@ -376,7 +375,11 @@ impl Graph {
     }
 
     /// What the runtime knows about a node type of this graph: a registered type, or a loaded, valid group.
-    pub fn node_info<'a>(&'a self, registry: &'a Registry, type_name: &str) -> Option<&'a NodeInfo> {
+    pub fn node_info<'a>(
+        &'a self,
+        registry: &'a Registry,
+        type_name: &str,
+    ) -> Option<&'a NodeInfo> {
         if is_group_type(type_name) {
             self.group(type_name)?.info(registry).ok()
         } else {
@@ -410,6 +413,75 @@ impl Graph {
         out
     }
 
+    /// Types that can replace node `id` (same port names and types): registered types, and the groups found
+    /// from this graph's folder ([`discover_near`]). Sorted, the node's own type excluded.
+    pub fn swap_candidates(&self, registry: &Registry, id: &str) -> Vec<String> {
+        let Some(n) = self.nodes.get(id) else {
+            return vec![];
+        };
+        let Some(sig) = self
+            .node_info(registry, &n.type_name)
+            .map(NodeInfo::signature)
+        else {
+            return vec![];
+        };
+        let mut out: Vec<String> = registry
+            .infos()
+            .filter(|i| i.signature() == sig)
+            .map(|i| i.type_name.to_string())
+            .collect();
+        for (t, _) in discover_near(&self.base_dir) {
+            if load_info(&t, &self.base_dir, registry).is_ok_and(|i| i.signature() == sig) {
+                out.push(t);
+            }
+        }
+        out.retain(|t| t != &n.type_name);
+        out.sort();
+        out.dedup();
+        out
+    }
+
+    /// The type a swap of node `id` to `name` means: `name` itself when it is a registered type, a group type
+    /// (`group:…`) or the node's own type; else the candidate group ([`Graph::swap_candidates`]) whose file is
+    /// named `name` (`zhang` → `group:skeleton/zhang.ron`), preferring the folder of the node's own group.
+    pub fn resolve_swap(
+        &self,
+        registry: &Registry,
+        id: &str,
+        name: &str,
+    ) -> Result<String, String> {
+        let Some(n) = self.nodes.get(id) else {
+            return Err(format!(
+                "no node `{id}`{}",
+                crate::graph::suggest(id, self.nodes.keys().map(String::as_str))
+            ));
+        };
+        if registry.info(name).is_some() || is_group_type(name) {
+            return Ok(name.to_string());
+        }
+        let stem = |t: &str| {
+            Path::new(t.strip_prefix(GROUP_PREFIX).unwrap_or(t))
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+        };
+        let folder = |t: &str| Path::new(t).parent().map(Path::to_path_buf);
+        let mut cands: Vec<String> = self.swap_candidates(registry, id);
+        cands.push(n.type_name.clone());
+        let mut hits: Vec<&String> = cands
+            .iter()
+            .filter(|t| is_group_type(t) && stem(t).as_deref() == Some(name))
+            .collect();
+        hits.sort_by_key(|t| folder(t) != folder(&n.type_name));
+        match hits.first() {
+            Some(t) => Ok((*t).clone()),
+            None => Err(format!(
+                "`{name}` is no node type and no group with the ports of `{id}` ({}); candidates: {}",
+                n.type_name,
+                cands.join(", ")
+            )),
+        }
+    }
+
     /// Whether any node is a group.
     pub fn has_groups(&self) -> bool {
         self.nodes.values().any(|n| is_group_type(&n.type_name))
@@ -439,7 +511,9 @@ impl Graph {
                 let ParamValue::Str(s) = v else { continue };
                 let is_path = self
                     .param_spec_of(registry, &n.type_name, k)
-                    .is_some_and(|s| matches!(s.kind, ParamKind::InputPath | ParamKind::OutputPath));
+                    .is_some_and(|s| {
+                        matches!(s.kind, ParamKind::InputPath | ParamKind::OutputPath)
+                    });
                 if is_path && !s.is_empty() && Path::new(s).is_relative() {
                     let p = self.base_dir.join(s);
                     let p = std::path::absolute(&p).unwrap_or(p);
@@ -461,12 +535,19 @@ impl Graph {
         for (name, gi) in &iface.inputs {
             let at = |msg: String| self.error_at(&["inputs", &format!("\"{name}\"")], msg);
             let mut ty = gi.ty;
+            let mut unknown = false;
             for r in &gi.to {
                 let Some(n) = self.nodes.get(&r.node) else {
-                    errors.push(at(format!("group input `{name}` → {r}: no node `{}`", r.node)));
+                    errors.push(at(format!(
+                        "group input `{name}` → {r}: no node `{}`",
+                        r.node
+                    )));
+                    unknown = true;
                     continue;
                 };
                 let Some(info) = self.node_info(registry, &n.type_name) else {
+                    // Unknown or invalid type: reported at the node.
+                    unknown = true;
                     continue;
                 };
                 let Some(p) = info.input_spec(&r.port) else {
@@ -493,7 +574,7 @@ impl Graph {
                     )));
                 }
             }
-            if ty.is_none() {
+            if ty.is_none() && !unknown {
                 errors.push(at(format!(
                     "group input `{name}` feeds no inner input, so it needs a `type`"
                 )));
@@ -502,7 +583,10 @@ impl Graph {
         for (name, r) in &iface.outputs {
             let at = |msg: String| self.error_at(&["outputs", &format!("\"{name}\"")], msg);
             let Some(n) = self.nodes.get(&r.node) else {
-                errors.push(at(format!("group output `{name}` ← {r}: no node `{}`", r.node)));
+                errors.push(at(format!(
+                    "group output `{name}` ← {r}: no node `{}`",
+                    r.node
+                )));
                 continue;
             };
             if let Some(info) = self.node_info(registry, &n.type_name) {
@@ -520,10 +604,15 @@ impl Graph {
         for (name, r) in &iface.params {
             let at = |msg: String| self.error_at(&["params", &format!("\"{name}\"")], msg);
             let Some(n) = self.nodes.get(&r.node) else {
-                errors.push(at(format!("group param `{name}` → {r}: no node `{}`", r.node)));
+                errors.push(at(format!(
+                    "group param `{name}` → {r}: no node `{}`",
+                    r.node
+                )));
                 continue;
             };
-            if self.param_spec_of(registry, &n.type_name, &r.port).is_none()
+            if self
+                .param_spec_of(registry, &n.type_name, &r.port)
+                .is_none()
                 && self.node_info(registry, &n.type_name).is_some()
             {
                 errors.push(at(format!(

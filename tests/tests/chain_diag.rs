@@ -53,10 +53,16 @@ fn chain_decomposition() {
         .map(PathBuf::from)
         .unwrap_or_else(|_| graph.parent().unwrap().join(".t4d-cache"));
     let ev = Evaluator::new(reg, Arc::new(Cache::with_disk(cache_dir)));
-    let targets: Vec<String> = ["retarget", "ssdr", "embed", "target", traj_node.as_str()]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let targets: Vec<String> = [
+        "retarget",
+        "skeleton",
+        "embed",
+        "target",
+        traj_node.as_str(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     let r = ev.evaluate(&g, &targets).unwrap_or_else(|e| panic!("{e}"));
     let anim = r
         .output("retarget", "animation")
@@ -64,7 +70,7 @@ fn chain_decomposition() {
         .cloned()
         .unwrap();
     let skel = r
-        .output("ssdr", "skeleton")
+        .output("skeleton", "skeleton")
         .and_then(|v| v.get::<MotionSkeleton>())
         .cloned()
         .unwrap();

@@ -26,6 +26,51 @@ pub fn open_cache(dir: Option<std::path::PathBuf>) -> Cache {
     }
 }
 
+/// Add `_<tag>` to the file name of every output path the graph's nodes write (`out/eval.json` →
+/// `out/eval_zhang.json`), so that variants of one graph do not overwrite each other's files.
+pub fn suffix_output_paths(
+    g: &mut t4d_runtime::Graph,
+    registry: &t4d_runtime::Registry,
+    tag: &str,
+) {
+    let mut changes = Vec::new();
+    for (id, n) in &g.nodes {
+        let Some(info) = g.node_info(registry, &n.type_name) else {
+            continue;
+        };
+        for spec in &info.params {
+            if spec.kind != t4d_runtime::ParamKind::OutputPath {
+                continue;
+            }
+            let v = n.params.get(spec.name).unwrap_or(&spec.default);
+            let t4d_runtime::ParamValue::Str(s) = v else {
+                continue;
+            };
+            if s.is_empty() {
+                continue;
+            }
+            let p = std::path::Path::new(s);
+            let stem = p
+                .file_stem()
+                .map(|x| x.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let name = match p.extension() {
+                Some(e) => format!("{stem}_{tag}.{}", e.to_string_lossy()),
+                None => format!("{stem}_{tag}"),
+            };
+            changes.push((id.clone(), spec.name, p.with_file_name(name)));
+        }
+    }
+    for (id, k, p) in changes {
+        if let Some(n) = g.nodes.get_mut(&id) {
+            n.params.insert(
+                k.to_string(),
+                t4d_runtime::ParamValue::Str(p.to_string_lossy().into_owned()),
+            );
+        }
+    }
+}
+
 /// One evaluation, summarised: whether every node succeeded, the failures, and the metrics.
 #[derive(Clone, Debug, Default)]
 pub struct Outcome {

@@ -63,8 +63,14 @@ enum Cmd {
     },
     /// Check a graph without evaluating it.
     Validate { graph: PathBuf },
-    /// List node types, or show one type's ports and params.
-    Nodes { type_name: Option<String> },
+    /// List node types and groups, or show one type's (or group's) ports and params.
+    Nodes {
+        type_name: Option<String>,
+        /// Where groups are looked for: the `groups/` folders a graph in this folder would search (and
+        /// `T4D_GROUP_PATH`). Default: `graphs/` if the working directory has one, else the working directory.
+        #[arg(long, value_name = "DIR")]
+        groups: Option<PathBuf>,
+    },
     /// Print the graph in Graphviz dot format.
     Dot { graph: PathBuf },
     /// Evaluate several graphs with one shared cache and print a Table-1 style comparison (PJE, RE, LPE, time).
@@ -72,6 +78,11 @@ enum Cmd {
         graphs: Vec<PathBuf>,
         #[command(flatten)]
         args: EvalArgs,
+        /// Evaluate the (one) graph once per type of node ID: `ID=A,B,C`, each a node type, a group
+        /// (`group:skeleton/zhang.ron`) or the short name of a group with the node's ports (`zhang`), e.g.
+        /// `--swap skeleton=ours,zhang,le`. Output paths get `_A`, `_B` … added to their file names.
+        #[arg(long, value_name = "ID=A,B,…")]
+        swap: Option<String>,
         /// Print JSON instead of markdown.
         #[arg(long)]
         json: bool,
@@ -158,8 +169,16 @@ fn run(cli: Cli) -> Result<i32> {
             );
             Ok(0)
         }
-        Cmd::Nodes { type_name } => {
-            print_nodes(&registry, type_name.as_deref())?;
+        Cmd::Nodes { type_name, groups } => {
+            let dir = groups.unwrap_or_else(|| {
+                let g = PathBuf::from("graphs");
+                if g.is_dir() {
+                    g
+                } else {
+                    PathBuf::from(".")
+                }
+            });
+            print_nodes(&registry, type_name.as_deref(), &dir)?;
             Ok(0)
         }
         Cmd::Dot { graph } => {
@@ -167,7 +186,12 @@ fn run(cli: Cli) -> Result<i32> {
             print!("{}", dot(&g, &registry));
             Ok(0)
         }
-        Cmd::Compare { graphs, args, json } => compare(&graphs, &registry, &args, json),
+        Cmd::Compare {
+            graphs,
+            args,
+            json,
+            swap,
+        } => compare(&graphs, &registry, &args, json, swap.as_deref()),
         Cmd::Batch(args) => Ok(batch::run(&registry, &args)),
         Cmd::Suite {
             suite,
@@ -504,7 +528,26 @@ fn watch(path: &Path, registry: &Arc<Registry>, args: &EvalArgs) -> Result<i32> 
     }
 }
 
-fn print_nodes(registry: &Registry, type_name: Option<&str>) -> Result<()> {
+/// `(a: A, b?: B) → c: C`: a node type's ports on one line.
+fn port_line(i: &t4d_runtime::NodeInfo) -> String {
+    let ports = |v: &[t4d_runtime::PortSpec]| {
+        v.iter()
+            .map(|p| {
+                format!(
+                    "{}{}: {}",
+                    p.name,
+                    if p.optional { "?" } else { "" },
+                    p.ty.name()
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    format!("({}) → {}", ports(&i.inputs), ports(&i.outputs))
+}
+
+fn print_nodes(registry: &Registry, type_name: Option<&str>, groups_dir: &Path) -> Result<()> {
+    let groups = t4d_runtime::group::discover_near(groups_dir);
     match type_name {
         None => {
             let mut by_cat: BTreeMap<&str, Vec<&t4d_runtime::NodeInfo>> = BTreeMap::new();
@@ -521,13 +564,43 @@ fn print_nodes(registry: &Registry, type_name: Option<&str>) -> Result<()> {
                     );
                 }
             }
+            println!(
+                "{} (from {}):",
+                t4d_runtime::group::GROUP_CATEGORY,
+                groups_dir.display()
+            );
+            if groups.is_empty() {
+                println!("  (none found)");
+            }
+            for (t, path) in &groups {
+                match t4d_runtime::group::load_info(t, groups_dir, registry) {
+                    Ok(i) => println!(
+                        "  {t:<32} {}  {}",
+                        port_line(&i),
+                        i.doc.lines().next().unwrap_or("")
+                    ),
+                    Err(e) => println!("  {t:<32} invalid ({}): {e}", path.display()),
+                }
+            }
         }
         Some(t) => {
-            let Some(i) = registry.info(t) else {
-                bail!(
-                    "unknown node type `{t}`{}",
-                    t4d_runtime::graph::suggest(t, registry.type_names().into_iter())
-                );
+            let group_info;
+            let i = if t4d_runtime::is_group_type(t) {
+                group_info = t4d_runtime::group::load_info(t, groups_dir, registry)
+                    .map_err(anyhow::Error::new)?;
+                &group_info
+            } else {
+                let Some(i) = registry.info(t) else {
+                    let names = registry
+                        .type_names()
+                        .into_iter()
+                        .chain(groups.iter().map(|(g, _)| g.as_str()));
+                    bail!(
+                        "unknown node type `{t}`{}",
+                        t4d_runtime::graph::suggest(t, names)
+                    );
+                };
+                i
             };
             println!(
                 "{} (v{}, {})\n  {}",
@@ -570,7 +643,20 @@ fn print_nodes(registry: &Registry, type_name: Option<&str>) -> Result<()> {
                     p.doc
                 );
             }
-            let swaps = registry.swappable_with(t);
+            let mut swaps: Vec<String> = registry
+                .swappable_with(t)
+                .into_iter()
+                .map(String::from)
+                .collect();
+            let sig = i.signature();
+            for (g, _) in &groups {
+                if g != t
+                    && t4d_runtime::group::load_info(g, groups_dir, registry)
+                        .is_ok_and(|gi| gi.signature() == sig)
+                {
+                    swaps.push(g.clone());
+                }
+            }
             if !swaps.is_empty() {
                 println!("can be swapped for: {}", swaps.join(", "));
             }
@@ -584,12 +670,14 @@ fn dot(g: &Graph, registry: &Registry) -> String {
         "digraph t4d {\n  rankdir=LR;\n  node [shape=record, fontname=\"Helvetica\"];\n",
     );
     for (id, n) in &g.nodes {
-        let (ins, outs) = registry.info(&n.type_name).map_or((vec![], vec![]), |i| {
-            (
-                i.inputs.iter().map(|p| p.name).collect::<Vec<_>>(),
-                i.outputs.iter().map(|p| p.name).collect::<Vec<_>>(),
-            )
-        });
+        let (ins, outs) = g
+            .node_info(registry, &n.type_name)
+            .map_or((vec![], vec![]), |i| {
+                (
+                    i.inputs.iter().map(|p| p.name).collect::<Vec<_>>(),
+                    i.outputs.iter().map(|p| p.name).collect::<Vec<_>>(),
+                )
+            });
         let ports = |v: &[&str]| {
             v.iter()
                 .map(|p| format!("<{p}> {p}"))
@@ -607,7 +695,7 @@ fn dot(g: &Graph, registry: &Registry) -> String {
         let color = g
             .nodes
             .get(&w.from.node)
-            .and_then(|n| registry.info(&n.type_name))
+            .and_then(|n| g.node_info(registry, &n.type_name))
             .and_then(|i| i.output_spec(&w.from.port))
             .map(|p| p.ty.color())
             .unwrap_or([0, 0, 0]);
@@ -619,11 +707,53 @@ fn dot(g: &Graph, registry: &Registry) -> String {
     s + "}\n"
 }
 
+/// The graphs `compare` evaluates: each file as it is, or (with `--swap`) one graph per swapped type.
+fn compare_variants(
+    graphs: &[PathBuf],
+    registry: &Registry,
+    args: &EvalArgs,
+    swap: Option<&str>,
+) -> Result<Vec<(String, Graph)>> {
+    let Some(swap) = swap else {
+        return graphs
+            .iter()
+            .map(|p| Ok((p.display().to_string(), load_graph(p, registry, args)?)))
+            .collect();
+    };
+    let [path] = graphs else {
+        bail!("--swap takes exactly one graph ({} given)", graphs.len());
+    };
+    let (id, names) = swap
+        .split_once('=')
+        .with_context(|| format!("--swap {swap:?}: expected ID=A,B,…"))?;
+    let base = load_graph(path, registry, args)?;
+    let mut out = Vec::new();
+    for name in names.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+        let ty = base
+            .resolve_swap(registry, id, name)
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("--swap {id}={name}"))?;
+        let mut g = base.clone();
+        g.set_param_cli(registry, &format!("{id}.type={ty}"), Path::new("."))
+            .map_err(anyhow::Error::msg)?;
+        common::suffix_output_paths(&mut g, registry, name);
+        g.validate(registry)
+            .map_err(anyhow::Error::new)
+            .with_context(|| format!("--swap {id}={name}"))?;
+        out.push((format!("{} [{id}={name}]", path.display()), g));
+    }
+    if out.is_empty() {
+        bail!("--swap {swap:?}: no types given");
+    }
+    Ok(out)
+}
+
 fn compare(
     graphs: &[PathBuf],
     registry: &Arc<Registry>,
     args: &EvalArgs,
     json: bool,
+    swap: Option<&str>,
 ) -> Result<i32> {
     if graphs.is_empty() {
         bail!("compare needs at least one graph");
@@ -632,8 +762,7 @@ fn compare(
     let shared = evaluator(registry, first, args);
     let mut rows = Vec::new();
     let mut code = 0;
-    for path in graphs {
-        let g = load_graph(path, registry, args)?;
+    for (label, g) in compare_variants(graphs, registry, args, swap)? {
         let t0 = Instant::now();
         let res = evaluate(
             &shared,
@@ -648,11 +777,7 @@ fn compare(
             code = 1;
             for (id, n) in &res.nodes {
                 if let NodeStatus::Failed { error } = &n.status {
-                    eprintln!(
-                        "error: {}: node `{id}` ({}): {error}",
-                        path.display(),
-                        n.type_name
-                    );
+                    eprintln!("error: {label}: node `{id}` ({}): {error}", n.type_name);
                 }
             }
         }
@@ -674,7 +799,7 @@ fn compare(
             .map(|(k, _)| k.as_str())
             .collect();
         rows.push(serde_json::json!({
-            "graph": path.display().to_string(),
+            "graph": label,
             "pje": get("pje"), "re": get("re"), "lpe": get("lpe"),
             "ms": ms, "computed": computed,
         }));

@@ -84,6 +84,10 @@ pub struct SuiteFile {
     pub description: String,
     /// (name, graph) in table order; the first is "ours", compared against the others.
     pub methods: Vec<(String, PathBuf)>,
+    /// Overrides of one method's graph, applied after the case's (e.g. `"zhang":
+    /// ["skeleton.type=group:skeleton/zhang.ron"]`: one graph, the skeletonizer group swapped).
+    #[serde(default)]
+    pub method_set: BTreeMap<String, Vec<String>>,
     pub models: BTreeMap<String, Model>,
     /// Overrides applied to every case before its own `set`.
     #[serde(default)]
@@ -196,6 +200,15 @@ impl Suite {
                 bail!("{}: method `{name}` appears twice", path.display());
             }
         }
+        for name in file.method_set.keys() {
+            if !methods.contains(name.as_str()) {
+                bail!(
+                    "{}: method_set: no method `{name}` (methods: {})",
+                    path.display(),
+                    methods.iter().copied().collect::<Vec<_>>().join(", ")
+                );
+            }
+        }
         let mut graphs = Vec::new();
         for (i, c) in file.cases.iter().enumerate() {
             let model = file.models.get(&c.model).with_context(|| {
@@ -217,6 +230,7 @@ impl Suite {
                 let mut sets = case_sets(c, model, &dir, i);
                 sets.extend(file.set.iter().cloned());
                 sets.extend(c.set.iter().cloned());
+                sets.extend(file.method_set.get(name).into_iter().flatten().cloned());
                 sets.push(format!("evaluate.out={}", json.display()));
                 for s in &sets {
                     g.set_param_cli(registry, s, &dir).map_err(|e| {
@@ -552,7 +566,8 @@ mod tests {
     fn write_suite(dir: &Path, cases: &str) -> PathBuf {
         let text = format!(
             r#"(
-                methods: [("ours", "{g}/eval.ron"), ("zhang", "{g}/zhang.ron")],
+                methods: [("ours", "{g}/eval.ron"), ("zhang", "{g}/eval.ron")],
+                method_set: {{ "zhang": ["skeleton.type=group:skeleton/zhang.ron"] }},
                 models: {{ "fox": (path: "{fox}") }},
                 cases: [{cases}],
             )"#,
