@@ -656,6 +656,7 @@ mod tests {
                 ("ours".into(), "a.ron".into()),
                 ("zhang".into(), "b.ron".into()),
             ],
+            method_set: BTreeMap::new(),
             models: BTreeMap::new(),
             set: vec![],
             cases: ["c1", "c2", "c3"]
