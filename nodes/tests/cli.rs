@@ -314,3 +314,102 @@ fn watch_cancels_an_evaluation_whose_inputs_changed() {
         w.seen
     );
 }
+
+/// Groups on the command line (issue 18): `nodes` lists the skeletonizer groups with their ports, and
+/// `compare --swap` gives one row per swapped group from one graph; its `ours` row is the graph as it is.
+#[test]
+fn nodes_lists_groups_and_compare_swaps_the_skeletonizer() {
+    let repo = common::repo();
+    let (code, out, err) = run(&["nodes"], &repo);
+    assert_eq!(code, 0, "{err}");
+    for g in ["ours", "zhang", "le"] {
+        let line = out
+            .lines()
+            .find(|l| l.contains(&format!("group:skeleton/{g}.ron")))
+            .unwrap_or_else(|| panic!("no group {g} in {out}"));
+        assert!(
+            line.contains(
+                "(camera?: Camera, mesh: Mesh, trajectory: Trajectory) → skeleton: MotionSkeleton"
+            ),
+            "{line}"
+        );
+    }
+    let (code, out, err) = run(&["nodes", "group:skeleton/ours.ron"], &repo);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("split_epsilon") && out.contains("can be swapped for: group:skeleton/le.ron"),
+        "{out}"
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let out_json = dir.path().join("eval.json");
+    let sets = [
+        "--set",
+        "source.frames=8",
+        "--set",
+        "target.frames=8",
+        "--set",
+        &format!("evaluate.out={}", out_json.display()),
+        "--set",
+        &format!("export.path={}", dir.path().join("eval.glb").display()),
+    ];
+    let cache = dir.path().join("cache");
+    let cache = cache.to_str().unwrap();
+    let mut args = vec![
+        "compare",
+        "graphs/eval.ron",
+        "--json",
+        "-q",
+        "--cache-dir",
+        cache,
+    ];
+    args.extend(sets);
+    let (code, plain, err) = run(&args, &repo);
+    assert_eq!(code, 0, "{err}");
+    args.extend(["--swap", "skeleton=ours,zhang"]);
+    let (code, swapped, err) = run(&args, &repo);
+    assert_eq!(code, 0, "{err}");
+    let plain: serde_json::Value = serde_json::from_str(&plain).unwrap();
+    let swapped: serde_json::Value = serde_json::from_str(&swapped).unwrap();
+    assert_eq!(swapped.as_array().unwrap().len(), 2, "{swapped}");
+    assert_eq!(swapped[0]["graph"], "graphs/eval.ron [skeleton=ours]");
+    assert_eq!(swapped[1]["graph"], "graphs/eval.ron [skeleton=zhang]");
+    for k in ["pje", "re", "lpe"] {
+        assert!(plain[0][k].is_f64(), "{plain}");
+        assert_eq!(swapped[0][k], plain[0][k], "{k}");
+        assert!(swapped[1][k].is_f64(), "{swapped}");
+    }
+    assert_ne!(swapped[0]["re"], swapped[1]["re"]);
+    // Each variant wrote its own report (output paths get the variant's name), and ours re-cooked nothing
+    // (keyed as the plain graph's, apart from the renamed outputs).
+    assert!(
+        dir.path().join("eval_ours.json").is_file() && dir.path().join("eval_zhang.json").is_file()
+    );
+    let computed: Vec<&str> = swapped[0]["computed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|v| v.as_str())
+        .collect();
+    assert!(
+        computed.iter().all(|n| ["evaluate", "export"].contains(n)),
+        "{computed:?}"
+    );
+    // A name that is no group with the node's ports.
+    let (code, _, err) = run(
+        &[
+            "compare",
+            "graphs/eval.ron",
+            "--swap",
+            "skeleton=nope",
+            "--no-cache",
+            "-q",
+        ],
+        &repo,
+    );
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("`nope` is no node type and no group with the ports of `skeleton`"),
+        "{err}"
+    );
+}
