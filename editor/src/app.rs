@@ -232,7 +232,12 @@ impl EditorApp {
     }
 
     pub fn save_as(&mut self, path: &Path) {
+        let inside = !self.model.outer.is_empty();
         match self.model.save_as(path) {
+            Ok(()) if inside => {
+                // The group file is among the evaluated graph's inputs: the watcher would see our own save.
+                self.submitted_rev = 0;
+            }
             Ok(()) => {
                 self.disk_text = std::fs::read_to_string(path).ok();
                 self.disk_changed = false;
@@ -243,9 +248,81 @@ impl EditorApp {
         }
     }
 
+    /// Show the inside of the group node `id` (see [`EditorModel::enter_group`]).
+    pub fn enter_group(&mut self, id: &str) {
+        match self.model.enter_group(id) {
+            Ok(()) => {
+                self.canvas.reset();
+                self.save_path = self
+                    .model
+                    .path
+                    .as_ref()
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_default();
+            }
+            Err(e) => self.model.message = Some((e, true)),
+        }
+    }
+
+    /// Go back out to breadcrumb level `depth` (0: the outermost graph). Refused while the group shown has
+    /// unsaved edits, unless `discard`.
+    pub fn leave_to(&mut self, depth: usize, discard: bool) {
+        while self.model.outer.len() > depth {
+            if let Err(e) = self.model.leave_group(discard) {
+                self.model.message = Some((e, true));
+                break;
+            }
+        }
+        self.canvas.reset();
+        self.save_path = self
+            .model
+            .path
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
+    }
+
+    /// The breadcrumb bar over the canvas inside a group: `graph.ron › skeleton (skeleton/ours.ron)`.
+    fn breadcrumb(&mut self, ui: &mut Ui) {
+        let crumbs = self.model.breadcrumb();
+        let mut go = None;
+        ui.horizontal(|ui| {
+            for (k, c) in crumbs.iter().enumerate() {
+                if k > 0 {
+                    ui.label("›");
+                }
+                if k + 1 == crumbs.len() {
+                    ui.label(RichText::new(c).strong());
+                } else if ui.link(c).on_hover_text("go back out").clicked() {
+                    go = Some(k);
+                }
+            }
+            if self.model.dirty {
+                ui.separator();
+                ui.colored_label(Color32::YELLOW, "unsaved: Save writes the group file");
+                if ui
+                    .button("Discard and go back")
+                    .on_hover_text("drop the unsaved edits inside this group")
+                    .clicked()
+                {
+                    self.leave_to(crumbs.len() - 2, true);
+                }
+            } else {
+                ui.label(
+                    RichText::new("edits inside take effect when saved")
+                        .small()
+                        .weak(),
+                );
+            }
+        });
+        if let Some(k) = go {
+            self.leave_to(k, false);
+        }
+    }
+
     fn rewatch(&mut self, inputs: &std::collections::BTreeSet<PathBuf>) {
         if let Some(w) = self.watch.as_mut() {
-            w.set(self.model.path.as_deref(), inputs);
+            w.set(self.model.root_path(), inputs);
         }
     }
 
@@ -302,6 +379,8 @@ impl EditorApp {
             }
             if c.inputs {
                 // Input files changed: the evaluator re-hashes them, so re-submitting re-cooks what they feed.
+                // A group file may be among them: the graph loads its groups again.
+                self.model.reload_root_groups();
                 self.submitted_rev = 0;
             }
         }
@@ -311,14 +390,14 @@ impl EditorApp {
     }
 
     fn on_graph_file_changed(&mut self) {
-        let Some(path) = self.model.path.clone() else {
+        let Some(path) = self.model.root_path().map(Path::to_path_buf) else {
             return;
         };
         let text = std::fs::read_to_string(&path).ok();
         if text.is_none() || text == self.disk_text {
             return;
         }
-        if self.model.dirty {
+        if self.model.dirty || !self.model.outer.is_empty() {
             self.disk_changed = true;
             self.model.message = Some((
                 format!(
@@ -369,8 +448,7 @@ impl EditorApp {
             .filter(|w| w.to.node == id)
             .find_map(|w| {
                 self.model
-                    .outputs
-                    .get(&w.from.node)?
+                    .outputs_of(&w.from.node)?
                     .get(&w.from.port)?
                     .get_arc::<t4d_nodes::types::Mesh>()
             })
@@ -457,9 +535,20 @@ impl EditorApp {
                 ui.separator();
                 self.viewports(ui);
             });
+        let open_key = crate::inspector::open_group_key();
+        if let Some(id) = ui.ctx().data_mut(|d| d.remove_temp::<String>(open_key)) {
+            self.enter_group(&id);
+        }
         egui::CentralPanel::default().show(ui, |ui| {
+            if !self.model.outer.is_empty() {
+                self.breadcrumb(ui);
+                ui.separator();
+            }
             self.canvas.show(ui, &mut self.model);
         });
+        if let Some(id) = self.canvas.open_request.take() {
+            self.enter_group(&id);
+        }
         let mut open = self.profiler.open;
         egui::Window::new("Profiler")
             .open(&mut open)
@@ -507,12 +596,12 @@ impl EditorApp {
             ui.label("Select a node to see its output.");
             return;
         };
-        let outs = self.model.outputs.get(&id).cloned().unwrap_or_default();
+        let outs = self.model.outputs_of(&id).cloned().unwrap_or_default();
         let surface = self.input_mesh(&id);
         let pinned_id = self.pinned.as_ref().map(|p| p.0.clone());
         match pinned_id {
             Some(pid) if pid != id => {
-                let pouts = self.model.outputs.get(&pid).cloned().unwrap_or_default();
+                let pouts = self.model.outputs_of(&pid).cloned().unwrap_or_default();
                 let psurface = self.input_mesh(&pid);
                 let Some((_, pv)) = self.pinned.as_mut() else {
                     return;
@@ -827,8 +916,9 @@ impl EditorApp {
                     .default_open(true)
                     .show(ui, |ui| {
                         for t in types {
-                            let doc = self.model.registry.info(t).map_or("", |i| i.doc);
-                            if ui.button(t).on_hover_text(doc).clicked() {
+                            let doc = self.model.type_info(t).map_or("", |i| i.doc);
+                            let label = crate::canvas::type_label(t);
+                            if ui.button(label).on_hover_text(doc).clicked() {
                                 // Drop new nodes to the right of the existing ones.
                                 let x = self
                                     .model

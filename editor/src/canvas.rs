@@ -17,7 +17,7 @@ use t4d_runtime::{PortRef, PortType, Wire};
 use crate::model::{Badge, EditorModel};
 
 /// One node as the canvas shows it.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct NodeView {
     pub id: String,
     pub type_name: String,
@@ -46,6 +46,8 @@ pub struct Canvas {
     rects: Rc<RefCell<HashMap<String, Rect>>>,
     last_selection: Vec<NodeId>,
     widget: SnarlWidget,
+    /// A group node the user asked to open (double-click on its name, its menu): the app enters it.
+    pub open_request: Option<String>,
 }
 
 impl Default for Canvas {
@@ -79,6 +81,7 @@ impl Canvas {
             rects: Rc::default(),
             last_selection: Vec::new(),
             widget: SnarlWidget::new().id_salt("t4d-canvas").style(style()),
+            open_request: None,
         }
     }
 
@@ -91,6 +94,13 @@ impl Canvas {
         self.pins.borrow_mut().clear();
         self.rects.borrow_mut().clear();
         self.fit_requested = true;
+        self.open_request = None;
+    }
+
+    /// Screen rectangle of a node as drawn in the last frame.
+    pub fn node_screen_rect(&self, id: &str) -> Option<Rect> {
+        let r = *self.rects.borrow().get(id)?;
+        Some(self.to_global * r)
     }
 
     /// Screen position of a pin's centre as drawn in the last frame.
@@ -128,12 +138,13 @@ impl Canvas {
                 self.snarl.remove_node(n);
             }
         }
-        for (id, decl) in &model.graph.nodes {
-            let stale = self.ids.get(id).is_some_and(|n| {
-                self.snarl
-                    .get_node(*n)
-                    .is_none_or(|v| v.type_name != decl.type_name)
-            });
+        for id in model.graph.nodes.keys() {
+            let view = view_of(model, id);
+            // A swapped type or changed ports (a group file edited) make a new snarl node.
+            let stale = self
+                .ids
+                .get(id)
+                .is_some_and(|n| self.snarl.get_node(*n).is_none_or(|v| *v != view));
             if stale {
                 if let Some(n) = self.ids.remove(id) {
                     self.snarl.remove_node(n);
@@ -142,24 +153,6 @@ impl Canvas {
             if self.ids.contains_key(id) {
                 continue;
             }
-            let info = model.registry.info(&decl.type_name);
-            let view = NodeView {
-                id: id.clone(),
-                type_name: decl.type_name.clone(),
-                known: info.is_some(),
-                inputs: info.map_or_else(Vec::new, |i| {
-                    i.inputs
-                        .iter()
-                        .map(|p| (p.name.to_string(), p.ty, p.optional))
-                        .collect()
-                }),
-                outputs: info.map_or_else(Vec::new, |i| {
-                    i.outputs
-                        .iter()
-                        .map(|p| (p.name.to_string(), p.ty))
-                        .collect()
-                }),
-            };
             let p = model.graph.layout.get(id).copied().unwrap_or([0.0, 0.0]);
             let n = self.snarl.insert_node(Pos2::new(p[0], p[1]), view);
             self.ids.insert(id.clone(), n);
@@ -218,16 +211,22 @@ impl Canvas {
         let fit = (self.fit_frames > 0)
             .then(|| fit_transform(model, ui.max_rect(), &self.rects.borrow()));
         self.fit_frames = self.fit_frames.saturating_sub(1);
+        let selection = self.selected_ids();
         let mut viewer = Viewer {
             model,
             pins: self.pins.clone(),
             rects: self.rects.clone(),
             to_global: None,
             fit,
+            selection,
+            open: None,
         };
         self.widget.show(&mut self.snarl, &mut viewer, ui);
         if let Some(t) = viewer.to_global {
             self.to_global = t;
+        }
+        if let Some(id) = viewer.open.take() {
+            self.open_request = Some(id);
         }
         self.show_bad_wires(ui, model);
         // The user's moves (and nodes without a position yet) into the layout.
@@ -290,6 +289,34 @@ impl Canvas {
                 .on_hover_text(problem);
             }
         }
+    }
+}
+
+/// How the canvas shows node `id` of the model's document (ports from the runtime, groups included).
+fn view_of(model: &EditorModel, id: &str) -> NodeView {
+    let type_name = model
+        .graph
+        .nodes
+        .get(id)
+        .map(|n| n.type_name.clone())
+        .unwrap_or_default();
+    let info = model.info(id);
+    NodeView {
+        id: id.to_string(),
+        type_name,
+        known: info.is_some(),
+        inputs: info.map_or_else(Vec::new, |i| {
+            i.inputs
+                .iter()
+                .map(|p| (p.name.to_string(), p.ty, p.optional))
+                .collect()
+        }),
+        outputs: info.map_or_else(Vec::new, |i| {
+            i.outputs
+                .iter()
+                .map(|p| (p.name.to_string(), p.ty))
+                .collect()
+        }),
     }
 }
 
@@ -365,6 +392,10 @@ struct Viewer<'a> {
     rects: Rc<RefCell<HashMap<String, Rect>>>,
     to_global: Option<TSTransform>,
     fit: Option<TSTransform>,
+    /// The canvas selection (for "Group selected").
+    selection: Vec<String>,
+    /// A group node to open.
+    open: Option<String>,
 }
 
 impl Viewer<'_> {
@@ -390,8 +421,7 @@ impl Viewer<'_> {
 
     fn badge(&self, id: &str) -> Badge {
         self.model
-            .states
-            .get(id)
+            .state(id)
             .map_or(Badge::Pending, |s| s.badge.clone())
     }
 }
@@ -450,13 +480,31 @@ impl SnarlViewer<NodeView> for Viewer<'_> {
             return;
         };
         let bypass = self.model.graph.nodes.get(&v.id).is_some_and(|n| n.bypass);
+        let group = t4d_runtime::is_group_type(&v.type_name);
         ui.vertical(|ui| {
             let r =
                 ui.add(egui::Label::new(RichText::new(&v.id).strong()).sense(egui::Sense::click()));
             if r.clicked() {
                 self.model.selected = Some(v.id.clone());
             }
-            let t = if v.known {
+            if group && r.double_clicked() {
+                self.open = Some(v.id.clone());
+            }
+            if group {
+                r.on_hover_text("double-click to open the group");
+            }
+            let t = if group && v.known {
+                RichText::new(format!(
+                    "group {}",
+                    v.type_name.trim_start_matches(t4d_runtime::GROUP_PREFIX)
+                ))
+                .small()
+                .color(Color32::from_rgb(170, 150, 240))
+            } else if group {
+                RichText::new(format!("broken group {}", v.type_name))
+                    .small()
+                    .color(BAD)
+            } else if v.known {
                 RichText::new(format!(
                     "{}{}",
                     v.type_name,
@@ -544,8 +592,7 @@ impl SnarlViewer<NodeView> for Viewer<'_> {
             .unwrap_or_else(|| (String::new(), String::new(), PortType::Scalar));
         let summary = self
             .model
-            .outputs
-            .get(&id)
+            .outputs_of(&id)
             .and_then(|o| o.get(&name))
             .map(|v| v.summary().to_string());
         let r = ui.label(RichText::new(&name).color(color(ty)));
@@ -593,7 +640,7 @@ impl SnarlViewer<NodeView> for Viewer<'_> {
         let Some(v) = snarl.get_node(node) else {
             return;
         };
-        let st = self.model.states.get(&v.id).cloned().unwrap_or_default();
+        let st = self.model.state(&v.id).cloned().unwrap_or_default();
         let b = st.badge.clone();
         ui.vertical(|ui| {
             let mut text = b.label();
@@ -666,12 +713,18 @@ impl SnarlViewer<NodeView> for Viewer<'_> {
         for (cat, types) in palette {
             ui.menu_button(cat, |ui| {
                 for t in types {
-                    if ui.button(t).clicked() {
-                        let _ = self.model.add_node(t, [pos.x, pos.y]);
+                    if ui.button(type_label(t)).clicked() {
+                        if let Err(e) = self.model.add_node(t, [pos.x, pos.y]) {
+                            self.model.message = Some((e, true));
+                        }
                         ui.close();
                     }
                 }
             });
+        }
+        if self.selection.len() > 1 {
+            ui.separator();
+            self.group_selected_button(ui);
         }
     }
 
@@ -708,9 +761,67 @@ impl SnarlViewer<NodeView> for Viewer<'_> {
             }
             ui.close();
         }
+        let swaps = self.model.swap_candidates(&id);
+        ui.add_enabled_ui(!swaps.is_empty(), |ui| {
+            ui.menu_button("Swap type", |ui| {
+                for t in &swaps {
+                    if ui.button(format!("swap to {t}")).clicked() {
+                        if let Err(e) = self.model.swap_type(&id, t) {
+                            self.model.message = Some((e, true));
+                        }
+                        ui.close();
+                    }
+                }
+            })
+            .response
+            .on_disabled_hover_text("no other node type or group has the same ports");
+        });
+        if self.model.is_group(&id) {
+            if ui.button("Open group").clicked() {
+                self.open = Some(id.clone());
+                ui.close();
+            }
+            if ui.button("Ungroup").clicked() {
+                if let Err(e) = self.model.ungroup(&id) {
+                    self.model.message = Some((e, true));
+                }
+                ui.close();
+            }
+        }
+        if !self.selection.contains(&id) {
+            self.selection = vec![id.clone()];
+        }
+        self.group_selected_button(ui);
         if ui.button("Remove").clicked() {
             self.model.remove_node(&id);
             ui.close();
         }
     }
+}
+
+impl Viewer<'_> {
+    fn group_selected_button(&mut self, ui: &mut Ui) {
+        let n = self.selection.len();
+        let label = if n > 1 {
+            format!("Group selected ({n})")
+        } else {
+            "Group selected".to_string()
+        };
+        if ui
+            .button(label)
+            .on_hover_text("move the selected nodes into a new group file groups/<name>.ron")
+            .clicked()
+        {
+            let sel = self.selection.clone();
+            if let Err(e) = self.model.group_selected(&sel) {
+                self.model.message = Some((e, true));
+            }
+            ui.close();
+        }
+    }
+}
+
+/// A node type as palettes list it: a group by its file (`skeleton/ours.ron`).
+pub fn type_label(t: &str) -> &str {
+    t.strip_prefix(t4d_runtime::GROUP_PREFIX).unwrap_or(t)
 }

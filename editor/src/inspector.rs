@@ -18,17 +18,34 @@ pub fn show(ui: &mut Ui, model: &mut EditorModel) {
         model.selected = None;
         return;
     };
-    let Some(info) = model.registry.info(&decl.type_name).cloned() else {
-        ui.colored_label(
-            Color32::RED,
-            format!("`{id}`: unknown node type `{}`", decl.type_name),
-        );
+    let Some(info) = model.info(&id).cloned() else {
+        let what = if t4d_runtime::is_group_type(&decl.type_name) {
+            format!(
+                "`{id}`: the group `{}` does not load (see the problems)",
+                decl.type_name
+            )
+        } else {
+            format!("`{id}`: unknown node type `{}`", decl.type_name)
+        };
+        ui.colored_label(Color32::RED, what);
         return;
     };
     ui.heading(&id);
     ui.label(RichText::new(format!("{} · {}", info.type_name, info.category)).italics());
     ui.label(RichText::new(info.doc).small());
-    if let Some(st) = model.states.get(&id) {
+    if let Some(file) = model.graph.group(&decl.type_name).map(|d| d.file.clone()) {
+        ui.horizontal(|ui| {
+            ui.label(RichText::new(format!("group file {}", file.display())).small());
+            if ui
+                .small_button("open")
+                .on_hover_text("show the group's inside (or double-click its name on the canvas)")
+                .clicked()
+            {
+                request_open_group(ui.ctx(), &id);
+            }
+        });
+    }
+    if let Some(st) = model.state(&id) {
         let [r, g, b] = st.badge.color();
         let mut t = st.badge.label();
         if let Some(ms) = st.last_cook_ms {
@@ -71,7 +88,12 @@ pub fn show(ui: &mut Ui, model: &mut EditorModel) {
             .nodes
             .iter()
             .filter(|(k, _)| **k != id)
-            .filter_map(|(k, n)| model.registry.info(&n.type_name).map(|i| (k, i)))
+            .filter_map(|(k, n)| {
+                model
+                    .graph
+                    .node_info(&model.registry, &n.type_name)
+                    .map(|i| (k, i))
+            })
             .flat_map(|(k, i)| {
                 i.outputs.iter().map(move |o| {
                     (
@@ -93,9 +115,18 @@ pub fn show(ui: &mut Ui, model: &mut EditorModel) {
                 ui.label(RichText::new(p.name).color(color(p.ty)))
                     .on_hover_text(format!("{}: {}", p.ty, p.doc));
                 let cur = model.graph.wires.iter().find(|w| w.to == to).cloned();
-                let cur_text = cur
-                    .as_ref()
-                    .map_or_else(|| "(not connected)".to_string(), |w| w.from.to_string());
+                // Inside a group, an inner input may be fed by one of the group's inputs.
+                let fed = model
+                    .graph
+                    .interface
+                    .inputs
+                    .iter()
+                    .find(|(_, gi)| gi.to.contains(&to))
+                    .map(|(name, _)| format!("(group input `{name}`)"));
+                let cur_text = cur.as_ref().map_or_else(
+                    || fed.unwrap_or_else(|| "(not connected)".to_string()),
+                    |w| w.from.to_string(),
+                );
                 let bad = cur.as_ref().and_then(|w| model.wire_problem(w));
                 let mut pick: Option<Option<PortRef>> = None;
                 egui::ComboBox::from_id_salt(("src", p.name))
@@ -312,6 +343,15 @@ fn param_widget(
 /// Where the inspector asks the app for a file dialog on a path param: (node id, param name).
 pub fn path_dialog_key() -> egui::Id {
     egui::Id::new("t4d-path-dialog-request")
+}
+
+/// Where the inspector asks the app to open a group node: its id.
+pub fn open_group_key() -> egui::Id {
+    egui::Id::new("t4d-open-group-request")
+}
+
+fn request_open_group(ctx: &egui::Context, node: &str) {
+    ctx.data_mut(|d| d.insert_temp(open_group_key(), node.to_string()));
 }
 
 fn request_path_dialog(ctx: &egui::Context, node: &str, param: &str) {

@@ -11,6 +11,7 @@
 
 pub mod app;
 pub mod canvas;
+pub mod grouping;
 pub mod history;
 pub mod inspector;
 pub mod model;

@@ -7,10 +7,13 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use t4d_runtime::group::GROUP_CATEGORY;
 use t4d_runtime::{
-    EvalResult, Event, Graph, NodeDecl, NodeStatus, ParamKind, ParamValue, PortRef, PortType,
-    Registry, Value, Wire,
+    is_group_type, EvalResult, Event, Graph, NodeDecl, NodeInfo, NodeStatus, ParamKind, ParamSpec,
+    ParamValue, PortRef, PortType, Registry, Value, Wire, GROUP_PREFIX,
 };
+
+use crate::grouping::{absolute, relative_to};
 
 /// What a node shows as its badge.
 #[derive(Clone, Debug, PartialEq)]
@@ -124,6 +127,27 @@ impl Default for NodeState {
     }
 }
 
+/// A document the editor went into a group from (see [`EditorModel::enter_group`]).
+#[derive(Clone, Debug)]
+pub struct Outer {
+    pub graph: Graph,
+    pub path: Option<PathBuf>,
+    pub dirty: bool,
+    pub history: History,
+    pub selected: Option<String>,
+    /// The group node of this document that was opened.
+    pub node: String,
+}
+
+/// A group found near the document (for the palette and the swap menu): its type name, file and node type (or
+/// why it does not load).
+#[derive(Clone, Debug)]
+pub struct AvailableGroup {
+    pub type_name: String,
+    pub file: PathBuf,
+    pub info: Result<NodeInfo, String>,
+}
+
 /// The editor model.
 pub struct EditorModel {
     pub registry: Arc<Registry>,
@@ -153,6 +177,11 @@ pub struct EditorModel {
     pub mode: UpdateMode,
     /// Undo/redo of every edit of the document.
     pub history: History,
+    /// Inside a group: the documents around it, outermost (the graph that is evaluated) first. `graph`, `path`,
+    /// `history` and `selected` are then the group file's; badges and outputs use flat ids (`group/node`).
+    pub outer: Vec<Outer>,
+    /// Groups found in the `groups/` folders near the document (refreshed on open, save, group, enter, leave).
+    pub available_groups: Vec<AvailableGroup>,
 }
 
 impl EditorModel {
@@ -174,6 +203,8 @@ impl EditorModel {
             finished_gen: 0,
             mode: UpdateMode::Auto,
             history: History::default(),
+            outer: Vec::new(),
+            available_groups: Vec::new(),
         }
     }
 
@@ -195,9 +226,11 @@ impl EditorModel {
             }
         }
         self.path = Some(path.to_path_buf());
+        self.outer.clear();
         self.dirty = false;
         self.history.reset();
         self.selected = None;
+        self.refresh_available_groups();
         self.states.clear();
         self.outputs.clear();
         self.auto_layout();
@@ -209,6 +242,8 @@ impl EditorModel {
     pub fn open_text(&mut self, text: &str, base_dir: PathBuf) -> Result<(), String> {
         let g = Graph::parse(text, None, base_dir).map_err(|e| e.to_string())?;
         self.graph = g;
+        self.outer.clear();
+        self.refresh_available_groups();
         self.history.reset();
         self.dirty = false;
         self.load_errors.clear();
@@ -222,6 +257,9 @@ impl EditorModel {
 
     /// Save to `path` (RON; params equal to their defaults dropped; positions only in `layout`).
     pub fn save_as(&mut self, path: &Path) -> Result<(), String> {
+        if !self.outer.is_empty() {
+            return self.save_group(path);
+        }
         let new_base = path
             .parent()
             .filter(|p| !p.as_os_str().is_empty())
@@ -253,7 +291,227 @@ impl EditorModel {
         }
         self.history.mark_saved();
         self.dirty = false;
+        self.refresh_available_groups();
         self.message = Some((format!("saved {}", path.display()), false));
+        Ok(())
+    }
+
+    /// Inside a group, Save writes the group file (in place only), then every document around it reloads its
+    /// groups and the outermost one evaluates again.
+    fn save_group(&mut self, path: &Path) -> Result<(), String> {
+        let Some(file) = self.path.clone() else {
+            return Err("inside a group without a file".into());
+        };
+        if absolute(path) != absolute(&file) {
+            return Err(format!(
+                "inside a group, Save writes its file {} (go back out to save the graph elsewhere)",
+                file.display()
+            ));
+        }
+        let text = self.graph.to_ron(&self.registry);
+        let text = format!("// Saved by t4d-editor.\n{text}\n");
+        t4d_runtime::write_atomic(&file, text.as_bytes())
+            .map_err(|e| format!("saving {}: {e}", file.display()))?;
+        self.history.mark_saved();
+        self.dirty = false;
+        for o in &mut self.outer {
+            o.graph.reload_groups();
+        }
+        self.eval_rev += 1;
+        self.message = Some((
+            format!("saved {} (the graph re-evaluates)", file.display()),
+            false,
+        ));
+        Ok(())
+    }
+
+    /// After a group file changed on disk: every open document loads its groups again (the evaluated graph
+    /// then evaluates the new inside).
+    pub fn reload_root_groups(&mut self) {
+        if !self.root().has_groups() {
+            return;
+        }
+        for o in &mut self.outer {
+            o.graph.reload_groups();
+        }
+        if self.outer.is_empty() {
+            self.graph.reload_groups();
+            self.structure_rev += 1;
+        }
+        self.eval_rev += 1;
+    }
+
+    /// Look for groups near the document again (palette, swap menu).
+    pub fn refresh_available_groups(&mut self) {
+        let base = self.graph.base_dir.clone();
+        self.available_groups = t4d_runtime::group::discover_near(&base)
+            .into_iter()
+            .map(|(type_name, file)| {
+                let info = t4d_runtime::group::load_info(&type_name, &base, &self.registry)
+                    .map_err(|e| e.to_string());
+                AvailableGroup {
+                    type_name,
+                    file,
+                    info,
+                }
+            })
+            .collect();
+    }
+
+    /// The graph that is evaluated: the outermost document.
+    pub fn root(&self) -> &Graph {
+        self.outer.first().map_or(&self.graph, |o| &o.graph)
+    }
+
+    /// The file of the outermost document.
+    pub fn root_path(&self) -> Option<&Path> {
+        match self.outer.first() {
+            Some(o) => o.path.as_deref(),
+            None => self.path.as_deref(),
+        }
+    }
+
+    /// The flat-id prefix of the document shown: empty outside groups, `skeleton/` inside the node `skeleton`.
+    pub fn prefix(&self) -> String {
+        self.outer.iter().map(|o| format!("{}/", o.node)).collect()
+    }
+
+    /// The flat id (as evaluation reports it) of node `id` of the document shown.
+    pub fn flat_id(&self, id: &str) -> String {
+        format!("{}{id}", self.prefix())
+    }
+
+    /// The status of node `id` of the document shown.
+    pub fn state(&self, id: &str) -> Option<&NodeState> {
+        self.states.get(&self.flat_id(id))
+    }
+
+    /// The outputs of node `id` of the document shown, from the latest evaluation.
+    pub fn outputs_of(&self, id: &str) -> Option<&BTreeMap<String, Value>> {
+        self.outputs.get(&self.flat_id(id))
+    }
+
+    /// What node `id` of the document is: a registered type or a loaded group.
+    pub fn info(&self, id: &str) -> Option<&NodeInfo> {
+        let n = self.graph.nodes.get(id)?;
+        self.graph.node_info(&self.registry, &n.type_name)
+    }
+
+    /// What a node type is, for palettes: a registered type or an available group.
+    pub fn type_info(&self, type_name: &str) -> Option<&NodeInfo> {
+        if is_group_type(type_name) {
+            if let Some(i) = self.graph.node_info(&self.registry, type_name) {
+                return Some(i);
+            }
+            self.available_groups
+                .iter()
+                .find(|g| g.type_name == type_name)
+                .and_then(|g| g.info.as_ref().ok())
+        } else {
+            self.registry.info(type_name)
+        }
+    }
+
+    /// The spec of param `name` of node `id` (for a group: exposed or inner `node.param`).
+    pub fn param_spec(&self, id: &str, name: &str) -> Option<&ParamSpec> {
+        let n = self.graph.nodes.get(id)?;
+        self.graph.param_spec_of(&self.registry, &n.type_name, name)
+    }
+
+    /// Whether node `id` of the document is a group node.
+    pub fn is_group(&self, id: &str) -> bool {
+        self.graph
+            .nodes
+            .get(id)
+            .is_some_and(|n| is_group_type(&n.type_name))
+    }
+
+    /// The breadcrumb of the document shown: the outermost file's name, then each group opened, as
+    /// `node (group file)`.
+    pub fn breadcrumb(&self) -> Vec<String> {
+        let name = |p: Option<&Path>| {
+            p.and_then(|p| p.file_name()).map_or_else(
+                || "(unsaved graph)".to_string(),
+                |f| f.to_string_lossy().into_owned(),
+            )
+        };
+        let mut out = vec![name(self.root_path())];
+        for o in &self.outer {
+            let t = o
+                .graph
+                .nodes
+                .get(&o.node)
+                .map(|n| n.type_name.trim_start_matches(GROUP_PREFIX).to_string())
+                .unwrap_or_default();
+            out.push(format!("{} ({t})", o.node));
+        }
+        out
+    }
+
+    /// Open the group node `id`: its group file's graph becomes the document shown (its own history; Save writes
+    /// the group file), while the outermost graph keeps being the one evaluated.
+    pub fn enter_group(&mut self, id: &str) -> Result<(), String> {
+        let n = self
+            .graph
+            .nodes
+            .get(id)
+            .ok_or_else(|| format!("no node `{id}`"))?;
+        let def = self.graph.group(&n.type_name).ok_or_else(|| {
+            format!(
+                "`{id}` ({}) is not a group that loads; see the problems",
+                n.type_name
+            )
+        })?;
+        let file = def.file.clone();
+        let inner = Graph::load(&file).map_err(|e| e.to_string())?;
+        let outer = Outer {
+            graph: std::mem::replace(&mut self.graph, inner),
+            path: self.path.replace(file.clone()),
+            dirty: self.dirty,
+            history: std::mem::take(&mut self.history),
+            selected: self.selected.take(),
+            node: id.to_string(),
+        };
+        self.outer.push(outer);
+        self.dirty = false;
+        self.auto_layout();
+        self.refresh_available_groups();
+        self.changed(true);
+        self.message = Some((
+            format!(
+                "inside `{id}` ({}): edits take effect when saved",
+                file.display()
+            ),
+            false,
+        ));
+        Ok(())
+    }
+
+    /// Go back out of the group shown. Unsaved edits inside are refused unless `discard`.
+    pub fn leave_group(&mut self, discard: bool) -> Result<(), String> {
+        if self.outer.is_empty() {
+            return Ok(());
+        }
+        if self.dirty && !discard {
+            return Err(format!(
+                "unsaved edits in {}: save them or discard them",
+                self.path
+                    .as_deref()
+                    .map_or_else(String::new, |p| p.display().to_string())
+            ));
+        }
+        let Some(o) = self.outer.pop() else {
+            return Ok(());
+        };
+        self.graph = o.graph;
+        self.graph.reload_groups();
+        self.path = o.path;
+        self.dirty = o.dirty;
+        self.history = o.history;
+        self.selected = Some(o.node);
+        self.refresh_available_groups();
+        self.changed(true);
+        self.message = None;
         Ok(())
     }
 
@@ -292,21 +550,45 @@ impl EditorModel {
 
     /// Re-validate and bump revisions after an edit.
     fn changed(&mut self, structure: bool) {
-        self.eval_rev += 1;
+        self.graph.refresh_groups();
+        if self.outer.is_empty() {
+            // Inside a group, edits reach the evaluated graph when saved.
+            self.eval_rev += 1;
+            for s in self.states.values_mut() {
+                s.stale = true;
+            }
+        }
         if structure {
             self.structure_rev += 1;
         }
-        self.problems = match self.graph.validate(&self.registry) {
-            Ok(()) => Vec::new(),
-            Err(e) => e.0.iter().map(ToString::to_string).collect(),
+        self.problems = self.validate_doc();
+        let mut ids = BTreeSet::new();
+        flat_ids(self.root(), "", &mut ids);
+        self.states.retain(|id, _| ids.contains(id));
+        self.outputs.retain(|id, _| ids.contains(id));
+    }
+
+    /// The document's problems; for a group file, its inner inputs fed by the group's inputs count as connected.
+    fn validate_doc(&self) -> Vec<String> {
+        let Err(e) = self.graph.validate(&self.registry) else {
+            return Vec::new();
         };
-        for s in self.states.values_mut() {
-            s.stale = true;
-        }
-        self.states
-            .retain(|id, _| self.graph.nodes.contains_key(id.as_str()));
-        self.outputs
-            .retain(|id, _| self.graph.nodes.contains_key(id.as_str()));
+        let fed: Vec<(String, String)> = self
+            .graph
+            .interface
+            .inputs
+            .values()
+            .flat_map(|gi| gi.to.iter().map(|r| (r.node.clone(), r.port.clone())))
+            .collect();
+        e.0.iter()
+            .filter(|x| {
+                !fed.iter().any(|(n, p)| {
+                    x.message.starts_with(&format!("node `{n}` ("))
+                        && x.message.contains(&format!("required input `{p}` ("))
+                })
+            })
+            .map(ToString::to_string)
+            .collect()
     }
 
     fn edited(&mut self, structure: bool) {
@@ -363,6 +645,8 @@ impl EditorModel {
 
     fn restore(&mut self, s: Snapshot) {
         self.graph = s.graph;
+        // A group file may have changed since the snapshot was taken.
+        self.graph.reload_groups();
         self.selected = s
             .selected
             .filter(|id| self.graph.nodes.contains_key(id.as_str()));
@@ -374,21 +658,35 @@ impl EditorModel {
     pub fn palette(&self, search: &str) -> BTreeMap<&'static str, Vec<&'static str>> {
         let q = search.trim().to_lowercase();
         let mut out: BTreeMap<&'static str, Vec<&'static str>> = BTreeMap::new();
-        for info in self.registry.infos() {
+        let groups = self
+            .available_groups
+            .iter()
+            .filter_map(|g| g.info.as_ref().ok());
+        for info in self.registry.infos().chain(groups) {
             let hay = format!("{} {} {}", info.type_name, info.category, info.doc).to_lowercase();
             if q.is_empty() || hay.contains(&q) {
                 out.entry(info.category).or_default().push(info.type_name);
             }
+        }
+        if let Some(g) = out.get_mut(GROUP_CATEGORY) {
+            g.sort_unstable();
+            g.dedup();
         }
         out
     }
 
     /// Add a node of `type_name` at `pos`; returns its new id.
     pub fn add_node(&mut self, type_name: &str, pos: [f32; 2]) -> Result<String, String> {
-        if self.registry.info(type_name).is_none() {
-            return Err(format!("unknown node type `{type_name}`"));
-        }
-        let stem = type_name.to_lowercase();
+        let stem = if is_group_type(type_name) {
+            t4d_runtime::group::load_info(type_name, &self.graph.base_dir, &self.registry)
+                .map_err(|e| format!("group `{type_name}`: {e}"))?;
+            group_stem(type_name)
+        } else {
+            if self.registry.info(type_name).is_none() {
+                return Err(format!("unknown node type `{type_name}`"));
+            }
+            type_name.to_lowercase()
+        };
         let id = (1..)
             .map(|i| {
                 if i == 1 {
@@ -491,7 +789,7 @@ impl EditorModel {
         if let Some((id, n)) = g
             .nodes
             .iter()
-            .find(|(_, n)| self.registry.info(&n.type_name).is_none())
+            .find(|(_, n)| g.node_info(&self.registry, &n.type_name).is_none())
         {
             return Err(format!(
                 "paste: `{id}` has an unknown type `{}`",
@@ -545,9 +843,19 @@ impl EditorModel {
 
     /// Port type of `node.port` as an output (`output = true`) or input.
     pub fn port_type(&self, port: &PortRef, output: bool) -> Option<PortType> {
-        let info = self
-            .registry
-            .info(&self.graph.nodes.get(&port.node)?.type_name)?;
+        port_type_in(&self.graph, &self.registry, port, output)
+    }
+
+    /// Why a wire is bad (unknown node or port, type mismatch), if it is.
+    pub fn wire_problem(&self, w: &Wire) -> Option<String> {
+        wire_problem_in(&self.graph, &self.registry, w)
+    }
+}
+
+/// Port type of `node.port` of `g` as an output (`output = true`) or input.
+fn port_type_in(g: &Graph, registry: &Registry, port: &PortRef, output: bool) -> Option<PortType> {
+    {
+        let info = g.node_info(registry, &g.nodes.get(&port.node)?.type_name)?;
         let spec = if output {
             info.output_spec(&port.port)
         } else {
@@ -555,23 +863,25 @@ impl EditorModel {
         }?;
         Some(spec.ty)
     }
+}
 
-    /// Why a wire is bad (unknown node or port, type mismatch), if it is.
-    pub fn wire_problem(&self, w: &Wire) -> Option<String> {
-        let Some(from) = self.port_type(&w.from, true) else {
-            return Some(format!("{}: no such output", w.from));
-        };
-        let Some(to) = self.port_type(&w.to, false) else {
-            return Some(format!("{}: no such input", w.to));
-        };
-        (from != to).then(|| {
-            format!(
-                "type mismatch: {} carries {from} but {} expects {to}",
-                w.from, w.to
-            )
-        })
-    }
+/// Why a wire of `g` is bad (unknown node or port, type mismatch), if it is.
+fn wire_problem_in(g: &Graph, registry: &Registry, w: &Wire) -> Option<String> {
+    let Some(from) = port_type_in(g, registry, &w.from, true) else {
+        return Some(format!("{}: no such output", w.from));
+    };
+    let Some(to) = port_type_in(g, registry, &w.to, false) else {
+        return Some(format!("{}: no such input", w.to));
+    };
+    (from != to).then(|| {
+        format!(
+            "type mismatch: {} carries {from} but {} expects {to}",
+            w.from, w.to
+        )
+    })
+}
 
+impl EditorModel {
     /// Would a wire from `from` to `to` close a cycle?
     fn reaches(&self, from: &str, to: &str) -> bool {
         let mut stack = vec![from.to_string()];
@@ -680,8 +990,7 @@ impl EditorModel {
         if let Some(v) = n.params.get(name) {
             return Some(v.clone());
         }
-        let info = self.registry.info(&n.type_name)?;
-        Some(info.param_spec(name)?.default.clone())
+        Some(self.param_spec(id, name)?.default.clone())
     }
 
     /// Set a param (checked against its range/choices; a value equal to the default removes the override).
@@ -689,12 +998,11 @@ impl EditorModel {
         let Some(n) = self.graph.nodes.get(id) else {
             return Err(format!("no node `{id}`"));
         };
-        let info = self
-            .registry
-            .info(&n.type_name)
-            .ok_or_else(|| format!("unknown node type `{}`", n.type_name))?;
-        let spec = info
-            .param_spec(name)
+        if self.graph.node_info(&self.registry, &n.type_name).is_none() {
+            return Err(format!("unknown node type `{}`", n.type_name));
+        }
+        let spec = self
+            .param_spec(id, name)
             .ok_or_else(|| format!("`{id}` has no param `{name}`"))?;
         let v = spec
             .check(value)
@@ -723,12 +1031,11 @@ impl EditorModel {
 
     /// Whether the node can be bypassed: every output has an input of the same type to pass through.
     pub fn can_bypass(&self, id: &str) -> bool {
-        let Some(info) = self
-            .graph
-            .nodes
-            .get(id)
-            .and_then(|n| self.registry.info(&n.type_name))
-        else {
+        // A group cannot be bypassed (bypass the nodes inside it).
+        if self.is_group(id) {
+            return false;
+        }
+        let Some(info) = self.info(id) else {
             return false;
         };
         !info.outputs.is_empty()
@@ -775,111 +1082,12 @@ impl EditorModel {
     /// A node is evaluable when its type is known, its params are valid, every required input has a good wire
     /// and every wired input comes from an evaluable node. Wires with a problem are left out.
     pub fn evaluable(&self) -> (Graph, BTreeMap<String, String>) {
-        let good: Vec<&Wire> = {
-            let mut seen = BTreeSet::new();
-            let mut dup = BTreeSet::new();
-            for w in &self.graph.wires {
-                if !seen.insert(&w.to) {
-                    dup.insert(&w.to);
-                }
-            }
-            self.graph
-                .wires
-                .iter()
-                .filter(|w| self.wire_problem(w).is_none() && !dup.contains(&w.to))
-                .collect()
-        };
-        let mut why: BTreeMap<String, String> = BTreeMap::new();
-        let mut ok: BTreeSet<String> = BTreeSet::new();
-        for (id, n) in &self.graph.nodes {
-            let Some(info) = self.registry.info(&n.type_name) else {
-                why.insert(id.clone(), format!("unknown node type `{}`", n.type_name));
-                continue;
-            };
-            for (k, v) in &n.params {
-                match info.param_spec(k) {
-                    None => {
-                        why.insert(id.clone(), format!("unknown param `{k}`"));
-                    }
-                    Some(s) => {
-                        if let Err(e) = s.check(v.clone()) {
-                            why.insert(id.clone(), format!("param `{k}`: {e}"));
-                        }
-                    }
-                }
-            }
-            for p in &info.inputs {
-                let wired = good.iter().any(|w| &w.to.node == id && w.to.port == p.name);
-                if !p.optional && !wired && !why.contains_key(id) {
-                    let bad = self
-                        .graph
-                        .wires
-                        .iter()
-                        .find(|w| &w.to.node == id && w.to.port == p.name)
-                        .and_then(|w| self.wire_problem(w));
-                    why.insert(
-                        id.clone(),
-                        bad.unwrap_or_else(|| {
-                            format!("input `{}` ({}) is not connected", p.name, p.ty)
-                        }),
-                    );
-                }
-            }
-        }
-        loop {
-            let mut grew = false;
-            for id in self.graph.nodes.keys() {
-                if ok.contains(id) || why.contains_key(id) {
-                    continue;
-                }
-                let ready = good
-                    .iter()
-                    .filter(|w| &w.to.node == id)
-                    .all(|w| ok.contains(&w.from.node));
-                if ready {
-                    ok.insert(id.clone());
-                    grew = true;
-                }
-            }
-            if !grew {
-                break;
-            }
-        }
-        for id in self.graph.nodes.keys() {
-            if !ok.contains(id) && !why.contains_key(id) {
-                let up = good
-                    .iter()
-                    .find(|w| &w.to.node == id && !ok.contains(&w.from.node))
-                    .map(|w| w.from.node.clone());
-                why.insert(
-                    id.clone(),
-                    match up {
-                        Some(u) => format!("waiting for `{u}`, which cannot be evaluated"),
-                        None => "on a cycle".into(),
-                    },
-                );
-            }
-        }
-        let mut g = Graph::new(self.graph.base_dir.clone());
-        g.file = self.graph.file.clone();
-        g.nodes = self
-            .graph
-            .nodes
-            .iter()
-            .filter(|(k, _)| ok.contains(*k))
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect();
-        g.wires = good
-            .into_iter()
-            .filter(|w| ok.contains(&w.from.node) && ok.contains(&w.to.node))
-            .cloned()
-            .collect();
-        (g, why)
+        evaluable_of(self.root(), &self.registry)
     }
-
     /// Mark the start of an evaluation: incomplete nodes get their reason, the rest go pending unless cached.
     pub fn begin_evaluation(&mut self, incomplete: &BTreeMap<String, String>) {
-        for id in self.graph.nodes.keys() {
+        let ids: Vec<String> = self.root().nodes.keys().cloned().collect();
+        for id in &ids {
             let s = self.states.entry(id.clone()).or_default();
             s.warnings.clear();
             if let Some(why) = incomplete.get(id) {
@@ -892,6 +1100,92 @@ impl EditorModel {
 
     /// Apply a live event of the evaluation in progress.
     pub fn apply_event(&mut self, e: &Event) {
+        self.apply_node_event(e);
+        // The member `g/x` of a group node `g` (`g/h/x` of a nested one): each group around it shows its members'
+        // state taken together.
+        let id = e.node();
+        for (i, _) in id.match_indices('/').collect::<Vec<_>>().into_iter().rev() {
+            self.aggregate(&id[..i]);
+        }
+    }
+
+    /// The badge of the group node at flat id `fid` from its members' (those updated in this evaluation): an
+    /// inner failure is the group's error naming the member; a member cooking, or some done and some not yet,
+    /// is cooking (the fraction of members done); all done is cooked (their total time) or cached.
+    fn aggregate(&mut self, fid: &str) {
+        let members = leaf_members(self.root(), fid);
+        let n = members.len();
+        let (mut fresh, mut done, mut ms, mut any_cooked, mut disk, mut cancelled) =
+            (0usize, 0usize, 0.0, false, false, false);
+        let (mut error, mut cooking, mut blocked) = (None, None, None);
+        for m in &members {
+            let Some(s) = self.states.get(m).filter(|s| !s.stale) else {
+                continue;
+            };
+            fresh += 1;
+            match &s.badge {
+                Badge::Error(e) => {
+                    error.get_or_insert_with(|| format!("`{m}` failed: {e}"));
+                }
+                Badge::Cooking { fraction, message } => {
+                    cooking.get_or_insert_with(|| {
+                        let msg = if message.is_empty() {
+                            format!("`{m}` cooking")
+                        } else {
+                            format!("`{m}`: {message}")
+                        };
+                        (*fraction, msg)
+                    });
+                }
+                Badge::Blocked { by } => {
+                    blocked.get_or_insert_with(|| by.clone());
+                }
+                Badge::Cancelled => cancelled = true,
+                Badge::Cooked { ms: t } => {
+                    done += 1;
+                    any_cooked = true;
+                    ms += t;
+                }
+                Badge::Cached { disk: d } => {
+                    done += 1;
+                    disk |= d;
+                }
+                Badge::Pending | Badge::Incomplete(_) => {}
+            }
+        }
+        if fresh == 0 {
+            return;
+        }
+        let part = |f: f64| (done as f64 + f) / n.max(1) as f64;
+        let badge = if let Some(e) = error {
+            Badge::Error(e)
+        } else if let Some((f, message)) = cooking {
+            Badge::Cooking {
+                fraction: part(f),
+                message,
+            }
+        } else if let Some(by) = blocked {
+            Badge::Blocked { by }
+        } else if cancelled {
+            Badge::Cancelled
+        } else if done == n {
+            if any_cooked {
+                Badge::Cooked { ms }
+            } else {
+                Badge::Cached { disk }
+            }
+        } else {
+            Badge::Cooking {
+                fraction: part(0.0),
+                message: format!("{done} of {n} members done"),
+            }
+        };
+        let s = self.states.entry(fid.to_string()).or_default();
+        s.badge = badge;
+        s.stale = false;
+    }
+
+    fn apply_node_event(&mut self, e: &Event) {
         let s = self.states.entry(e.node().to_string()).or_default();
         if let Event::Warning { message, .. } = e {
             s.warnings.push(message.clone());
@@ -938,12 +1232,34 @@ impl EditorModel {
         match res {
             Ok(r) => {
                 let mut cooked = Vec::new();
+                let failed: BTreeMap<String, String> = r
+                    .nodes
+                    .iter()
+                    .filter_map(|(id, nr)| match &nr.status {
+                        NodeStatus::Failed { error } => Some((id.clone(), error.clone())),
+                        _ => None,
+                    })
+                    .collect();
+                let mut groups = BTreeSet::new();
+                group_ids(self.root(), "", &mut groups);
                 for (id, nr) in r.nodes {
+                    let group = groups.contains(&id);
                     let s = self.states.entry(id.clone()).or_default();
                     s.stale = false;
                     s.badge = match &nr.status {
+                        // A group blocked by one of its members: that member's failure is the group's error.
+                        NodeStatus::Blocked { by }
+                            if group && by.starts_with(&format!("{id}/")) =>
+                        {
+                            Badge::Error(format!(
+                                "`{by}` failed: {}",
+                                failed.get(by).map_or("", String::as_str)
+                            ))
+                        }
                         NodeStatus::Computed { ms } => {
-                            cooked.push(id.clone());
+                            if !group {
+                                cooked.push(id.clone());
+                            }
                             s.last_cook_ms = Some(*ms);
                             Badge::Cooked { ms: *ms }
                         }
@@ -971,50 +1287,325 @@ impl EditorModel {
 
     /// The kind of widget a param gets.
     pub fn param_kind(&self, id: &str, name: &str) -> Option<ParamKind> {
-        let n = self.graph.nodes.get(id)?;
-        Some(self.registry.info(&n.type_name)?.param_spec(name)?.kind)
+        Some(self.param_spec(id, name)?.kind)
+    }
+
+    /// The types node `id` can be swapped for: every registered type and every group found near the document
+    /// with the same ports (names and types, in order), its own type excluded.
+    pub fn swap_candidates(&self, id: &str) -> Vec<String> {
+        let (Some(n), Some(info)) = (self.graph.nodes.get(id), self.info(id)) else {
+            return Vec::new();
+        };
+        let sig = info.signature();
+        let mut out: Vec<String> = self
+            .registry
+            .infos()
+            .filter(|i| i.type_name != n.type_name && i.signature() == sig)
+            .map(|i| i.type_name.to_string())
+            .collect();
+        out.extend(
+            self.available_groups
+                .iter()
+                .filter(|g| g.type_name != n.type_name)
+                .filter(|g| g.info.as_ref().is_ok_and(|i| i.signature() == sig))
+                .map(|g| g.type_name.clone()),
+        );
+        out
+    }
+
+    /// Swap node `id` to `type_name` (one of [`Self::swap_candidates`]), keeping its wires and the params the
+    /// new type has. One undoable step.
+    pub fn swap_type(&mut self, id: &str, type_name: &str) -> Result<(), String> {
+        if !self.swap_candidates(id).iter().any(|t| t == type_name) {
+            return Err(format!(
+                "`{id}` cannot be swapped for `{type_name}`: not the same ports"
+            ));
+        }
+        self.record(&format!("swap:{id}"));
+        let Some(n) = self.graph.nodes.get_mut(id) else {
+            return Err(format!("no node `{id}`"));
+        };
+        let old = std::mem::replace(&mut n.type_name, type_name.to_string());
+        self.graph.refresh_groups();
+        let keep: BTreeMap<String, ParamValue> = self.graph.nodes[id]
+            .params
+            .iter()
+            .filter(|(k, _)| {
+                self.graph
+                    .param_spec_of(&self.registry, type_name, k)
+                    .is_some()
+            })
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        if let Some(n) = self.graph.nodes.get_mut(id) {
+            n.params = keep;
+            n.bypass &= !is_group_type(type_name);
+        }
+        self.edited(true);
+        self.message = Some((format!("`{id}`: {old} → {type_name}"), false));
+        Ok(())
+    }
+
+    /// "Group selected": the nodes `ids` become a new group file `groups/<name>.ron` beside the graph (the name
+    /// from the first id, made unique), replaced by one group node `<first id>` wired the same way. One undoable
+    /// step (the file stays on disk after an undo). Returns the group node's id.
+    pub fn group_selected(&mut self, ids: &[String]) -> Result<String, String> {
+        let ids: Vec<String> = ids
+            .iter()
+            .filter(|id| self.graph.nodes.contains_key(id.as_str()))
+            .cloned()
+            .collect();
+        let Some(first) = ids.first().cloned() else {
+            return Err("group: select the nodes to group first".into());
+        };
+        let base = self.graph.base_dir.clone();
+        let dir = base.join("groups");
+        let stem: String = first
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        let name = (1..)
+            .map(|i| {
+                if i == 1 {
+                    format!("{stem}.ron")
+                } else {
+                    format!("{stem}{i}.ron")
+                }
+            })
+            .find(|f| !dir.join(f).exists() && t4d_runtime::group::find_group(f, &base).is_err())
+            .unwrap_or_else(|| format!("{stem}.ron"));
+        let type_name = format!("{GROUP_PREFIX}{name}");
+        let res = crate::grouping::group_nodes(
+            &self.graph,
+            &self.registry,
+            &ids,
+            &first,
+            &type_name,
+            &dir,
+        )?;
+        let file = dir.join(&name);
+        std::fs::create_dir_all(&dir).map_err(|e| format!("group: {}: {e}", dir.display()))?;
+        let text = format!(
+            "// Written by t4d-editor's \"Group selected\".\n{}\n",
+            res.inner.to_ron(&self.registry)
+        );
+        t4d_runtime::write_atomic(&file, text.as_bytes())
+            .map_err(|e| format!("group: writing {}: {e}", file.display()))?;
+        self.record("group");
+        self.graph = res.outer;
+        self.graph.refresh_groups();
+        self.selected = Some(first.clone());
+        self.refresh_available_groups();
+        self.edited(true);
+        self.message = Some((
+            format!(
+                "grouped {} node(s) into `{first}` ({})",
+                ids.len(),
+                file.display()
+            ),
+            false,
+        ));
+        Ok(first)
+    }
+
+    /// "Ungroup": the group node `id` is replaced by its inner nodes (`<id>_<inner id>`), with its param
+    /// overrides applied and its wires restored. One undoable step; returns the new ids.
+    pub fn ungroup(&mut self, id: &str) -> Result<Vec<String>, String> {
+        let n = self
+            .graph
+            .nodes
+            .get(id)
+            .ok_or_else(|| format!("no node `{id}`"))?;
+        let def = self
+            .graph
+            .group(&n.type_name)
+            .ok_or_else(|| format!("ungroup: `{id}` is not a group that loads"))?;
+        let (g, ids) = crate::grouping::ungroup_node(&self.graph, &self.registry, id, &def.graph)?;
+        self.record(&format!("ungroup:{id}"));
+        self.graph = g;
+        self.selected = ids.first().cloned();
+        self.edited(true);
+        self.message = Some((
+            format!("ungrouped `{id}` into {} node(s)", ids.len()),
+            false,
+        ));
+        Ok(ids)
     }
 }
 
-/// `p` made absolute: canonical when it exists, else joined to the working directory with `.` and `..` resolved
-/// lexically (output files often do not exist yet).
-fn absolute(p: &Path) -> PathBuf {
-    if let Ok(c) = std::fs::canonicalize(p) {
-        return c;
-    }
-    let joined = if p.is_absolute() {
-        p.to_path_buf()
+/// The node id a new group node of type `group:<path>` gets: its file's stem.
+fn group_stem(type_name: &str) -> String {
+    let rel = type_name.trim_start_matches(GROUP_PREFIX);
+    let stem = Path::new(rel).file_stem().map_or_else(
+        || "group".to_string(),
+        |s| s.to_string_lossy().to_lowercase(),
+    );
+    let stem: String = stem
+        .chars()
+        .map(|c| if c == '.' || c == '/' { '_' } else { c })
+        .collect();
+    if stem.is_empty() {
+        "group".into()
     } else {
-        std::env::current_dir()
-            .map(|d| d.join(p))
-            .unwrap_or_else(|_| p.to_path_buf())
-    };
-    let mut out = PathBuf::new();
-    for c in joined.components() {
-        match c {
-            std::path::Component::CurDir => {}
-            std::path::Component::ParentDir => {
-                out.pop();
-            }
-            c => out.push(c),
+        stem
+    }
+}
+
+/// Every flat id of `g`'s evaluation under `prefix`: its nodes and, inside each group node `n`, its members
+/// (`n/x`), recursively.
+pub fn flat_ids(g: &Graph, prefix: &str, out: &mut BTreeSet<String>) {
+    for (id, n) in &g.nodes {
+        let fid = format!("{prefix}{id}");
+        if let Some(def) = g.group(&n.type_name) {
+            flat_ids(&def.graph, &format!("{fid}/"), out);
+        }
+        out.insert(fid);
+    }
+}
+
+/// The flat ids of every group node of `g` (nested ones too).
+fn group_ids(g: &Graph, prefix: &str, out: &mut BTreeSet<String>) {
+    for (id, n) in &g.nodes {
+        if let Some(def) = g.group(&n.type_name) {
+            let fid = format!("{prefix}{id}");
+            group_ids(&def.graph, &format!("{fid}/"), out);
+            out.insert(fid);
         }
     }
+}
+
+/// The evaluated members (flat ids, nested groups' members included) of the group node at flat id `fid`.
+pub fn leaf_members(root: &Graph, fid: &str) -> Vec<String> {
+    fn leaves(g: &Graph, prefix: &str, out: &mut Vec<String>) {
+        for (id, n) in &g.nodes {
+            let f = format!("{prefix}{id}");
+            match g.group(&n.type_name) {
+                Some(d) => leaves(&d.graph, &format!("{f}/"), out),
+                None => out.push(f),
+            }
+        }
+    }
+    let mut g = root;
+    for seg in fid.split('/') {
+        let Some(def) = g.nodes.get(seg).and_then(|n| g.group(&n.type_name)) else {
+            return Vec::new();
+        };
+        g = &def.graph;
+    }
+    let mut out = Vec::new();
+    leaves(g, &format!("{fid}/"), &mut out);
     out
 }
 
-/// `target` relative to the folder `from` (both absolute), with `..` as needed.
-fn relative_to(target: &Path, from: &Path) -> PathBuf {
-    let t: Vec<_> = target.components().collect();
-    let f: Vec<_> = from.components().collect();
-    let common = t.iter().zip(&f).take_while(|(a, b)| a == b).count();
-    let mut out = PathBuf::new();
-    for _ in common..f.len() {
-        out.push("..");
+/// The part of `graph` that can be evaluated now, and why each other node cannot (see
+/// [`EditorModel::evaluable`]).
+fn evaluable_of(graph: &Graph, registry: &Registry) -> (Graph, BTreeMap<String, String>) {
+    let good: Vec<&Wire> = {
+        let mut seen = BTreeSet::new();
+        let mut dup = BTreeSet::new();
+        for w in &graph.wires {
+            if !seen.insert(&w.to) {
+                dup.insert(&w.to);
+            }
+        }
+        graph
+            .wires
+            .iter()
+            .filter(|w| wire_problem_in(graph, registry, w).is_none() && !dup.contains(&w.to))
+            .collect()
+    };
+    let mut why: BTreeMap<String, String> = BTreeMap::new();
+    let mut ok: BTreeSet<String> = BTreeSet::new();
+    for (id, n) in &graph.nodes {
+        let Some(info) = graph.node_info(registry, &n.type_name) else {
+            let why_not = if is_group_type(&n.type_name) {
+                format!("group `{}` does not load (see the problems)", n.type_name)
+            } else {
+                format!("unknown node type `{}`", n.type_name)
+            };
+            why.insert(id.clone(), why_not);
+            continue;
+        };
+        for (k, v) in &n.params {
+            match graph.param_spec_of(registry, &n.type_name, k) {
+                None => {
+                    why.insert(id.clone(), format!("unknown param `{k}`"));
+                }
+                Some(s) => {
+                    if let Err(e) = s.check(v.clone()) {
+                        why.insert(id.clone(), format!("param `{k}`: {e}"));
+                    }
+                }
+            }
+        }
+        for p in &info.inputs {
+            let wired = good.iter().any(|w| &w.to.node == id && w.to.port == p.name);
+            if !p.optional && !wired && !why.contains_key(id) {
+                let bad = graph
+                    .wires
+                    .iter()
+                    .find(|w| &w.to.node == id && w.to.port == p.name)
+                    .and_then(|w| wire_problem_in(graph, registry, w));
+                why.insert(
+                    id.clone(),
+                    bad.unwrap_or_else(|| {
+                        format!("input `{}` ({}) is not connected", p.name, p.ty)
+                    }),
+                );
+            }
+        }
     }
-    for c in &t[common..] {
-        out.push(c.as_os_str());
+    loop {
+        let mut grew = false;
+        for id in graph.nodes.keys() {
+            if ok.contains(id) || why.contains_key(id) {
+                continue;
+            }
+            let ready = good
+                .iter()
+                .filter(|w| &w.to.node == id)
+                .all(|w| ok.contains(&w.from.node));
+            if ready {
+                ok.insert(id.clone());
+                grew = true;
+            }
+        }
+        if !grew {
+            break;
+        }
     }
-    out
+    for id in graph.nodes.keys() {
+        if !ok.contains(id) && !why.contains_key(id) {
+            let up = good
+                .iter()
+                .find(|w| &w.to.node == id && !ok.contains(&w.from.node))
+                .map(|w| w.from.node.clone());
+            why.insert(
+                id.clone(),
+                match up {
+                    Some(u) => format!("waiting for `{u}`, which cannot be evaluated"),
+                    None => "on a cycle".into(),
+                },
+            );
+        }
+    }
+    // A clone keeps the loaded groups.
+    let mut g = graph.clone();
+    g.interface = Default::default();
+    g.layout.clear();
+    g.nodes.retain(|k, _| ok.contains(k));
+    g.wires = good
+        .into_iter()
+        .filter(|w| ok.contains(&w.from.node) && ok.contains(&w.to.node))
+        .cloned()
+        .collect();
+    (g, why)
 }
 
 /// Rewrite the relative path params (set or default) of `g` so that they name the same files when the graph is
@@ -1022,6 +1613,32 @@ fn relative_to(target: &Path, from: &Path) -> PathBuf {
 fn rebase_paths(g: &mut Graph, registry: &Registry, new_base: &Path) {
     let old_base = absolute(&g.base_dir);
     let new_base = absolute(new_base);
+    // A group node: only the path params set on it resolve against this graph's folder (the group file's own
+    // values resolve against its folder).
+    let mut group_changes = Vec::new();
+    for (id, n) in &g.nodes {
+        if !is_group_type(&n.type_name) {
+            continue;
+        }
+        for (k, v) in &n.params {
+            let is_path = g
+                .param_spec_of(registry, &n.type_name, k)
+                .is_some_and(|s| matches!(s.kind, ParamKind::InputPath | ParamKind::OutputPath));
+            match v.as_str() {
+                Some(s) if is_path && !s.is_empty() && Path::new(s).is_relative() => {
+                    let rel = relative_to(&absolute(&old_base.join(s)), &new_base);
+                    group_changes.push((id.clone(), k.clone(), rel));
+                }
+                _ => {}
+            }
+        }
+    }
+    for (id, k, rel) in group_changes {
+        if let Some(n) = g.nodes.get_mut(&id) {
+            n.params
+                .insert(k, ParamValue::Str(rel.to_string_lossy().into_owned()));
+        }
+    }
     for n in g.nodes.values_mut() {
         let Some(info) = registry.info(&n.type_name) else {
             continue;
@@ -1130,7 +1747,7 @@ mod tests {
         for (id, n1) in &g1.nodes {
             let n2 = &g2.nodes[id];
             assert_eq!(n1.type_name, n2.type_name);
-            for spec in &reg.info(&n1.type_name).unwrap().params {
+            for spec in &g1.node_info(&reg, &n1.type_name).unwrap().params {
                 let v1 = n1.params.get(spec.name).unwrap_or(&spec.default);
                 let v2 = n2.params.get(spec.name).unwrap_or(&spec.default);
                 if matches!(spec.kind, ParamKind::InputPath | ParamKind::OutputPath) {

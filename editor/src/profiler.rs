@@ -78,7 +78,7 @@ pub fn rows(model: &EditorModel) -> Vec<Row> {
         .nodes
         .iter()
         .map(|(id, decl)| {
-            let st = model.states.get(id).cloned().unwrap_or_default();
+            let st = model.state(id).cloned().unwrap_or_default();
             let cache = if st.stale {
                 CacheState::Stale
             } else {
@@ -91,8 +91,7 @@ pub fn rows(model: &EditorModel) -> Vec<Row> {
                 }
             };
             let output_bytes = model
-                .outputs
-                .get(id)
+                .outputs_of(id)
                 .map(|o| o.values().map(|v| v.encoded_bytes()).sum())
                 .unwrap_or(0);
             Row {

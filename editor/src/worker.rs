@@ -138,9 +138,12 @@ fn run(
         }));
         let _ = out.send(FromWorker::Started(gen));
         wake();
+        // Every node is a target (not only the sinks), so that a group's members that feed none of its outputs
+        // are evaluated too.
+        let targets: Vec<String> = job.graph.nodes.keys().cloned().collect();
         let res = match &pool {
-            Ok(p) => p.install(|| ev.evaluate(&job.graph, &[])),
-            Err(_) => ev.evaluate(&job.graph, &[]),
+            Ok(p) => p.install(|| ev.evaluate(&job.graph, &targets)),
+            Err(_) => ev.evaluate(&job.graph, &targets),
         };
         let _ = out.send(FromWorker::Done(gen, res.map_err(|e| e.to_string())));
         wake();
