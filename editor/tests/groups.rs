@@ -76,25 +76,48 @@ fn scalar(h: &Harness<'static, EditorApp>, flat_id: &str) -> f64 {
         .0
 }
 
-/// Right-click a node's frame (below its header, where no widget takes the click) to open its menu.
+/// Where a label on the canvas is on screen: AccessKit reports canvas widgets in graph space.
+fn canvas_label_pos(h: &Harness<'static, EditorApp>, label: &str) -> egui::Pos2 {
+    let r = h.get_by_label(label).rect();
+    h.state().canvas.to_global * r.center()
+}
+
+fn click_at(
+    h: &mut Harness<'static, EditorApp>,
+    at: egui::Pos2,
+    button: egui::PointerButton,
+    n: usize,
+) {
+    h.hover_at(at);
+    h.run_steps(1);
+    for _ in 0..n {
+        for pressed in [true, false] {
+            h.event(egui::Event::PointerButton {
+                pos: at,
+                button,
+                pressed,
+                modifiers: egui::Modifiers::NONE,
+            });
+        }
+    }
+    // The clicks of a double-click in one frame.
+    h.run_steps(2);
+}
+
+/// Right-click a node's frame (its header's top-right corner, where no label takes the click: labels are
+/// selectable) to open its menu.
 fn node_menu(h: &mut Harness<'static, EditorApp>, id: &str) {
     let r = h
         .state()
         .canvas
         .node_screen_rect(id)
         .unwrap_or_else(|| panic!("node {id} not drawn"));
-    let at = egui::pos2(r.center().x, r.bottom() - 6.0);
-    h.hover_at(at);
-    h.run_steps(1);
-    for pressed in [true, false] {
-        h.event(egui::Event::PointerButton {
-            pos: at,
-            button: egui::PointerButton::Secondary,
-            pressed,
-            modifiers: egui::Modifiers::NONE,
-        });
-    }
-    h.run_steps(2);
+    click_at(
+        h,
+        egui::pos2(r.right() - 12.0, r.top() + 8.0),
+        egui::PointerButton::Secondary,
+        1,
+    );
 }
 
 #[test]
@@ -133,7 +156,7 @@ fn swapping_a_group_from_its_menu_cooks_its_new_members_and_downstream_only() {
     let mut h = open(&path);
     h.state_mut().cooked_log.clear();
     node_menu(&mut h, "g");
-    h.get_by_label("Swap type").click();
+    h.get_by_label_contains("Swap type").click();
     h.run_steps(2);
     h.get_by_label("swap to group:fast.ron").click();
     settle(&mut h);
@@ -186,14 +209,22 @@ fn double_click_opens_the_inside_and_the_breadcrumb_goes_back() {
     let (dir, path) = setup();
     let mut h = open(&path);
     let before = Graph::load(&dir.path().join("groups/slow.ron")).unwrap();
-    // Double-click the group's name on the canvas.
-    let name = h.get_by_label("g");
-    name.click();
-    name.click();
-    h.run_steps(3);
+    // Double-click the group's name on the canvas. The harness splits a click over frames of 0.25 s each, so
+    // its two clicks are 0.5 s apart: allow that as a double-click.
+    h.ctx
+        .options_mut(|o| o.input_options.max_double_click_delay = 1.0);
+    let at = canvas_label_pos(&h, "g");
+    click_at(&mut h, at, egui::PointerButton::Primary, 2);
+    h.run_steps(1);
     {
         let m = &h.state().model;
-        assert_eq!(m.outer.len(), 1, "inside the group");
+        assert_eq!(
+            m.outer.len(),
+            1,
+            "inside the group: {:?} {:?}",
+            m.message,
+            m.selected
+        );
         assert_eq!(
             m.graph.nodes.keys().collect::<Vec<_>>(),
             ["p", "q"],
@@ -275,8 +306,8 @@ fn group_selected_and_ungroup_are_single_steps_that_keep_the_result() {
     assert!(m.problems.is_empty(), "{:?}", m.problems);
     assert_eq!(m.graph.nodes["up"].type_name, "group:up.ron");
     assert_eq!(scalar(&h, "down"), 104.5);
-    // The moved nodes are keyed as before inside the group, except for their new ids: they cook once.
-    assert_eq!(cooked(&h), ["up/side", "up/up"]);
+    // Members are keyed as if written by hand: the moved nodes are still cached, nothing cooks.
+    assert_eq!(cooked(&h), Vec::<String>::new());
     // Undo: the graph as it was.
     assert!(h.state_mut().model.undo());
     assert_eq!(h.state().model.graph, original);
@@ -318,14 +349,19 @@ fn group_selected_and_ungroup_are_single_steps_that_keep_the_result() {
 }
 
 #[test]
-fn group_selected_from_the_canvas_menu() {
+fn group_selected_from_the_canvas_menu_nests_a_group() {
     let (dir, path) = setup();
     let mut h = open(&path);
-    node_menu(&mut h, "down");
+    node_menu(&mut h, "g");
     h.get_by_label("Group selected").click();
     settle(&mut h);
     let m = &h.state().model;
-    assert_eq!(m.graph.nodes["down"].type_name, "group:down.ron");
-    assert!(dir.path().join("groups/down.ron").is_file());
+    assert!(m.problems.is_empty(), "{:?}", m.problems);
+    assert_eq!(m.graph.nodes["g"].type_name, "group:g.ron");
+    let inner = Graph::load(&dir.path().join("groups/g.ron")).unwrap();
+    assert_eq!(inner.nodes["g"].type_name, "group:slow.ron");
+    assert_eq!(scalar(&h, "g"), 4.5);
     assert_eq!(scalar(&h, "down"), 104.5);
+    assert!(m.states.contains_key("g/g/p"), "nested members by flat id");
+    assert!(matches!(m.state("g").unwrap().badge, Badge::Cached { .. }));
 }
