@@ -1717,6 +1717,52 @@ mod tests {
     }
 
     #[test]
+    fn the_skeleton_groups_of_eval_ron_swap_for_each_other() {
+        let mut m = model();
+        m.open(&PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../graphs/eval.ron"
+        )));
+        assert!(m.problems.is_empty(), "{:?}", m.problems);
+        let info = m.info("skeleton").unwrap();
+        assert_eq!(info.category, GROUP_CATEGORY);
+        assert!(info.params.iter().any(|p| p.name == "split_epsilon"));
+        assert_eq!(
+            m.swap_candidates("skeleton"),
+            ["group:skeleton/le.ron", "group:skeleton/zhang.ron"]
+        );
+        let pal = m.palette("skeleton");
+        assert_eq!(
+            pal[GROUP_CATEGORY],
+            [
+                "group:skeleton/le.ron",
+                "group:skeleton/ours.ron",
+                "group:skeleton/zhang.ron"
+            ]
+        );
+        m.swap_type("skeleton", "group:skeleton/zhang.ron").unwrap();
+        assert!(m.problems.is_empty(), "{:?}", m.problems);
+        assert_eq!(
+            m.info("skeleton").unwrap().type_name,
+            "group:skeleton/zhang.ron"
+        );
+        // The evaluated part keeps the group and its wires.
+        let (g, why) = m.evaluable();
+        assert!(!why.contains_key("skeleton"), "{why:?}");
+        assert!(g.group("group:skeleton/zhang.ron").is_some());
+        assert!(m.undo());
+        assert_eq!(
+            m.graph.nodes["skeleton"].type_name,
+            "group:skeleton/ours.ron"
+        );
+        // Its members are known by flat id.
+        assert_eq!(
+            leaf_members(m.root(), "skeleton"),
+            ["skeleton/curve", "skeleton/split", "skeleton/ssdr"]
+        );
+    }
+
+    #[test]
     fn save_keeps_meaning_and_layout() {
         let mut m = model();
         let path = PathBuf::from(concat!(
