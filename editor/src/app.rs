@@ -831,7 +831,7 @@ impl EditorApp {
                 .add_enabled(self.model.path.is_some(), egui::Button::new("Reload"))
                 .clicked()
             {
-                if let Some(p) = self.model.path.clone() {
+                if let Some(p) = self.model.root_path().map(Path::to_path_buf) {
                     self.open(&p);
                 }
             }
@@ -956,7 +956,7 @@ impl EditorApp {
             ui.horizontal(|ui| {
                 ui.colored_label(Color32::YELLOW, "the file changed on disk");
                 if ui.button("Reload from disk").clicked() {
-                    if let Some(p) = self.model.path.clone() {
+                    if let Some(p) = self.model.root_path().map(Path::to_path_buf) {
                         self.open(&p);
                     }
                 }

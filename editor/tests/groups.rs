@@ -123,7 +123,12 @@ fn node_menu(h: &mut Harness<'static, EditorApp>, id: &str) {
 #[test]
 fn a_group_is_one_node_with_its_members_badges_and_outputs() {
     let (_dir, path) = setup();
-    let h = open(&path);
+    let mut h = open(&path);
+    // Selected, the viewport shows its outputs (the group's own result entry).
+    h.state_mut().model.selected = Some("g".into());
+    h.run_steps(2);
+    assert!(h.query_by_label_contains("has no output").is_none());
+    assert!(h.query_by_label("output").is_some());
     let m = &h.state().model;
     assert!(m.problems.is_empty(), "{:?}", m.problems);
     // Its ports and exposed param come from the group file.
