@@ -164,8 +164,10 @@ impl Evaluator {
         graph.validate(&self.registry)?;
         let start = Instant::now();
         let flat = graph.flatten(&self.registry)?;
+        // All sinks by default: those of the flat graph, so that an inner node of a group that feeds none of its
+        // outputs (an inner Export) runs too.
         let targets: Vec<String> = if targets.is_empty() {
-            graph.sinks()
+            flat.graph.sinks()
         } else {
             targets.to_vec()
         };

@@ -318,3 +318,25 @@ fn the_command_line_swaps_a_group_and_sets_inner_params() {
     let again = Graph::parse(&chain.to_ron(&reg), None, dir.path().join("groups")).unwrap();
     assert_eq!(again.interface, chain.interface);
 }
+
+#[test]
+fn an_inner_sink_of_a_group_runs_by_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let reg = registry();
+    // The chain also writes b's value to a file: w feeds none of the group's outputs.
+    let chain = CHAIN
+        .replace(
+            "\"c\": (type: \"Add\", params: { \"offset\": 2.0 }),",
+            "\"c\": (type: \"Add\", params: { \"offset\": 2.0 }),\n        \"w\": (type: \"WriteNum\", params: { \"path\": \"b.txt\" }),",
+        )
+        .replace("wires: [(\"b.out\", \"c.a\")]", "wires: [(\"b.out\", \"c.a\"), (\"b.out\", \"w.a\")]");
+    let g = setup(dir.path(), OUTER, &chain);
+    let log = EventLog::new();
+    ev(&reg, Arc::new(Cache::memory_only()), &log)
+        .evaluate(&g, &[])
+        .unwrap();
+    assert_eq!(sorted(log.cooked()), ["a", "d", "e", "g/b", "g/c", "g/w"]);
+    // The relative path set in the group file names a file beside the group file.
+    let written = std::fs::read_to_string(dir.path().join("groups/b.txt")).unwrap();
+    assert_eq!(written.trim(), "1");
+}
