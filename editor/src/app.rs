@@ -251,17 +251,20 @@ impl EditorApp {
     /// Show the inside of the group node `id` (see [`EditorModel::enter_group`]).
     pub fn enter_group(&mut self, id: &str) {
         match self.model.enter_group(id) {
-            Ok(()) => {
-                self.canvas.reset();
-                self.save_path = self
-                    .model
-                    .path
-                    .as_ref()
-                    .map(|p| p.display().to_string())
-                    .unwrap_or_default();
-            }
+            Ok(()) => self.show_level(),
             Err(e) => self.model.message = Some((e, true)),
         }
+    }
+
+    /// After moving into or out of a group: a fresh canvas, and the save box shows the file now edited.
+    fn show_level(&mut self) {
+        self.canvas.reset();
+        self.save_path = self
+            .model
+            .path
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
     }
 
     /// Go back out to breadcrumb level `depth` (0: the outermost graph). Refused while the group shown has
@@ -273,13 +276,7 @@ impl EditorApp {
                 break;
             }
         }
-        self.canvas.reset();
-        self.save_path = self
-            .model
-            .path
-            .as_ref()
-            .map(|p| p.display().to_string())
-            .unwrap_or_default();
+        self.show_level();
     }
 
     /// The breadcrumb bar over the canvas inside a group: `graph.ron › skeleton (skeleton/ours.ron)`.

@@ -562,8 +562,12 @@ impl EditorModel {
             self.structure_rev += 1;
         }
         self.problems = self.validate_doc();
-        let mut ids = BTreeSet::new();
-        flat_ids(self.root(), "", &mut ids);
+        let ids: BTreeSet<String> = self
+            .root()
+            .flat_ids()
+            .into_iter()
+            .map(|(id, _)| id)
+            .collect();
         self.states.retain(|id, _| ids.contains(id));
         self.outputs.retain(|id, _| ids.contains(id));
     }
@@ -1240,8 +1244,12 @@ impl EditorModel {
                         _ => None,
                     })
                     .collect();
-                let mut groups = BTreeSet::new();
-                group_ids(self.root(), "", &mut groups);
+                let groups: BTreeSet<String> = self
+                    .root()
+                    .flat_ids()
+                    .into_iter()
+                    .filter_map(|(id, is_group)| is_group.then_some(id))
+                    .collect();
                 for (id, nr) in r.nodes {
                     let group = groups.contains(&id);
                     let s = self.states.entry(id.clone()).or_default();
@@ -1293,24 +1301,11 @@ impl EditorModel {
     /// The types node `id` can be swapped for: every registered type and every group found near the document
     /// with the same ports (names and types, in order), its own type excluded.
     pub fn swap_candidates(&self, id: &str) -> Vec<String> {
-        let (Some(n), Some(info)) = (self.graph.nodes.get(id), self.info(id)) else {
-            return Vec::new();
-        };
-        let sig = info.signature();
-        let mut out: Vec<String> = self
-            .registry
-            .infos()
-            .filter(|i| i.type_name != n.type_name && i.signature() == sig)
-            .map(|i| i.type_name.to_string())
-            .collect();
-        out.extend(
-            self.available_groups
-                .iter()
-                .filter(|g| g.type_name != n.type_name)
-                .filter(|g| g.info.as_ref().is_ok_and(|i| i.signature() == sig))
-                .map(|g| g.type_name.clone()),
-        );
-        out
+        let groups = self
+            .available_groups
+            .iter()
+            .filter_map(|g| Some((g.type_name.as_str(), g.info.as_ref().ok()?)));
+        self.graph.swap_candidates_among(&self.registry, id, groups)
     }
 
     /// Swap node `id` to `type_name` (one of [`Self::swap_candidates`]), keeping its wires and the params the
@@ -1321,26 +1316,14 @@ impl EditorModel {
                 "`{id}` cannot be swapped for `{type_name}`: not the same ports"
             ));
         }
+        let old = self
+            .graph
+            .nodes
+            .get(id)
+            .map(|n| n.type_name.clone())
+            .ok_or_else(|| format!("no node `{id}`"))?;
         self.record(&format!("swap:{id}"));
-        let Some(n) = self.graph.nodes.get_mut(id) else {
-            return Err(format!("no node `{id}`"));
-        };
-        let old = std::mem::replace(&mut n.type_name, type_name.to_string());
-        self.graph.refresh_groups();
-        let keep: BTreeMap<String, ParamValue> = self.graph.nodes[id]
-            .params
-            .iter()
-            .filter(|(k, _)| {
-                self.graph
-                    .param_spec_of(&self.registry, type_name, k)
-                    .is_some()
-            })
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect();
-        if let Some(n) = self.graph.nodes.get_mut(id) {
-            n.params = keep;
-            n.bypass &= !is_group_type(type_name);
-        }
+        self.graph.set_type(&self.registry, id, type_name)?;
         self.edited(true);
         self.message = Some((format!("`{id}`: {old} → {type_name}"), false));
         Ok(())
@@ -1457,49 +1440,16 @@ fn group_stem(type_name: &str) -> String {
     }
 }
 
-/// Every flat id of `g`'s evaluation under `prefix`: its nodes and, inside each group node `n`, its members
-/// (`n/x`), recursively.
-pub fn flat_ids(g: &Graph, prefix: &str, out: &mut BTreeSet<String>) {
-    for (id, n) in &g.nodes {
-        let fid = format!("{prefix}{id}");
-        if let Some(def) = g.group(&n.type_name) {
-            flat_ids(&def.graph, &format!("{fid}/"), out);
-        }
-        out.insert(fid);
-    }
-}
-
-/// The flat ids of every group node of `g` (nested ones too).
-fn group_ids(g: &Graph, prefix: &str, out: &mut BTreeSet<String>) {
-    for (id, n) in &g.nodes {
-        if let Some(def) = g.group(&n.type_name) {
-            let fid = format!("{prefix}{id}");
-            group_ids(&def.graph, &format!("{fid}/"), out);
-            out.insert(fid);
-        }
-    }
-}
-
 /// The evaluated members (flat ids, nested groups' members included) of the group node at flat id `fid`.
 pub fn leaf_members(root: &Graph, fid: &str) -> Vec<String> {
-    fn leaves(g: &Graph, prefix: &str, out: &mut Vec<String>) {
-        for (id, n) in &g.nodes {
-            let f = format!("{prefix}{id}");
-            match g.group(&n.type_name) {
-                Some(d) => leaves(&d.graph, &format!("{f}/"), out),
-                None => out.push(f),
-            }
-        }
-    }
-    let mut g = root;
-    for seg in fid.split('/') {
-        let Some(def) = g.nodes.get(seg).and_then(|n| g.group(&n.type_name)) else {
-            return Vec::new();
-        };
-        g = &def.graph;
-    }
-    let mut out = Vec::new();
-    leaves(g, &format!("{fid}/"), &mut out);
+    let prefix = format!("{fid}/");
+    let mut out: Vec<String> = root
+        .flat_ids()
+        .into_iter()
+        .filter(|(id, is_group)| !is_group && id.starts_with(&prefix))
+        .map(|(id, _)| id)
+        .collect();
+    out.sort();
     out
 }
 

@@ -138,12 +138,10 @@ fn run(
         }));
         let _ = out.send(FromWorker::Started(gen));
         wake();
-        // Every node is a target (not only the sinks), so that a group's members that feed none of its outputs
-        // are evaluated too.
-        let targets: Vec<String> = job.graph.nodes.keys().cloned().collect();
+        // All sinks of the graph with its groups inlined (a group's members that feed none of its outputs too).
         let res = match &pool {
-            Ok(p) => p.install(|| ev.evaluate(&job.graph, &targets)),
-            Err(_) => ev.evaluate(&job.graph, &targets),
+            Ok(p) => p.install(|| ev.evaluate(&job.graph, &[])),
+            Err(_) => ev.evaluate(&job.graph, &[]),
         };
         let _ = out.send(FromWorker::Done(gen, res.map_err(|e| e.to_string())));
         wake();

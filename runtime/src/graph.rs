@@ -988,7 +988,9 @@ impl Graph {
             .node_info(registry, &type_name)
             .ok_or_else(|| format!("--set {lhs}: unknown or invalid node type `{type_name}`"))?;
         if param == "type" && info.param_spec("type").is_none() {
-            return self.set_type(registry, id, value, lhs);
+            return self
+                .set_type(registry, id, value)
+                .map_err(|e| format!("--set {lhs}={value}: {e}"));
         }
         let spec = self
             .param_spec_of(registry, &type_name, param)
@@ -1016,16 +1018,16 @@ impl Graph {
         Ok(())
     }
 
-    /// Swap node `id` to `type_name` (a registered type or a group), keeping the params the new type has.
-    fn set_type(
+    /// Swap node `id` to `type_name` (a registered type or a group), keeping the params the new type has (and
+    /// dropping `bypass` for a group, which cannot be bypassed). On error the node is left as it was.
+    pub fn set_type(
         &mut self,
         registry: &Registry,
         id: &str,
         type_name: &str,
-        lhs: &str,
     ) -> Result<(), String> {
         let Some(node) = self.nodes.get_mut(id) else {
-            return Err(format!("--set {lhs}: no node `{id}`"));
+            return Err(format!("no node `{id}`"));
         };
         let old = std::mem::replace(&mut node.type_name, type_name.to_string());
         self.refresh_groups();
@@ -1048,7 +1050,7 @@ impl Graph {
                 node.type_name = old;
             }
             self.refresh_groups();
-            return Err(format!("--set {lhs}={type_name}: {e}"));
+            return Err(e);
         }
         let keep: BTreeMap<String, ParamValue> = self.nodes[id]
             .params
@@ -1058,6 +1060,7 @@ impl Graph {
             .collect();
         if let Some(node) = self.nodes.get_mut(id) {
             node.params = keep;
+            node.bypass &= !is_group_type(type_name);
         }
         Ok(())
     }

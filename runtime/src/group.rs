@@ -152,28 +152,12 @@ pub fn intern(s: &str) -> &'static str {
     n
 }
 
-/// Folders searched for a group referenced from a graph in `base_dir`, in order.
+/// Folders searched for a group referenced from a graph in `base_dir`, in order: `base_dir`, then `groups/` in it
+/// and in each of its parent folders, then the folders of `T4D_GROUP_PATH`.
 pub fn search_dirs(base_dir: &Path) -> Vec<PathBuf> {
-    let mut dirs = vec![base_dir.to_path_buf()];
     let abs = std::path::absolute(base_dir).unwrap_or_else(|_| base_dir.to_path_buf());
-    let mut rel = base_dir.to_path_buf();
-    for a in abs.ancestors() {
-        // Keep the spelling relative to `base_dir` for messages while it lasts.
-        let d = if rel.as_os_str().is_empty() || rel.is_absolute() {
-            a.join("groups")
-        } else {
-            rel.join("groups")
-        };
-        dirs.push(d);
-        rel = if rel.as_os_str().is_empty() || rel.is_absolute() {
-            PathBuf::new()
-        } else {
-            rel.join("..")
-        };
-        if rel.components().count() > 8 {
-            rel = PathBuf::new();
-        }
-    }
+    let mut dirs = vec![base_dir.to_path_buf()];
+    dirs.extend(abs.ancestors().map(|a| a.join("groups")));
     if let Some(extra) = std::env::var_os("T4D_GROUP_PATH") {
         dirs.extend(std::env::split_paths(&extra).filter(|p| !p.as_os_str().is_empty()));
     }
@@ -416,6 +400,21 @@ impl Graph {
     /// Types that can replace node `id` (same port names and types): registered types, and the groups found
     /// from this graph's folder ([`discover_near`]). Sorted, the node's own type excluded.
     pub fn swap_candidates(&self, registry: &Registry, id: &str) -> Vec<String> {
+        let found: Vec<(String, NodeInfo)> = discover_near(&self.base_dir)
+            .into_iter()
+            .filter_map(|(t, _)| Some((t.clone(), load_info(&t, &self.base_dir, registry).ok()?)))
+            .collect();
+        self.swap_candidates_among(registry, id, found.iter().map(|(t, i)| (t.as_str(), i)))
+    }
+
+    /// [`Graph::swap_candidates`] among registered types and the given groups (type name, node type), for a
+    /// caller that keeps the groups it found (the editor).
+    pub fn swap_candidates_among<'a>(
+        &self,
+        registry: &Registry,
+        id: &str,
+        groups: impl IntoIterator<Item = (&'a str, &'a NodeInfo)>,
+    ) -> Vec<String> {
         let Some(n) = self.nodes.get(id) else {
             return vec![];
         };
@@ -429,15 +428,36 @@ impl Graph {
             .infos()
             .filter(|i| i.signature() == sig)
             .map(|i| i.type_name.to_string())
+            .chain(
+                groups
+                    .into_iter()
+                    .filter(|(_, i)| i.signature() == sig)
+                    .map(|(t, _)| t.to_string()),
+            )
             .collect();
-        for (t, _) in discover_near(&self.base_dir) {
-            if load_info(&t, &self.base_dir, registry).is_ok_and(|i| i.signature() == sig) {
-                out.push(t);
-            }
-        }
         out.retain(|t| t != &n.type_name);
         out.sort();
         out.dedup();
+        out
+    }
+
+    /// The ids evaluation gives this graph's nodes, each with whether it is a group: a group node `g`'s members
+    /// are `g/x` (`g/h/x` inside a nested group `h`), as [`Graph::flatten`] names them. A group that did not load
+    /// contributes only its own id.
+    pub fn flat_ids(&self) -> Vec<(String, bool)> {
+        let mut out = Vec::new();
+        for (id, n) in &self.nodes {
+            let is_group = is_group_type(&n.type_name);
+            if let Some(def) = self.group(&n.type_name) {
+                out.extend(
+                    def.graph
+                        .flat_ids()
+                        .into_iter()
+                        .map(|(m, g)| (format!("{id}/{m}"), g)),
+                );
+            }
+            out.push((id.clone(), is_group));
+        }
         out
     }
 
