@@ -1226,7 +1226,7 @@ impl EditorModel {
             Event::Failed { error, .. } => s.badge = Badge::Error(error.clone()),
             Event::Blocked { by, .. } => s.badge = Badge::Blocked { by: by.clone() },
             Event::Cancelled { .. } => s.badge = Badge::Cancelled,
-            Event::Warning { .. } => {}
+            Event::Warning { .. } | Event::Loaded { .. } => {}
         }
     }
 

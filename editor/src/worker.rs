@@ -142,10 +142,38 @@ fn run(
         let res = match &pool {
             Ok(p) => p.install(|| ev.evaluate(&job.graph, &[])),
             Err(_) => ev.evaluate(&job.graph, &[]),
-        };
+        }
+        .map(|r| load_outputs(&ev, r));
         let _ = out.send(FromWorker::Done(gen, res.map_err(|e| e.to_string())));
         wake();
     }
+}
+
+/// The viewport shows any node's outputs: load those a disk-cache hit left on disk, here on the worker thread
+/// (the evaluation itself reads only what cooking nodes need). An output that cannot be read is left out (its
+/// node shows its summary only) and reported as a warning event.
+fn load_outputs(ev: &Evaluator, mut res: EvalResult) -> EvalResult {
+    let missing: Vec<(String, String)> = res
+        .nodes
+        .iter()
+        .flat_map(|(id, n)| {
+            n.meta
+                .keys()
+                .filter(|p| !n.outputs.contains_key(*p))
+                .map(move |p| (id.clone(), p.clone()))
+        })
+        .collect();
+    for (id, port) in missing {
+        match ev.value(&res, &id, &port) {
+            Ok(v) => {
+                if let Some(n) = res.nodes.get_mut(&id) {
+                    n.outputs.insert(port, v);
+                }
+            }
+            Err(message) => ev.events().emit(Event::Warning { node: id, message }),
+        }
+    }
+    res
 }
 
 /// Give the calling thread the lowest CPU priority (nice 19), so that on a machine with few cores the UI

@@ -432,6 +432,32 @@ impl PortValue for Metrics {
             .collect::<Vec<_>>()
             .join(", ")
     }
+    /// The values by name (not the series): reports, and a disk-cache hit (which keeps them in its manifest),
+    /// read them without decoding the value. A value that is not finite is `null`.
+    fn details(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(&self.values).ok()
+    }
+}
+
+impl Metrics {
+    /// The values of a metrics output from what is known of it without its data ([`PortValue::details`]; the
+    /// series stay empty).
+    pub fn from_meta(meta: &t4d_runtime::OutputMeta) -> Option<Metrics> {
+        if meta.ty != PortType::Metrics {
+            return None;
+        }
+        let values = meta
+            .details
+            .as_deref()?
+            .as_object()?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_f64().unwrap_or(f64::NAN)))
+            .collect();
+        Some(Metrics {
+            values,
+            series: Default::default(),
+        })
+    }
 }
 
 /// Register every value type with the runtime (for disk-cache decoding).

@@ -1,24 +1,31 @@
 //! Two-level cache of node outputs: in memory (shared values) and on disk (content-checked files).
 //!
-//! Disk entries are `<dir>/<k0k1>/<key>.t4d` with a header (magic, format, entry kind, the full key, node type,
-//! node version, payload length, blake3 checksum) followed by the payload. An entry whose key is not the one
-//! looked up (a file copied over another's) is a miss, reported as such. They are written to a temporary file and renamed,
-//! so a reader never sees half an entry; an entry whose header, length or checksum does not match is ignored
-//! (and so recomputed), never trusted.
+//! Disk entries are `<dir>/<k0k1>/<key>.t4d`. A header (magic, format, entry kind, the full key, node type,
+//! node version, section length, blake3 checksum of the section) is followed by the section and, for node
+//! outputs, the outputs' encodings. The section of a node entry is its *manifest*: per output its port type,
+//! content digest, summary, details and byte range, plus the files the cook wrote and read. A hit needs only the
+//! manifest ([`Cache::get_manifest`]); an output's bytes are read when it is needed ([`Cache::load_output`]) and
+//! checked against the digest in the manifest. An entry whose key is not the one looked up (a file copied over
+//! another's) is a miss, reported as such. Entries are written to a temporary file and renamed, so a reader
+//! never sees half an entry; an entry whose header, length or checksum does not match is ignored (and so
+//! recomputed), never trusted.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs;
-use std::io::Write;
+use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use crate::digest::Digest;
-use crate::port::{PortType, Value};
+use crate::port::{OutputMeta, PortType, Value};
 use crate::registry::Registry;
 
 const MAGIC: &[u8; 8] = b"T4DCACHE";
 /// Bumped when the on-disk layout changes.
-pub const DISK_FORMAT: u32 = 2;
+pub const DISK_FORMAT: u32 = 3;
+/// The layout before manifests (one bincode payload of every output's bytes): still read, and migrated on its
+/// first hit. Blobs are laid out the same in both.
+const LEGACY_FORMAT: u32 = 2;
 const KIND_OUTPUTS: u8 = 0;
 const KIND_BLOB: u8 = 1;
 
@@ -36,15 +43,60 @@ pub struct Entry {
 impl Entry {
     /// Whether every file the cook wrote is still there with the same content.
     pub fn files_intact(&self) -> bool {
-        self.written
-            .iter()
-            .all(|(p, d)| fs::read(p).map(|b| Digest::of(&b) == *d).unwrap_or(false))
+        written_intact(&self.written)
     }
 }
 
-#[derive(serde::Serialize, serde::Deserialize)]
-struct DiskOutputs {
+fn written_intact(written: &[(PathBuf, Digest)]) -> bool {
+    written
+        .iter()
+        .all(|(p, d)| fs::read(p).map(|b| Digest::of(&b) == *d).unwrap_or(false))
+}
+
+/// A disk entry's manifest: what a node's cook produced, without the data.
+#[derive(Clone, Debug)]
+pub struct Manifest {
+    pub outputs: BTreeMap<String, OutputMeta>,
+    /// Files the cook wrote, with their content digests at the time.
+    pub written: Vec<(PathBuf, Digest)>,
+    /// Files the cook read beyond its path params, with their state at the time.
+    pub read: Vec<(PathBuf, Digest)>,
+    /// Outputs decoded while reading the entry (an entry of the older format, which holds no summaries, is
+    /// decoded whole and rewritten in the current one).
+    pub loaded: BTreeMap<String, Value>,
+}
+
+impl Manifest {
+    /// Whether every file the cook wrote is still there with the same content.
+    pub fn files_intact(&self) -> bool {
+        written_intact(&self.written)
+    }
+}
+
+/// A format-2 node entry's payload.
+#[derive(serde::Deserialize)]
+struct LegacyOutputs {
     outputs: Vec<(String, PortType, Vec<u8>)>,
+    written: Vec<(String, Digest)>,
+    read: Vec<(String, Digest)>,
+}
+
+/// One output in a manifest; its bytes are `[offset, offset + len)` after the manifest.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct DiskOutput {
+    name: String,
+    ty: PortType,
+    digest: Digest,
+    summary: String,
+    /// JSON text (bincode cannot carry a `serde_json::Value`).
+    details: Option<String>,
+    offset: u64,
+    len: u64,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct DiskManifest {
+    outputs: Vec<DiskOutput>,
     written: Vec<(String, Digest)>,
     read: Vec<(String, Digest)>,
 }
@@ -54,14 +106,18 @@ struct DiskOutputs {
 pub enum DiskMiss {
     Absent,
     Corrupt(String),
+    /// An entry of the older format (its section), which [`Cache::get_manifest`] migrates.
+    Legacy(Vec<u8>),
 }
 
 /// The cache shared by evaluations (and by the editor's re-evaluations).
 pub struct Cache {
     memory: Mutex<HashMap<Digest, Entry>>,
+    /// Single outputs loaded from disk entries that hit without loading (by entry key and port).
+    loaded: Mutex<HashMap<(Digest, String), Value>>,
     blobs: Mutex<HashMap<Digest, Arc<Vec<u8>>>>,
     disk: Option<PathBuf>,
-    /// Corrupt disk entries seen (for reports and tests).
+    /// Corrupt disk entries seen, each once (for reports and tests).
     pub corrupt_seen: Mutex<Vec<PathBuf>>,
     write_failures: std::sync::atomic::AtomicUsize,
 }
@@ -71,6 +127,7 @@ impl Cache {
     pub fn memory_only() -> Self {
         Cache {
             memory: Mutex::default(),
+            loaded: Mutex::default(),
             blobs: Mutex::default(),
             disk: None,
             corrupt_seen: Mutex::default(),
@@ -100,9 +157,37 @@ impl Cache {
         }
     }
 
+    /// One output of an entry, if it is in memory (a whole entry, or an output loaded on its own).
+    pub fn get_memory_output(&self, key: &Digest, port: &str) -> Option<Value> {
+        if let Some(v) = self
+            .memory
+            .lock()
+            .ok()?
+            .get(key)
+            .and_then(|e| e.outputs.get(port).cloned())
+        {
+            return Some(v);
+        }
+        self.loaded
+            .lock()
+            .ok()?
+            .get(&(*key, port.to_string()))
+            .cloned()
+    }
+
+    /// Keep one output loaded from disk in memory.
+    pub fn put_memory_output(&self, key: Digest, port: &str, value: Value) {
+        if let Ok(mut m) = self.loaded.lock() {
+            m.insert((key, port.to_string()), value);
+        }
+    }
+
     /// Drop all in-memory entries (the disk stays).
     pub fn clear_memory(&self) {
         if let Ok(mut m) = self.memory.lock() {
+            m.clear();
+        }
+        if let Ok(mut m) = self.loaded.lock() {
             m.clear();
         }
         if let Ok(mut b) = self.blobs.lock() {
@@ -141,40 +226,219 @@ impl Cache {
             == 0
     }
 
-    /// Write a node's outputs to disk. An error is returned for the caller to report; the memory cache still
-    /// holds the result, so the evaluation goes on.
+    /// Write a node's outputs to disk: the manifest (meta of each output, the files written and read), then the
+    /// encodings. An error is returned for the caller to report; the memory cache still holds the result, so the
+    /// evaluation goes on.
     pub fn put_disk(
         &self,
         key: &Digest,
         type_name: &str,
         version: u32,
-        outputs: &[(String, PortType, &[u8])],
+        outputs: &[(String, OutputMeta, &[u8])],
         written: &[(PathBuf, Digest)],
         read: &[(PathBuf, Digest)],
     ) -> Result<(), String> {
         let Some(path) = self.entry_path(key) else {
             return Ok(());
         };
-        let payload = DiskOutputs {
-            outputs: outputs
-                .iter()
-                .map(|(n, t, b)| (n.clone(), *t, b.to_vec()))
-                .collect(),
-            written: written
-                .iter()
+        let mut offset = 0u64;
+        let mut disk_outputs = Vec::with_capacity(outputs.len());
+        for (name, meta, bytes) in outputs {
+            disk_outputs.push(DiskOutput {
+                name: name.clone(),
+                ty: meta.ty,
+                digest: meta.digest,
+                summary: meta.summary.to_string(),
+                details: match &meta.details {
+                    Some(d) => Some(serde_json::to_string(d.as_ref()).map_err(|e| e.to_string())?),
+                    None => None,
+                },
+                offset,
+                len: bytes.len() as u64,
+            });
+            offset += bytes.len() as u64;
+        }
+        let paths = |v: &[(PathBuf, Digest)]| -> Vec<(String, Digest)> {
+            v.iter()
                 .map(|(p, d)| (p.to_string_lossy().into_owned(), *d))
-                .collect(),
-            read: read
-                .iter()
-                .map(|(p, d)| (p.to_string_lossy().into_owned(), *d))
-                .collect(),
+                .collect()
         };
-        let bytes = bincode::serialize(&payload).map_err(|e| e.to_string())?;
-        write_entry(&path, KIND_OUTPUTS, key, type_name, version, &bytes)
-            .map_err(|e| format!("{}: {e}", path.display()))
+        let manifest = DiskManifest {
+            outputs: disk_outputs,
+            written: paths(written),
+            read: paths(read),
+        };
+        let section = bincode::serialize(&manifest).map_err(|e| e.to_string())?;
+        let data: Vec<&[u8]> = outputs.iter().map(|(_, _, b)| *b).collect();
+        write_entry(
+            &path,
+            KIND_OUTPUTS,
+            key,
+            type_name,
+            version,
+            &section,
+            &data,
+        )
+        .map_err(|e| format!("{}: {e}", path.display()))
     }
 
-    /// Read a node's outputs from disk, decoding each value with the registry's codecs.
+    /// Read a node entry's manifest (not its data): enough for a cache hit. An entry of the older format is
+    /// decoded whole (its values are in [`Manifest::loaded`]) and rewritten in the current one.
+    pub fn get_manifest(
+        &self,
+        key: &Digest,
+        type_name: &str,
+        version: u32,
+        registry: &Registry,
+    ) -> Result<Manifest, DiskMiss> {
+        let (m, _, _) = match self.read_manifest(key, type_name, version) {
+            Err(DiskMiss::Legacy(section)) => {
+                return self.migrate(key, type_name, version, &section, registry)
+            }
+            r => r?,
+        };
+        let outputs = m
+            .outputs
+            .iter()
+            .map(|o| {
+                let details = match &o.details {
+                    Some(text) => Some(Arc::new(serde_json::from_str(text).map_err(|e| {
+                        DiskMiss::Corrupt(format!("details of output `{}`: {e}", o.name))
+                    })?)),
+                    None => None,
+                };
+                Ok((
+                    o.name.clone(),
+                    OutputMeta {
+                        ty: o.ty,
+                        digest: o.digest,
+                        summary: o.summary.as_str().into(),
+                        details,
+                        bytes: o.len,
+                    },
+                ))
+            })
+            .collect::<Result<BTreeMap<_, _>, DiskMiss>>()?;
+        let paths = |v: Vec<(String, Digest)>| {
+            v.into_iter()
+                .map(|(p, dg)| (PathBuf::from(p), dg))
+                .collect()
+        };
+        Ok(Manifest {
+            outputs,
+            written: paths(m.written),
+            read: paths(m.read),
+            loaded: BTreeMap::new(),
+        })
+    }
+
+    /// Decode a format-2 entry and write it again in the current format.
+    fn migrate(
+        &self,
+        key: &Digest,
+        type_name: &str,
+        version: u32,
+        section: &[u8],
+        registry: &Registry,
+    ) -> Result<Manifest, DiskMiss> {
+        let path = self.entry_path(key).unwrap_or_default();
+        let corrupt = |why: String| {
+            self.note_corrupt(&path);
+            DiskMiss::Corrupt(why)
+        };
+        let old: LegacyOutputs =
+            bincode::deserialize(section).map_err(|e| corrupt(e.to_string()))?;
+        let mut loaded = BTreeMap::new();
+        for (name, ty, bytes) in &old.outputs {
+            let v = registry
+                .decode(*ty, bytes)
+                .map_err(|e| corrupt(e.to_string()))?;
+            loaded.insert(name.clone(), v);
+        }
+        let paths = |v: Vec<(String, Digest)>| -> Vec<(PathBuf, Digest)> {
+            v.into_iter()
+                .map(|(p, dg)| (PathBuf::from(p), dg))
+                .collect()
+        };
+        let (written, read) = (paths(old.written), paths(old.read));
+        let outs: Vec<(String, OutputMeta, &[u8])> = old
+            .outputs
+            .iter()
+            .filter_map(|(name, _, bytes)| {
+                Some((name.clone(), loaded.get(name)?.meta(), bytes.as_slice()))
+            })
+            .collect();
+        // Best effort: an entry that cannot be rewritten is read the old way again next time.
+        let _ = self.put_disk(key, type_name, version, &outs, &written, &read);
+        Ok(Manifest {
+            outputs: loaded.iter().map(|(k, v)| (k.clone(), v.meta())).collect(),
+            written,
+            read,
+            loaded,
+        })
+    }
+
+    /// The manifest, the open file and the offset of the data after it.
+    fn read_manifest(
+        &self,
+        key: &Digest,
+        type_name: &str,
+        version: u32,
+    ) -> Result<(DiskManifest, fs::File, u64), DiskMiss> {
+        let Some(path) = self.entry_path(key) else {
+            return Err(DiskMiss::Absent);
+        };
+        let read = open_entry(&path, KIND_OUTPUTS, key, type_name, version).and_then(
+            |(format, section, file, data_start)| {
+                if format == LEGACY_FORMAT {
+                    return Err(DiskMiss::Legacy(section));
+                }
+                bincode::deserialize::<DiskManifest>(&section)
+                    .map(|m| (m, file, data_start))
+                    .map_err(|e| DiskMiss::Corrupt(e.to_string()))
+            },
+        );
+        if let Err(DiskMiss::Corrupt(_)) = &read {
+            self.note_corrupt(&path);
+        }
+        read
+    }
+
+    /// Read and decode one output of a node entry, checking its bytes against the manifest's digest.
+    pub fn load_output(
+        &self,
+        key: &Digest,
+        type_name: &str,
+        version: u32,
+        port: &str,
+        registry: &Registry,
+    ) -> Result<Value, DiskMiss> {
+        let (m, mut file, data_start) = self.read_manifest(key, type_name, version)?;
+        let path = self.entry_path(key).unwrap_or_default();
+        let corrupt = |why: String| {
+            self.note_corrupt(&path);
+            DiskMiss::Corrupt(why)
+        };
+        let Some(o) = m.outputs.iter().find(|o| o.name == port) else {
+            return Err(DiskMiss::Absent);
+        };
+        let len = usize::try_from(o.len).map_err(|e| corrupt(e.to_string()))?;
+        let mut bytes = vec![0u8; len];
+        file.seek(SeekFrom::Start(data_start + o.offset))
+            .and_then(|_| file.read_exact(&mut bytes))
+            .map_err(|e| corrupt(format!("output `{port}`: {e}")))?;
+        let v = registry
+            .decode(o.ty, &bytes)
+            .map_err(|e| corrupt(e.to_string()))?;
+        if v.digest() != o.digest {
+            return Err(corrupt(format!(
+                "checksum mismatch: output `{port}` does not match its digest"
+            )));
+        }
+        Ok(v)
+    }
+
+    /// Read and decode every output of a node entry.
     pub fn get_disk(
         &self,
         key: &Digest,
@@ -182,52 +446,29 @@ impl Cache {
         version: u32,
         registry: &Registry,
     ) -> Result<Entry, DiskMiss> {
-        let Some(path) = self.entry_path(key) else {
-            return Err(DiskMiss::Absent);
-        };
-        let payload = match read_entry(&path, KIND_OUTPUTS, key, type_name, version) {
-            Ok(p) => p,
-            Err(DiskMiss::Absent) => return Err(DiskMiss::Absent),
-            Err(e) => {
-                self.note_corrupt(&path);
-                return Err(e);
-            }
-        };
-        let decoded: Result<DiskOutputs, _> = bincode::deserialize(&payload);
-        let d = match decoded {
-            Ok(d) => d,
-            Err(e) => {
-                self.note_corrupt(&path);
-                return Err(DiskMiss::Corrupt(e.to_string()));
-            }
-        };
-        let mut outputs = BTreeMap::new();
-        for (name, ty, bytes) in d.outputs {
-            match registry.decode(ty, &bytes) {
-                Ok(v) => {
-                    outputs.insert(name, v);
-                }
-                Err(e) => {
-                    self.note_corrupt(&path);
-                    return Err(DiskMiss::Corrupt(e.to_string()));
-                }
-            }
+        let m = self.get_manifest(key, type_name, version, registry)?;
+        let mut outputs = m.loaded.clone();
+        for name in m.outputs.keys().filter(|n| !m.loaded.contains_key(*n)) {
+            let v = self
+                .load_output(key, type_name, version, name, registry)
+                .map_err(|e| match e {
+                    DiskMiss::Absent => DiskMiss::Corrupt(format!("output `{name}` vanished")),
+                    e => e,
+                })?;
+            outputs.insert(name.clone(), v);
         }
-        let paths = |v: Vec<(String, Digest)>| {
-            v.into_iter()
-                .map(|(p, dg)| (PathBuf::from(p), dg))
-                .collect()
-        };
         Ok(Entry {
             outputs,
-            written: paths(d.written),
-            read: paths(d.read),
+            written: m.written,
+            read: m.read,
         })
     }
 
     fn note_corrupt(&self, path: &Path) {
         if let Ok(mut c) = self.corrupt_seen.lock() {
-            c.push(path.to_path_buf());
+            if !c.iter().any(|p| p == path) {
+                c.push(path.to_path_buf());
+            }
         }
     }
 
@@ -258,24 +499,28 @@ impl Cache {
             m.insert(*key, Arc::new(bytes.to_vec()));
         }
         match self.entry_path(key) {
-            Some(path) => write_entry(&path, KIND_BLOB, key, "blob", 0, bytes)
+            Some(path) => write_entry(&path, KIND_BLOB, key, "blob", 0, bytes, &[])
                 .map_err(|e| format!("{}: {e}", path.display())),
             None => Ok(()),
         }
     }
 }
 
+/// Write an entry: header, `section` (length and checksum in the header), then `data` (checked by the section's
+/// own digests, if any).
 fn write_entry(
     path: &Path,
     kind: u8,
     key: &Digest,
     type_name: &str,
     version: u32,
-    payload: &[u8],
+    section: &[u8],
+    data: &[&[u8]],
 ) -> std::io::Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));
     fs::create_dir_all(dir)?;
-    let mut buf = Vec::with_capacity(payload.len() + 96);
+    let data_len: usize = data.iter().map(|d| d.len()).sum();
+    let mut buf = Vec::with_capacity(section.len() + data_len + 96);
     buf.extend_from_slice(MAGIC);
     buf.extend_from_slice(&DISK_FORMAT.to_le_bytes());
     buf.push(kind);
@@ -283,21 +528,25 @@ fn write_entry(
     buf.extend_from_slice(&(type_name.len() as u32).to_le_bytes());
     buf.extend_from_slice(type_name.as_bytes());
     buf.extend_from_slice(&version.to_le_bytes());
-    buf.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    buf.extend_from_slice(&Digest::of(payload).0);
-    buf.extend_from_slice(payload);
+    buf.extend_from_slice(&(section.len() as u64).to_le_bytes());
+    buf.extend_from_slice(&Digest::of(section).0);
+    buf.extend_from_slice(section);
+    for d in data {
+        buf.extend_from_slice(d);
+    }
     crate::write_atomic(path, &buf)
 }
 
-fn read_entry(
+/// Open an entry and check its header and section: the section, the file, and the offset after the section.
+fn open_entry(
     path: &Path,
     kind: u8,
     key: &Digest,
     type_name: &str,
     version: u32,
-) -> Result<Vec<u8>, DiskMiss> {
-    let bytes = match fs::read(path) {
-        Ok(b) => b,
+) -> Result<(u32, Vec<u8>, fs::File, u64), DiskMiss> {
+    let mut file = match fs::File::open(path) {
+        Ok(f) => f,
         Err(e)
             if matches!(
                 e.kind(),
@@ -309,11 +558,17 @@ fn read_entry(
         Err(e) => return Err(DiskMiss::Corrupt(e.to_string())),
     };
     let bad = |m: &str| DiskMiss::Corrupt(m.to_string());
-    let mut r = Reader(&bytes);
+    // The fixed part and the type name, then the section length and checksum.
+    let fixed = 8 + 4 + 1 + 32 + 4;
+    let mut head = vec![0u8; fixed];
+    file.read_exact(&mut head)
+        .map_err(|_| bad("truncated header"))?;
+    let mut r = Reader(&head);
     if r.take(8).ok_or_else(|| bad("truncated header"))? != MAGIC {
         return Err(bad("bad magic"));
     }
-    if r.u32().ok_or_else(|| bad("truncated header"))? != DISK_FORMAT {
+    let format = r.u32().ok_or_else(|| bad("truncated header"))?;
+    if format != DISK_FORMAT && format != LEGACY_FORMAT {
         return Err(bad("other disk format"));
     }
     if r.take(1).ok_or_else(|| bad("truncated header"))?[0] != kind {
@@ -323,22 +578,48 @@ fn read_entry(
         return Err(bad("the entry holds another key (copied over?)"));
     }
     let n = r.u32().ok_or_else(|| bad("truncated header"))? as usize;
+    if n != type_name.len() {
+        return Err(bad("other node type"));
+    }
+    let mut rest = vec![0u8; n + 4 + 8 + 32];
+    file.read_exact(&mut rest)
+        .map_err(|_| bad("truncated header"))?;
+    let mut r = Reader(&rest);
     if r.take(n).ok_or_else(|| bad("truncated header"))? != type_name.as_bytes() {
         return Err(bad("other node type"));
     }
     if r.u32().ok_or_else(|| bad("truncated header"))? != version {
         return Err(bad("other node version"));
     }
-    let len = r.u64().ok_or_else(|| bad("truncated header"))? as usize;
+    let len = r.u64().ok_or_else(|| bad("truncated header"))?;
     let sum = r.take(32).ok_or_else(|| bad("truncated header"))?.to_vec();
-    let payload = r.0;
-    if payload.len() != len {
-        return Err(bad("truncated payload"));
+    let file_len = file.metadata().map(|m| m.len()).unwrap_or(0);
+    let start = (fixed + rest.len()) as u64;
+    if start.saturating_add(len) > file_len {
+        return Err(bad("truncated section"));
     }
-    if Digest::of(payload).0.as_slice() != sum.as_slice() {
+    let mut section = vec![0u8; len as usize];
+    file.read_exact(&mut section)
+        .map_err(|_| bad("truncated section"))?;
+    if Digest::of(&section).0.as_slice() != sum.as_slice() {
         return Err(bad("checksum mismatch"));
     }
-    Ok(payload.to_vec())
+    Ok((format, section, file, start + len))
+}
+
+/// Read a whole-section entry (a blob): the section, with nothing after it.
+fn read_entry(
+    path: &Path,
+    kind: u8,
+    key: &Digest,
+    type_name: &str,
+    version: u32,
+) -> Result<Vec<u8>, DiskMiss> {
+    let (_, section, file, end) = open_entry(path, kind, key, type_name, version)?;
+    if file.metadata().map(|m| m.len()).unwrap_or(0) != end {
+        return Err(DiskMiss::Corrupt("trailing bytes".into()));
+    }
+    Ok(section)
 }
 
 struct Reader<'a>(&'a [u8]);
@@ -540,6 +821,45 @@ pub fn sweep_temps(dir: &Path, depth: usize) -> Vec<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An entry of the older format (no manifest) is still a hit: decoded whole, then rewritten so that the
+    /// next hit reads the manifest only.
+    #[test]
+    fn a_format_2_entry_is_read_and_migrated() {
+        #[derive(serde::Serialize)]
+        struct Old {
+            outputs: Vec<(String, PortType, Vec<u8>)>,
+            written: Vec<(String, Digest)>,
+            read: Vec<(String, Digest)>,
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let cache = Cache::with_disk(dir.path());
+        let reg = Registry::new();
+        let key = Digest::of(b"k");
+        let (v, bytes) = Value::encode(crate::port::Scalar(2.5)).unwrap();
+        let payload = bincode::serialize(&Old {
+            outputs: vec![("out".into(), PortType::Scalar, bytes)],
+            written: vec![],
+            read: vec![],
+        })
+        .unwrap();
+        let path = cache.disk_entry_path(&key).unwrap();
+        write_entry(&path, KIND_OUTPUTS, &key, "Const", 1, &payload, &[]).unwrap();
+        let mut b = fs::read(&path).unwrap();
+        b[8..12].copy_from_slice(&LEGACY_FORMAT.to_le_bytes());
+        fs::write(&path, &b).unwrap();
+
+        let m = cache.get_manifest(&key, "Const", 1, &reg).unwrap();
+        assert_eq!(m.outputs["out"].digest, v.digest());
+        assert_eq!(m.loaded["out"].get::<crate::port::Scalar>().unwrap().0, 2.5);
+        // Rewritten: now a manifest, and the value loads on its own.
+        let m = cache.get_manifest(&key, "Const", 1, &reg).unwrap();
+        assert!(m.loaded.is_empty());
+        assert_eq!(&*m.outputs["out"].summary, "2.5");
+        let back = cache.load_output(&key, "Const", 1, "out", &reg).unwrap();
+        assert_eq!(back.digest(), v.digest());
+        assert!(cache.corrupt_seen.lock().unwrap().is_empty());
+    }
 
     #[test]
     fn temp_names_are_recognised_and_swept() {

@@ -8,6 +8,7 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Instant, SystemTime};
 
@@ -17,7 +18,7 @@ use crate::events::{CacheLevel, Event, EventSink};
 use crate::graph::{Graph, GraphErrors};
 use crate::node::{CancelToken, CookCtx, Inputs, NodeError};
 use crate::params::{ParamKind, ParamMap, ParamValue};
-use crate::port::Value;
+use crate::port::{OutputMeta, Value};
 use crate::registry::Registry;
 
 /// How a node ended in one evaluation.
@@ -62,7 +63,25 @@ pub struct NodeResult {
     /// refused to read or write a file), as opposed to bad input or params that fail the same way every time.
     pub transient: bool,
     pub key: Option<Digest>,
+    /// The outputs whose data is loaded (every output of a node that cooked or hit the memory cache; of a disk
+    /// hit, only those a cooking node or a caller needed: [`Evaluator::value`] loads the others).
     pub outputs: BTreeMap<String, Value>,
+    /// What is known of every output, loaded or not: type, digest, summary, details.
+    pub meta: BTreeMap<String, OutputMeta>,
+    /// Of a group node: the member output behind each of its outputs.
+    pub from: BTreeMap<String, (String, String)>,
+    pub timing: Timing,
+}
+
+/// Where one node's time went, in milliseconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Timing {
+    /// Computing the cache key: params, input files' contents, input digests.
+    pub hash_ms: f64,
+    /// Reading and decoding values from the disk cache (its inputs', and its own on an eager disk hit).
+    pub load_ms: f64,
+    /// Running the node's `cook`.
+    pub cook_ms: f64,
 }
 
 /// The outcome of an evaluation.
@@ -78,8 +97,23 @@ impl EvalResult {
     pub fn ok(&self) -> bool {
         self.nodes.values().all(|n| n.status.ok())
     }
+    /// A *loaded* output ([`Evaluator::value`] also loads one that a disk hit left on disk).
     pub fn output(&self, node: &str, port: &str) -> Option<&Value> {
         self.nodes.get(node)?.outputs.get(port)
+    }
+    /// What is known of an output, loaded or not.
+    pub fn meta(&self, node: &str, port: &str) -> Option<&OutputMeta> {
+        self.nodes.get(node)?.meta.get(port)
+    }
+    /// Time spent hashing, loading and cooking, summed over the nodes (group nodes are not counted twice).
+    pub fn timing(&self) -> Timing {
+        let mut t = Timing::default();
+        for r in self.nodes.values().filter(|r| r.from.is_empty()) {
+            t.hash_ms += r.timing.hash_ms;
+            t.load_ms += r.timing.load_ms;
+            t.cook_ms += r.timing.cook_ms;
+        }
+        t
     }
     /// JSON report: per node id, type, status, ms and output summaries, plus total_ms.
     pub fn report_json(&self) -> serde_json::Value {
@@ -91,7 +125,8 @@ impl EvalResult {
                     NodeStatus::Computed { ms } => *ms,
                     _ => 0.0,
                 };
-                let mut o = serde_json::json!({ "id": id, "type": r.type_name, "status": r.status.label(), "ms": ms });
+                let mut o = serde_json::json!({ "id": id, "type": r.type_name, "status": r.status.label(), "ms": ms,
+                    "hash_ms": r.timing.hash_ms, "load_ms": r.timing.load_ms });
                 if let NodeStatus::Failed { error } = &r.status {
                     o["error"] = serde_json::Value::String(error.clone());
                     o["transient"] = serde_json::Value::Bool(r.transient);
@@ -100,17 +135,19 @@ impl EvalResult {
                     o["blocked_by"] = serde_json::Value::String(by.clone());
                 }
                 let outs: serde_json::Map<String, serde_json::Value> =
-                    r.outputs.iter().map(|(k, v)| (k.clone(), serde_json::Value::String(v.summary().to_string()))).collect();
+                    r.meta.iter().map(|(k, v)| (k.clone(), serde_json::Value::String(v.summary.to_string()))).collect();
                 o["outputs"] = serde_json::Value::Object(outs);
                 let details: serde_json::Map<String, serde_json::Value> =
-                    r.outputs.iter().filter_map(|(k, v)| v.details().map(|d| (k.clone(), d.clone()))).collect();
+                    r.meta.iter().filter_map(|(k, v)| v.details.as_ref().map(|d| (k.clone(), d.as_ref().clone()))).collect();
                 if !details.is_empty() {
                     o["details"] = serde_json::Value::Object(details);
                 }
                 o
             })
             .collect();
-        serde_json::json!({ "nodes": nodes, "total_ms": self.total_ms, "ok": self.ok() })
+        let t = self.timing();
+        serde_json::json!({ "nodes": nodes, "total_ms": self.total_ms, "ok": self.ok(),
+            "hash_ms": t.hash_ms, "load_ms": t.load_ms, "cook_ms": t.cook_ms })
     }
 }
 
@@ -123,6 +160,37 @@ pub struct Evaluator {
     file_digests: Mutex<HashMap<PathBuf, (SystemTime, u64, Digest)>>,
     /// Folders already swept of killed writers' temporaries by this evaluator.
     swept: Mutex<BTreeSet<PathBuf>>,
+    /// Load every disk hit's outputs (else only those a cooking node or a caller needs).
+    eager: bool,
+    /// Load the targets' outputs on a disk hit (the caller asked for them).
+    load_targets: bool,
+}
+
+/// One input of a node: what is known of the upstream output, its data if loaded, and where to load it from.
+struct InputRef {
+    meta: OutputMeta,
+    value: Option<Value>,
+    from: String,
+    from_port: String,
+    from_type: String,
+    from_key: Option<Digest>,
+}
+
+/// The shared state of one evaluation pass.
+struct Pass<'a> {
+    ev: &'a Evaluator,
+    graph: &'a Graph,
+    inputs_of: BTreeMap<&'a str, Vec<(&'a str, &'a str, &'a str)>>,
+    dependents: HashMap<&'a str, Vec<&'a str>>,
+    state: Mutex<HashMap<&'a str, usize>>,
+    results: Mutex<BTreeMap<String, NodeResult>>,
+    input_files: Mutex<BTreeSet<PathBuf>>,
+    /// Load every disk hit's outputs.
+    eager: bool,
+    /// Nodes whose outputs a disk hit loads (the targets, when the caller wants them).
+    load: BTreeSet<&'a str>,
+    /// Set when a value a lazy disk hit promised cannot be read: the pass is run again, eagerly.
+    restart: &'a AtomicBool,
 }
 
 impl Evaluator {
@@ -134,7 +202,22 @@ impl Evaluator {
             cancel: CancelToken::new(),
             file_digests: Mutex::default(),
             swept: Mutex::default(),
+            eager: false,
+            load_targets: true,
         }
+    }
+    /// Whether a disk hit of a target loads its outputs (the default: the caller asked for them). A caller that
+    /// needs only what is known without the data (summaries, digests, metrics' details: the CLI's report) turns
+    /// it off, and a no-op re-evaluation then reads no value at all; [`Evaluator::value`] still loads any.
+    pub fn with_target_loading(mut self, load: bool) -> Self {
+        self.load_targets = load;
+        self
+    }
+    /// Load the outputs of every disk hit, as a cook would need them (the default loads only the outputs that a
+    /// node which must cook reads; [`Evaluator::value`] loads the others on demand).
+    pub fn with_eager_loading(mut self, eager: bool) -> Self {
+        self.eager = eager;
+        self
     }
     pub fn with_events(mut self, events: EventSink) -> Self {
         self.events = events;
@@ -142,6 +225,9 @@ impl Evaluator {
     }
     pub fn set_events(&mut self, events: EventSink) {
         self.events = events;
+    }
+    pub fn events(&self) -> &EventSink {
+        &self.events
     }
     /// The token that cancels the evaluation in progress (and later ones, until reset).
     pub fn cancel_token(&self) -> CancelToken {
@@ -206,9 +292,28 @@ impl Evaluator {
         Ok(res)
     }
 
-    /// Evaluate a validated graph without groups.
+    /// Evaluate a validated graph without groups. A pass that finds a disk entry it trusted unreadable when its
+    /// data is needed (corrupt or removed meanwhile) is run again eagerly, loading every disk hit, so the entry is
+    /// checked and recomputed like any corrupt one.
     fn evaluate_flat(&self, graph: &Graph, targets: &[String], start: Instant) -> EvalResult {
         self.sweep_temps(graph);
+        let restart = AtomicBool::new(false);
+        let mut res = self.evaluate_pass(graph, targets, start, self.eager, &restart);
+        if restart.load(Ordering::SeqCst) {
+            let again = AtomicBool::new(false);
+            res = self.evaluate_pass(graph, targets, start, true, &again);
+        }
+        res
+    }
+
+    fn evaluate_pass(
+        &self,
+        graph: &Graph,
+        targets: &[String],
+        start: Instant,
+        eager: bool,
+        restart: &AtomicBool,
+    ) -> EvalResult {
         // Needed set: the targets and everything upstream of them.
         let mut inputs_of: BTreeMap<&str, Vec<(&str, &str, &str)>> = BTreeMap::new(); // to_node -> (to_port, from_node, from_port)
         for w in &graph.wires {
@@ -248,34 +353,37 @@ impl Evaluator {
                 dependents.entry(u).or_default().push(n.as_str());
             }
         }
-        let results: Mutex<BTreeMap<String, NodeResult>> = Mutex::new(BTreeMap::new());
-        let input_files: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
-        let state = Mutex::new(deps_left);
         let ready: Vec<&str> = order
             .iter()
             .map(String::as_str)
             .filter(|n| inputs_of.get(n).is_none_or(|v| v.is_empty()))
             .collect();
+        let pass = Pass {
+            ev: self,
+            graph,
+            inputs_of,
+            dependents,
+            state: Mutex::new(deps_left),
+            results: Mutex::new(BTreeMap::new()),
+            input_files: Mutex::new(BTreeSet::new()),
+            eager,
+            load: if self.load_targets {
+                targets.iter().map(String::as_str).collect()
+            } else {
+                BTreeSet::new()
+            },
+            restart,
+        };
 
-        fn run<'a>(
-            ev: &'a Evaluator,
-            graph: &'a Graph,
-            node: &'a str,
-            scope: &rayon::Scope<'a>,
-            inputs_of: &'a BTreeMap<&'a str, Vec<(&'a str, &'a str, &'a str)>>,
-            dependents: &'a HashMap<&'a str, Vec<&'a str>>,
-            state: &'a Mutex<HashMap<&'a str, usize>>,
-            results: &'a Mutex<BTreeMap<String, NodeResult>>,
-            input_files: &'a Mutex<BTreeSet<PathBuf>>,
-        ) {
-            let wires = inputs_of.get(node).map(Vec::as_slice).unwrap_or(&[]);
-            let res = ev.run_node(graph, node, wires, results, input_files);
-            if let Ok(mut r) = results.lock() {
+        fn run<'a>(pass: &'a Pass<'a>, node: &'a str, scope: &rayon::Scope<'a>) {
+            let wires = pass.inputs_of.get(node).map(Vec::as_slice).unwrap_or(&[]);
+            let res = pass.ev.run_node(pass, node, wires);
+            if let Ok(mut r) = pass.results.lock() {
                 r.insert(node.to_string(), res);
             }
             let mut now_ready = Vec::new();
-            if let Ok(mut st) = state.lock() {
-                for d in dependents.get(node).into_iter().flatten() {
+            if let Ok(mut st) = pass.state.lock() {
+                for d in pass.dependents.get(node).into_iter().flatten() {
                     if let Some(c) = st.get_mut(d) {
                         *c -= 1;
                         if *c == 0 {
@@ -285,65 +393,43 @@ impl Evaluator {
                 }
             }
             for d in now_ready {
-                scope.spawn(move |s| {
-                    run(
-                        ev,
-                        graph,
-                        d,
-                        s,
-                        inputs_of,
-                        dependents,
-                        state,
-                        results,
-                        input_files,
-                    )
-                });
+                scope.spawn(move |s| run(pass, d, s));
             }
         }
 
         rayon::scope(|s| {
             for n in ready {
-                let (inputs_of, dependents, state, results, input_files) =
-                    (&inputs_of, &dependents, &state, &results, &input_files);
-                s.spawn(move |s| {
-                    run(
-                        self,
-                        graph,
-                        n,
-                        s,
-                        inputs_of,
-                        dependents,
-                        state,
-                        results,
-                        input_files,
-                    )
-                });
+                let pass = &pass;
+                s.spawn(move |s| run(pass, n, s));
             }
         });
-        let nodes = results.into_inner().unwrap_or_default();
         EvalResult {
-            nodes,
-            input_files: input_files.into_inner().unwrap_or_default(),
+            nodes: pass
+                .results
+                .lock()
+                .map(|mut r| std::mem::take(&mut *r))
+                .unwrap_or_default(),
+            input_files: pass
+                .input_files
+                .lock()
+                .map(|mut f| std::mem::take(&mut *f))
+                .unwrap_or_default(),
             total_ms: start.elapsed().as_secs_f64() * 1e3,
         }
     }
 
-    fn run_node(
-        &self,
-        graph: &Graph,
-        id: &str,
-        wires: &[(&str, &str, &str)],
-        results: &Mutex<BTreeMap<String, NodeResult>>,
-        input_files: &Mutex<BTreeSet<PathBuf>>,
-    ) -> NodeResult {
-        let decl = &graph.nodes[id];
+    fn run_node(&self, pass: &Pass, id: &str, wires: &[(&str, &str, &str)]) -> NodeResult {
+        let decl = &pass.graph.nodes[id];
         let type_name = decl.type_name.clone();
-        let result = |status, key, outputs| NodeResult {
+        let result = |status, key, outputs: BTreeMap<String, Value>| NodeResult {
             type_name: type_name.clone(),
             status,
             transient: false,
             key,
+            meta: outputs.iter().map(|(k, v)| (k.clone(), v.meta())).collect(),
             outputs,
+            from: BTreeMap::new(),
+            timing: Timing::default(),
         };
         let Some((node, info)) = self.registry.get(&decl.type_name) else {
             return result(
@@ -354,54 +440,209 @@ impl Evaluator {
                 BTreeMap::new(),
             );
         };
-        // Gather inputs; blocked if any upstream did not succeed.
-        let mut values = BTreeMap::new();
-        {
-            let Ok(r) = results.lock() else {
-                return result(
-                    NodeStatus::Failed {
-                        error: "internal: poisoned lock".into(),
-                    },
-                    None,
-                    BTreeMap::new(),
-                );
-            };
-            for (port, from, from_port) in wires {
-                match r.get(*from) {
-                    Some(up) if up.status.ok() => {
-                        if let Some(v) = up.outputs.get(*from_port) {
-                            values.insert(port.to_string(), v.clone());
+        let stop = |status: NodeStatus| {
+            self.events.emit(match &status {
+                NodeStatus::Blocked { by } => Event::Blocked {
+                    node: id.to_string(),
+                    by: by.clone(),
+                },
+                _ => Event::Cancelled {
+                    node: id.to_string(),
+                },
+            });
+            result(status, None, BTreeMap::new())
+        };
+        // A pass that will be run again says nothing more.
+        if pass.restart.load(Ordering::SeqCst) {
+            return result(NodeStatus::Cancelled, None, BTreeMap::new());
+        }
+        let mut ins = match self.gather_inputs(pass, wires) {
+            Ok(ins) => ins,
+            Err(status) => return stop(status),
+        };
+        if self.cancel.is_cancelled() {
+            return stop(NodeStatus::Cancelled);
+        }
+        let t_hash = Instant::now();
+        let keyed = self.node_key(pass, decl, info, &ins);
+        let hash_ms = t_hash.elapsed().as_secs_f64() * 1e3;
+        let (key, params) = match keyed {
+            Ok(k) => k,
+            Err(error) => {
+                self.events.emit(Event::Failed {
+                    node: id.to_string(),
+                    error: error.clone(),
+                });
+                let mut r = result(NodeStatus::Failed { error }, None, BTreeMap::new());
+                r.timing.hash_ms = hash_ms;
+                return r;
+            }
+        };
+        let hit = |level: CacheLevel, outputs: BTreeMap<String, Value>| {
+            self.events.emit(Event::CacheHit {
+                node: id.to_string(),
+                level,
+            });
+            result(NodeStatus::Cached { level }, Some(key), outputs)
+        };
+
+        // Bypass: pass the first input of each output's type through.
+        if decl.bypass {
+            let mut r = result(
+                NodeStatus::Cached {
+                    level: CacheLevel::Memory,
+                },
+                Some(key),
+                BTreeMap::new(),
+            );
+            for o in &info.outputs {
+                match info
+                    .inputs
+                    .iter()
+                    .find(|i| i.ty == o.ty)
+                    .and_then(|i| ins.get(i.name))
+                {
+                    Some(i) => {
+                        r.meta.insert(o.name.to_string(), i.meta.clone());
+                        if let Some(v) = &i.value {
+                            r.outputs.insert(o.name.to_string(), v.clone());
                         }
                     }
-                    Some(up) => {
-                        let by = match &up.status {
-                            NodeStatus::Blocked { by } => by.clone(),
-                            _ => from.to_string(),
-                        };
-                        drop(r);
-                        if up_status_cancelled(results, from) || self.cancel.is_cancelled() {
-                            self.events.emit(Event::Cancelled {
-                                node: id.to_string(),
-                            });
-                            return result(NodeStatus::Cancelled, None, BTreeMap::new());
-                        }
-                        self.events.emit(Event::Blocked {
+                    None => {
+                        let error = format!(
+                            "cannot bypass: no connected input of type {} for output `{}`",
+                            o.ty, o.name
+                        );
+                        self.events.emit(Event::Failed {
                             node: id.to_string(),
-                            by: by.clone(),
+                            error: error.clone(),
                         });
-                        return result(NodeStatus::Blocked { by }, None, BTreeMap::new());
+                        return result(NodeStatus::Failed { error }, Some(key), BTreeMap::new());
                     }
-                    None => {}
+                }
+            }
+            self.events.emit(Event::CacheHit {
+                node: id.to_string(),
+                level: CacheLevel::Memory,
+            });
+            r.timing.hash_ms = hash_ms;
+            return r;
+        }
+
+        let note_reads = |read: &[(PathBuf, Digest)]| {
+            if let Ok(mut f) = pass.input_files.lock() {
+                f.extend(read.iter().map(|(p, _)| p.clone()));
+            }
+        };
+        if let Some(e) = self
+            .cache
+            .get_memory(&key)
+            .filter(|e| e.files_intact() && self.reads_intact(&e.read))
+        {
+            note_reads(&e.read);
+            let mut r = hit(CacheLevel::Memory, e.outputs);
+            r.timing.hash_ms = hash_ms;
+            return r;
+        }
+        let t_load = Instant::now();
+        if let Some((outputs, meta)) = self.disk_hit(pass, id, info, key, &note_reads) {
+            let mut r = hit(CacheLevel::Disk, outputs);
+            r.meta = meta;
+            r.timing = Timing {
+                hash_ms,
+                load_ms: t_load.elapsed().as_secs_f64() * 1e3,
+                cook_ms: 0.0,
+            };
+            return r;
+        }
+
+        // Cook: every input's data is needed now.
+        for (port, i) in ins.iter_mut() {
+            if i.value.is_none() {
+                match self.load_upstream(i) {
+                    Ok(v) => i.value = Some(v),
+                    Err(why) => {
+                        self.events.emit(Event::Warning {
+                            node: id.to_string(),
+                            message: format!(
+                                "input `{port}`: the cached value of `{}` is unreadable ({why}); evaluating again",
+                                i.from
+                            ),
+                        });
+                        pass.restart.store(true, Ordering::SeqCst);
+                        return result(NodeStatus::Cancelled, None, BTreeMap::new());
+                    }
                 }
             }
         }
-        if self.cancel.is_cancelled() {
-            self.events.emit(Event::Cancelled {
-                node: id.to_string(),
+        let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
+        let values = ins
+            .into_iter()
+            .filter_map(|(port, i)| i.value.map(|v| (port, v)))
+            .collect();
+        let mut r = self.cook_and_store(pass, id, node, info, key, params, values);
+        r.timing.hash_ms = hash_ms;
+        r.timing.load_ms = load_ms;
+        r
+    }
+
+    /// The inputs of a node from its upstream results (meta always, data when loaded); Err with the status to
+    /// end with when an upstream node did not succeed.
+    fn gather_inputs(
+        &self,
+        pass: &Pass,
+        wires: &[(&str, &str, &str)],
+    ) -> Result<BTreeMap<String, InputRef>, NodeStatus> {
+        let Ok(r) = pass.results.lock() else {
+            return Err(NodeStatus::Failed {
+                error: "internal: poisoned lock".into(),
             });
-            return result(NodeStatus::Cancelled, None, BTreeMap::new());
+        };
+        let mut ins = BTreeMap::new();
+        for (port, from, from_port) in wires {
+            match r.get(*from) {
+                Some(up) if up.status.ok() => {
+                    if let Some(meta) = up.meta.get(*from_port) {
+                        ins.insert(
+                            port.to_string(),
+                            InputRef {
+                                meta: meta.clone(),
+                                value: up.outputs.get(*from_port).cloned(),
+                                from: from.to_string(),
+                                from_port: from_port.to_string(),
+                                from_type: up.type_name.clone(),
+                                from_key: up.key,
+                            },
+                        );
+                    }
+                }
+                Some(up) => {
+                    let by = match &up.status {
+                        NodeStatus::Blocked { by } => by.clone(),
+                        _ => from.to_string(),
+                    };
+                    let cancelled = matches!(up.status, NodeStatus::Cancelled);
+                    drop(r);
+                    if cancelled || self.cancel.is_cancelled() {
+                        return Err(NodeStatus::Cancelled);
+                    }
+                    return Err(NodeStatus::Blocked { by });
+                }
+                None => {}
+            }
         }
-        // Resolve params (defaults + overrides; paths against the graph folder) and the cache key.
+        Ok(ins)
+    }
+
+    /// Resolve params (defaults + overrides; paths against the graph folder) and hash the cache key: type,
+    /// version, code fingerprint, bypass, params (input files by content) and the inputs' digests.
+    fn node_key(
+        &self,
+        pass: &Pass,
+        decl: &crate::graph::NodeDecl,
+        info: &crate::node::NodeInfo,
+        ins: &BTreeMap<String, InputRef>,
+    ) -> Result<(Digest, ParamMap), String> {
         let mut params = ParamMap::new();
         let mut h = KeyHasher::new();
         h.str(info.type_name)
@@ -422,7 +663,7 @@ impl Evaluator {
                 .unwrap_or_else(|| spec.default.clone());
             if matches!(spec.kind, ParamKind::InputPath | ParamKind::OutputPath) {
                 if let ParamValue::Str(s) = &v {
-                    v = ParamValue::Str(graph.resolve_path(s).to_string_lossy().into_owned());
+                    v = ParamValue::Str(pass.graph.resolve_path(s).to_string_lossy().into_owned());
                 }
             }
             h.str(spec.name);
@@ -440,7 +681,7 @@ impl Evaluator {
                         }
                     }
                     h.str(path_kind(&p)).str(&extension_of(&p));
-                    if let Ok(mut f) = input_files.lock() {
+                    if let Ok(mut f) = pass.input_files.lock() {
                         f.insert(p);
                     }
                 }
@@ -459,98 +700,199 @@ impl Evaluator {
             }
             params.insert(spec.name.to_string(), v);
         }
-        for (port, v) in &values {
-            h.str(port).digest(&v.digest());
+        for (port, i) in ins {
+            h.str(port).digest(&i.meta.digest);
         }
-        let key = h.finish();
-        if let Some(error) = key_error {
-            self.events.emit(Event::Failed {
-                node: id.to_string(),
-                error: error.clone(),
-            });
-            return result(NodeStatus::Failed { error }, None, BTreeMap::new());
+        match key_error {
+            Some(e) => Err(e),
+            None => Ok((h.finish(), params)),
         }
-        let hit = |level: CacheLevel, outputs: BTreeMap<String, Value>| {
-            self.events.emit(Event::CacheHit {
-                node: id.to_string(),
-                level,
-            });
-            result(NodeStatus::Cached { level }, Some(key), outputs)
-        };
+    }
 
-        // Bypass: pass the first input of each output's type through.
-        if decl.bypass {
-            let mut outputs = BTreeMap::new();
-            for o in &info.outputs {
-                let src = info
-                    .inputs
-                    .iter()
-                    .find(|i| i.ty == o.ty)
-                    .and_then(|i| values.get(i.name));
-                match src {
-                    Some(v) => {
-                        outputs.insert(o.name.to_string(), v.clone());
-                    }
-                    None => {
-                        let error = format!(
-                            "cannot bypass: no connected input of type {} for output `{}`",
-                            o.ty, o.name
-                        );
-                        self.events.emit(Event::Failed {
-                            node: id.to_string(),
-                            error: error.clone(),
-                        });
-                        return result(NodeStatus::Failed { error }, Some(key), BTreeMap::new());
-                    }
-                }
-            }
-            return hit(CacheLevel::Memory, outputs);
-        }
-
-        let note_reads = |e: &Entry| {
-            if let Ok(mut f) = input_files.lock() {
-                f.extend(e.read.iter().map(|(p, _)| p.clone()));
-            }
+    /// A disk hit: None on a miss (a warning for an unusable entry); Some((loaded outputs, meta)) on a hit.
+    /// A lazy pass loads nothing (the outputs stay on disk until someone needs them); an eager one loads and
+    /// checks every output, and an entry that fails is a miss.
+    #[allow(clippy::type_complexity)]
+    fn disk_hit(
+        &self,
+        pass: &Pass,
+        id: &str,
+        info: &crate::node::NodeInfo,
+        key: Digest,
+        note_reads: &dyn Fn(&[(PathBuf, Digest)]),
+    ) -> Option<(BTreeMap<String, Value>, BTreeMap<String, OutputMeta>)> {
+        let warn = |why: String| {
+            self.events.emit(Event::Warning {
+                node: id.to_string(),
+                message: format!("disk cache entry unusable ({why}); recomputing"),
+            });
         };
-        if let Some(e) = self
+        let m = match self
             .cache
-            .get_memory(&key)
-            .filter(|e| e.files_intact() && self.reads_intact(e))
+            .get_manifest(&key, info.type_name, info.version, &self.registry)
         {
-            note_reads(&e);
-            return hit(CacheLevel::Memory, e.outputs);
-        }
-        match self
-            .cache
-            .get_disk(&key, info.type_name, info.version, &self.registry)
-        {
-            Ok(e) => {
-                let complete = info
-                    .outputs
-                    .iter()
-                    .all(|o| e.outputs.get(o.name).is_some_and(|v| v.port_type() == o.ty));
-                if e.files_intact() && self.reads_intact(&e) && complete {
-                    note_reads(&e);
-                    self.cache.put_memory(key, e.clone());
-                    return hit(CacheLevel::Disk, e.outputs);
-                }
-                if !complete {
-                    self.events.emit(Event::Warning {
-                        node: id.to_string(),
-                        message: "disk cache entry lacks a declared output; recomputing".into(),
-                    });
-                }
-            }
-            Err(DiskMiss::Absent) => {}
+            Ok(m) => m,
+            Err(DiskMiss::Absent | DiskMiss::Legacy(_)) => return None,
             Err(DiskMiss::Corrupt(why)) => {
-                self.events.emit(Event::Warning {
+                warn(why);
+                return None;
+            }
+        };
+        let complete = info
+            .outputs
+            .iter()
+            .all(|o| m.outputs.get(o.name).is_some_and(|v| v.ty == o.ty));
+        if !complete {
+            self.events.emit(Event::Warning {
+                node: id.to_string(),
+                message: "disk cache entry lacks a declared output; recomputing".into(),
+            });
+            return None;
+        }
+        if !m.files_intact() || !self.reads_intact(&m.read) {
+            return None;
+        }
+        let mut outputs = BTreeMap::new();
+        if !m.loaded.is_empty() {
+            // An entry of the older format, decoded (and rewritten) while reading it.
+            for (port, v) in &m.loaded {
+                self.events.emit(Event::Loaded {
                     node: id.to_string(),
-                    message: format!("disk cache entry unusable ({why}); recomputing"),
+                    port: port.clone(),
+                    bytes: v.encoded_bytes(),
                 });
             }
+            self.cache.put_memory(
+                key,
+                Entry {
+                    outputs: m.loaded.clone(),
+                    written: m.written.clone(),
+                    read: m.read.clone(),
+                },
+            );
+            outputs = m.loaded.clone();
+        } else if pass.eager || pass.load.contains(id) {
+            match self
+                .cache
+                .get_disk(&key, info.type_name, info.version, &self.registry)
+            {
+                Ok(e) => {
+                    for (port, v) in &e.outputs {
+                        self.events.emit(Event::Loaded {
+                            node: id.to_string(),
+                            port: port.clone(),
+                            bytes: v.encoded_bytes(),
+                        });
+                    }
+                    self.cache.put_memory(key, e.clone());
+                    outputs = e.outputs;
+                }
+                Err(DiskMiss::Absent | DiskMiss::Legacy(_)) => return None,
+                Err(DiskMiss::Corrupt(why)) => {
+                    warn(why);
+                    return None;
+                }
+            }
         }
+        note_reads(&m.read);
+        Some((outputs, m.outputs))
+    }
 
-        // Cook.
+    /// The data of an upstream output that a disk hit left on disk: from the memory cache, else decoded from its
+    /// entry (checked against its digest). Err when it cannot be read.
+    fn load_upstream(&self, i: &InputRef) -> Result<Value, String> {
+        let key = i
+            .from_key
+            .ok_or_else(|| format!("`{}` has no cache key", i.from))?;
+        self.load_by_key(&i.from, &i.from_type, key, &i.from_port)
+    }
+
+    fn load_by_key(
+        &self,
+        node: &str,
+        type_name: &str,
+        key: Digest,
+        port: &str,
+    ) -> Result<Value, String> {
+        if let Some(v) = self.cache.get_memory_output(&key, port) {
+            return Ok(v);
+        }
+        let info = self
+            .registry
+            .info(type_name)
+            .ok_or_else(|| format!("unknown node type `{type_name}`"))?;
+        let v = self
+            .cache
+            .load_output(&key, info.type_name, info.version, port, &self.registry)
+            .map_err(|e| match e {
+                DiskMiss::Absent | DiskMiss::Legacy(_) => "the entry is gone".to_string(),
+                DiskMiss::Corrupt(why) => why,
+            })?;
+        self.events.emit(Event::Loaded {
+            node: node.to_string(),
+            port: port.to_string(),
+            bytes: v.encoded_bytes(),
+        });
+        self.cache.put_memory_output(key, port, v.clone());
+        Ok(v)
+    }
+
+    /// The data of one output of an evaluated node: the loaded value, else read from the cache (a disk hit keeps
+    /// its outputs on disk until they are needed). Follows a group's outputs to its members.
+    pub fn value(&self, res: &EvalResult, node: &str, port: &str) -> Result<Value, String> {
+        let (mut node, mut port) = (node.to_string(), port.to_string());
+        for _ in 0..64 {
+            let r = res
+                .nodes
+                .get(&node)
+                .ok_or_else(|| format!("node `{node}` was not evaluated"))?;
+            if let Some(v) = r.outputs.get(&port) {
+                return Ok(v.clone());
+            }
+            if let Some((n, p)) = r.from.get(&port) {
+                (node, port) = (n.clone(), p.clone());
+                continue;
+            }
+            if !r.status.ok() {
+                return Err(format!("node `{node}` did not succeed"));
+            }
+            if !r.meta.contains_key(&port) {
+                return Err(format!("node `{node}` has no output `{port}`"));
+            }
+            let key = r
+                .key
+                .ok_or_else(|| format!("node `{node}` has no cache key"))?;
+            return self
+                .load_by_key(&node, &r.type_name, key, &port)
+                .map_err(|e| format!("node `{node}`, output `{port}`: {e}; evaluate again"));
+        }
+        Err(format!(
+            "output `{port}` of `{node}`: group outputs nest too deeply"
+        ))
+    }
+
+    /// Run a node's cook, check its outputs against its declaration, and store them in both caches.
+    #[allow(clippy::too_many_arguments)]
+    fn cook_and_store(
+        &self,
+        pass: &Pass,
+        id: &str,
+        node: &Arc<dyn crate::node::Node>,
+        info: &crate::node::NodeInfo,
+        key: Digest,
+        params: ParamMap,
+        values: BTreeMap<String, Value>,
+    ) -> NodeResult {
+        let result = |status, outputs: BTreeMap<String, Value>| NodeResult {
+            type_name: info.type_name.to_string(),
+            status,
+            transient: false,
+            key: Some(key),
+            meta: outputs.iter().map(|(k, v)| (k.clone(), v.meta())).collect(),
+            outputs,
+            from: BTreeMap::new(),
+            timing: Timing::default(),
+        };
         self.events.emit(Event::WillCook {
             node: id.to_string(),
         });
@@ -574,7 +916,9 @@ impl Evaluator {
                 node: id.to_string(),
                 error: error.clone(),
             });
-            result(NodeStatus::Failed { error }, Some(key), BTreeMap::new())
+            let mut r = result(NodeStatus::Failed { error }, BTreeMap::new());
+            r.timing.cook_ms = ms;
+            r
         };
         let outs = match cooked {
             Ok(Ok(o)) => o,
@@ -582,7 +926,7 @@ impl Evaluator {
                 self.events.emit(Event::Cancelled {
                     node: id.to_string(),
                 });
-                return result(NodeStatus::Cancelled, Some(key), BTreeMap::new());
+                return result(NodeStatus::Cancelled, BTreeMap::new());
             }
             Ok(Err(e)) => {
                 return NodeResult {
@@ -627,10 +971,10 @@ impl Evaluator {
                     .collect()
             })
             .unwrap_or_default();
-        let disk: Vec<(String, crate::port::PortType, &[u8])> = outs
+        let disk: Vec<(String, OutputMeta, &[u8])> = outs
             .values
             .iter()
-            .map(|(k, (v, b))| (k.clone(), v.port_type(), b.as_slice()))
+            .map(|(k, (v, b))| (k.clone(), v.meta(), b.as_slice()))
             .collect();
         let mut read: Vec<(PathBuf, Digest)> = ctx
             .read
@@ -639,7 +983,7 @@ impl Evaluator {
             .unwrap_or_default();
         read.sort();
         read.dedup();
-        if let Ok(mut f) = input_files.lock() {
+        if let Ok(mut f) = pass.input_files.lock() {
             f.extend(read.iter().map(|(p, _)| p.clone()));
         }
         if let Err(e) =
@@ -672,7 +1016,9 @@ impl Evaluator {
             node: id.to_string(),
             ms,
         });
-        result(NodeStatus::Computed { ms }, Some(key), outputs)
+        let mut r = result(NodeStatus::Computed { ms }, outputs);
+        r.timing.cook_ms = ms;
+        r
     }
 
     /// Remove the temporaries that killed runs left in the cache folder and in the graph's output folders (only
@@ -724,9 +1070,9 @@ impl Evaluator {
         }
     }
 
-    /// Whether every file the entry's cook read (beyond its path params) is unchanged, or still missing.
-    fn reads_intact(&self, e: &Entry) -> bool {
-        e.read.iter().all(|(p, d)| self.file_digest(p) == *d)
+    /// Whether every file an entry's cook read (beyond its path params) is unchanged, or still missing.
+    fn reads_intact(&self, read: &[(PathBuf, Digest)]) -> bool {
+        read.iter().all(|(p, d)| self.file_digest(p) == *d)
     }
 
     /// Content digest of a file, or of a folder (relative names and contents of every file, recursively;
@@ -824,32 +1170,37 @@ fn group_result(
     if let (Some(ms), NodeStatus::Cached { .. }) = (cooked_ms, &status) {
         status = NodeStatus::Computed { ms };
     }
-    let outputs = g
-        .outputs
-        .iter()
-        .filter_map(|(name, r)| {
-            let v = nodes.get(&r.node)?.outputs.get(&r.port)?;
-            Some((name.clone(), v.clone()))
-        })
-        .collect();
+    let mut outputs = BTreeMap::new();
+    let mut meta = BTreeMap::new();
+    let mut from = BTreeMap::new();
+    let mut timing = Timing::default();
+    for (_, r) in &members {
+        timing.hash_ms += r.timing.hash_ms;
+        timing.load_ms += r.timing.load_ms;
+        timing.cook_ms += r.timing.cook_ms;
+    }
+    for (name, r) in &g.outputs {
+        let Some(m) = nodes.get(&r.node) else {
+            continue;
+        };
+        if let Some(v) = m.outputs.get(&r.port) {
+            outputs.insert(name.clone(), v.clone());
+        }
+        if let Some(v) = m.meta.get(&r.port) {
+            meta.insert(name.clone(), v.clone());
+            from.insert(name.clone(), (r.node.clone(), r.port.clone()));
+        }
+    }
     Some(NodeResult {
         type_name: g.type_name.clone(),
         status,
         transient: members.iter().any(|(_, r)| r.transient),
         key: None,
         outputs,
+        meta,
+        from,
+        timing,
     })
-}
-
-fn up_status_cancelled(results: &Mutex<BTreeMap<String, NodeResult>>, node: &str) -> bool {
-    results
-        .lock()
-        .ok()
-        .and_then(|r| {
-            r.get(node)
-                .map(|n| matches!(n.status, NodeStatus::Cancelled))
-        })
-        .unwrap_or(false)
 }
 
 /// The most files a folder param may hold (recursively) before its digest is refused.

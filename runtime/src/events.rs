@@ -16,6 +16,13 @@ pub enum Event {
     WillCook { node: String },
     /// The node's outputs were found in a cache.
     CacheHit { node: String, level: CacheLevel },
+    /// An output's data was read from the disk cache and decoded (a disk hit by itself reads only the entry's
+    /// manifest).
+    Loaded {
+        node: String,
+        port: String,
+        bytes: u64,
+    },
     /// The node cooked successfully.
     Cooked { node: String, ms: f64 },
     /// The node failed.
@@ -40,6 +47,7 @@ impl Event {
         match self {
             Event::WillCook { node }
             | Event::CacheHit { node, .. }
+            | Event::Loaded { node, .. }
             | Event::Cooked { node, .. }
             | Event::Failed { node, .. }
             | Event::Blocked { node, .. }
@@ -101,6 +109,19 @@ impl EventLog {
             .iter()
             .filter_map(|e| match e {
                 Event::Cooked { node, .. } => Some(node.clone()),
+                _ => None,
+            })
+            .collect();
+        v.sort();
+        v
+    }
+    /// The outputs read from the disk cache and decoded, as `node.port`, sorted.
+    pub fn loaded(&self) -> Vec<String> {
+        let mut v: Vec<String> = self
+            .events()
+            .iter()
+            .filter_map(|e| match e {
+                Event::Loaded { node, port, .. } => Some(format!("{node}.{port}")),
                 _ => None,
             })
             .collect();

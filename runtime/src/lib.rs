@@ -25,7 +25,7 @@ pub use graph::{Graph, GraphError, GraphErrors, NodeDecl, PortRef, Wire};
 pub use group::{is_group_type, Flat, FlatGroup, GroupDef, Interface, GROUP_PREFIX};
 pub use node::{CancelToken, CookCtx, Inputs, Node, NodeError, NodeInfo, Outputs, PortSpec};
 pub use params::{NoParams, ParamKind, ParamMap, ParamSpec, ParamType, ParamValue, Params};
-pub use port::{Files, PortType, PortValue, Scalar, Value};
+pub use port::{Files, OutputMeta, PortType, PortValue, Scalar, Value};
 pub use registry::Registry;
 
 /// Everything a node implementation needs.

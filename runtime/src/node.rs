@@ -199,6 +199,14 @@ impl Outputs {
         self.set(name, v)?;
         Ok(self)
     }
+    /// A produced value by port name.
+    pub fn get(&self, name: &str) -> Option<&Value> {
+        self.values.get(name).map(|(v, _)| v)
+    }
+    /// Every produced value, by port name.
+    pub fn iter(&self) -> impl Iterator<Item = (&str, &Value)> {
+        self.values.iter().map(|(k, (v, _))| (k.as_str(), v))
+    }
     pub fn set<T: PortValue>(&mut self, name: &str, v: T) -> Result<(), NodeError> {
         let enc = Value::encode(v)?;
         self.values.insert(name.to_string(), enc);

@@ -128,6 +128,19 @@ pub trait PortValue: Any + Send + Sync + Serialize + DeserializeOwned {
     }
 }
 
+/// What is known of a value without its data: port type, content digest, summary, details and size. A disk
+/// cache hit gives this much without decoding anything (the evaluator keys downstream nodes on the digest and
+/// loads the data only when a node that must cook, or a caller, needs it).
+#[derive(Clone, Debug, PartialEq)]
+pub struct OutputMeta {
+    pub ty: PortType,
+    pub digest: Digest,
+    pub summary: Arc<str>,
+    pub details: Option<Arc<serde_json::Value>>,
+    /// Size of the encoding in bytes.
+    pub bytes: u64,
+}
+
 /// A shared value on a wire: its port type, content digest and the data.
 #[derive(Clone)]
 pub struct Value {
@@ -194,6 +207,17 @@ impl Value {
             bytes: bytes.len() as u64,
             data: Arc::new(v),
         })
+    }
+
+    /// Everything but the data.
+    pub fn meta(&self) -> OutputMeta {
+        OutputMeta {
+            ty: self.ty,
+            digest: self.digest,
+            summary: self.summary.clone(),
+            details: self.details.clone(),
+            bytes: self.bytes,
+        }
     }
 
     /// Size of the value's encoding in bytes.

@@ -333,3 +333,118 @@ fn save_keeps_meaning_and_drops_defaults() {
     assert_eq!(g2.layout, g.layout);
     assert_eq!(g2.nodes["c"], g.nodes["c"]);
 }
+
+/// Issue 14: a disk hit reads only its entry's manifest. A new process with nothing changed loads no value; an
+/// edit loads exactly the cached inputs of the nodes that must cook; a caller asking for a value loads it.
+#[test]
+fn disk_hits_load_only_what_a_cooking_node_or_the_caller_needs() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache_dir = dir.path().join(".t4d-cache");
+    let reg = registry();
+    let mut g = parse(DIAMOND, dir.path());
+    let process = |load_targets: bool| {
+        let log = EventLog::new();
+        let e = t4d_runtime::Evaluator::new(reg.clone(), Arc::new(Cache::with_disk(&cache_dir)))
+            .with_target_loading(load_targets)
+            .with_events(log.sink());
+        (e, log)
+    };
+    let (e1, l1) = process(false);
+    assert_eq!(v(&e1.evaluate(&g, &[]).unwrap(), "d"), 5.0);
+    assert_eq!(l1.cooked(), ["a", "b", "c", "d", "e"]);
+    assert!(l1.loaded().is_empty(), "cooked values are not loaded");
+
+    // Nothing changed, a new process that reports only (the CLI): every node a disk hit, nothing loaded, and
+    // what a report shows is known without the data.
+    let (e2, l2) = process(false);
+    let r = e2.evaluate(&g, &[]).unwrap();
+    assert!(r.ok());
+    assert!(l2.cooked().is_empty());
+    assert_eq!(l2.hits(CacheLevel::Disk), ["a", "b", "c", "d", "e"]);
+    assert!(
+        l2.loaded().is_empty(),
+        "a no-op loads nothing: {:?}",
+        l2.loaded()
+    );
+    assert!(r.output("d", "out").is_none(), "not loaded");
+    assert_eq!(&*r.meta("d", "out").unwrap().summary, "5");
+    assert_eq!(
+        r.meta("d", "out").unwrap().digest,
+        e1.evaluate(&g, &[]).unwrap().nodes["d"].meta["out"].digest
+    );
+    // The caller asks: loaded then, once.
+    let d = e2.value(&r, "d", "out").unwrap();
+    assert_eq!(d.get::<t4d_runtime::Scalar>().unwrap().0, 5.0);
+    e2.value(&r, "d", "out").unwrap();
+    assert_eq!(l2.loaded(), ["d.out"]);
+
+    // By default the targets' values are loaded (here the sinks d and e), and nothing else.
+    let (e3, l3) = process(true);
+    let r = e3.evaluate(&g, &[]).unwrap();
+    assert_eq!(v(&r, "d"), 5.0);
+    assert_eq!(l3.loaded(), ["d.out", "e.out"]);
+
+    // An edit of c: c and d cook; c needs a, d needs b (both disk hits): those two values are loaded.
+    g.set_param_cli(&reg, "c.offset=5", dir.path()).unwrap();
+    let (e4, l4) = process(false);
+    let r = e4.evaluate(&g, &[]).unwrap();
+    assert_eq!(l4.cooked(), ["c", "d"]);
+    assert_eq!(l4.hits(CacheLevel::Disk), ["a", "b", "e"]);
+    assert_eq!(l4.loaded(), ["a.out", "b.out"], "a is loaded once for c");
+    assert_eq!(v(&r, "d"), 2.0 + 6.0);
+}
+
+/// A value that a lazy disk hit promised but that cannot be read when a cooking node needs it (its entry's data
+/// corrupted after the manifest was written) is recomputed: the evaluation runs again, loading and checking every
+/// disk hit, and reports the corrupt entry.
+#[test]
+fn an_unreadable_promised_value_is_recomputed() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache_dir = dir.path().join(".t4d-cache");
+    let reg = registry();
+    let mut g = parse(DIAMOND, dir.path());
+    let e1 = t4d_runtime::Evaluator::new(reg.clone(), Arc::new(Cache::with_disk(&cache_dir)));
+    let r1 = e1.evaluate(&g, &[]).unwrap();
+    let key_a = r1.nodes["a"].key.unwrap();
+    let p = Cache::with_disk(&cache_dir)
+        .disk_entry_path(&key_a)
+        .unwrap();
+    let mut b = std::fs::read(&p).unwrap();
+    let last = b.len() - 1;
+    b[last] ^= 0x40;
+    std::fs::write(&p, &b).unwrap();
+    // b and c need a's value.
+    g.set_param_cli(&reg, "b.offset=3", dir.path()).unwrap();
+    g.set_param_cli(&reg, "c.offset=4", dir.path()).unwrap();
+    let log = EventLog::new();
+    let e2 = t4d_runtime::Evaluator::new(reg, Arc::new(Cache::with_disk(&cache_dir)))
+        .with_target_loading(false)
+        .with_events(log.sink());
+    let r = e2.evaluate(&g, &[]).unwrap();
+    assert!(r.ok());
+    assert_eq!(
+        e2.value(&r, "d", "out")
+            .unwrap()
+            .get::<t4d_runtime::Scalar>()
+            .unwrap()
+            .0,
+        1.0 + 3.0 + 1.0 + 4.0
+    );
+    assert!(
+        log.cooked().contains(&"a".to_string()),
+        "a recomputed: {:?}",
+        log.cooked()
+    );
+    let warnings: Vec<String> = log
+        .events()
+        .iter()
+        .filter_map(|e| match e {
+            t4d_runtime::Event::Warning { message, .. } => Some(message.clone()),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        warnings.iter().any(|m| m.contains("checksum")),
+        "{warnings:?}"
+    );
+}

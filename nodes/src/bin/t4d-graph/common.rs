@@ -103,11 +103,11 @@ impl Outcome {
         fn metrics<'a>(
             res: &'a EvalResult,
             type_name: &'a str,
-        ) -> impl Iterator<Item = &'a Metrics> {
+        ) -> impl Iterator<Item = Metrics> + 'a {
             res.nodes
                 .values()
                 .filter(move |n| n.type_name == type_name)
-                .filter_map(|n| n.outputs.get("metrics")?.get::<Metrics>())
+                .filter_map(|n| Metrics::from_meta(n.meta.get("metrics")?))
         }
         for m in metrics(res, "Evaluate") {
             values.extend(m.values.iter().map(|(k, v)| (k.clone(), *v)));
@@ -127,7 +127,7 @@ impl Outcome {
             .iter()
             .filter(|(_, n)| !matches!(n.type_name.as_str(), "Evaluate" | "TrackingError"))
         {
-            if let Some(m) = n.outputs.get("metrics").and_then(|v| v.get::<Metrics>()) {
+            if let Some(m) = n.meta.get("metrics").and_then(Metrics::from_meta) {
                 for (k, v) in &m.values {
                     values.entry(k.clone()).or_insert(*v);
                 }

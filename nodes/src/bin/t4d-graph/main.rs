@@ -11,6 +11,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use t4d_runtime::{Cache, EvalResult, Evaluator, Event, EventSink, Graph, NodeStatus, Registry};
 
 mod batch;
+mod bench;
 mod common;
 mod suite;
 
@@ -119,20 +120,30 @@ enum Cmd {
     /// array task), the summary alone (--collect), or a Slurm job array (--slurm [--submit]).
     /// Exit codes: 0 ok, 1 a case failed on bad input, 2 invalid manifest or usage, 75 transient (retry).
     Batch(batch::BatchArgs),
-    /// Benchmarks: `overhead` (runtime cost of a cached 200-node graph) or `nicp` (NICP frames per second on a
-    /// synthetic 12k-vertex bend: ~300 nodes, 5000 samples, default params).
+    /// Benchmarks (median, min and max over repetitions): `overhead` (runtime cost of a cached 200-node graph),
+    /// `nicp` (NICP frames per second on a synthetic 12k-vertex bend: ~300 nodes, 5000 samples, default params),
+    /// `noop` (a new process on an unchanged disk cache, and after an SSDR edit; graphs/eval.ron at 40 frames),
+    /// `ssdr` (SSDR alone on the main job's trajectories) or `e2e` (graphs/eval.ron at 120 frames, cold).
     Bench {
         #[arg(default_value = "overhead")]
         what: String,
         /// Number of nodes for `overhead` (at least 1).
         #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..100_000))]
         nodes: u64,
-        /// Repetitions (default: 20 for `overhead`, 3 for `nicp`; at least 1).
+        /// Repetitions (default: 20 for `overhead`, 3 for `nicp`, 5 for `noop` and `ssdr`, 1 for `e2e`).
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
         reps: Option<u64>,
-        /// Frames registered per repetition for `nicp` (at least 1).
-        #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..100_000))]
-        frames: u64,
+        /// Frames: registered per repetition for `nicp` (default 20); the source clip's length for `noop` (40),
+        /// `ssdr` (the graph's own) and `e2e` (120).
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..100_000))]
+        frames: Option<u64>,
+        /// The graph for `noop`, `ssdr` and `e2e` (defaults: graphs/eval.ron, graphs/transfer4d.ron,
+        /// graphs/eval.ron).
+        #[arg(long)]
+        graph: Option<PathBuf>,
+        /// Also print the figures as one JSON object.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -271,13 +282,19 @@ fn run(cli: Cli) -> Result<i32> {
             nodes,
             reps,
             frames,
-        } => match what.as_str() {
-            "overhead" => {
-                bench_overhead(&registry, nodes as usize, reps.map_or(20, |r| r as usize))
-            }
-            "nicp" => bench_nicp(frames as usize, reps.map_or(3, |r| r as usize)),
-            other => bail!("unknown benchmark `{other}` (available: overhead, nicp)"),
-        },
+            graph,
+            json,
+        } => bench::run(
+            &registry,
+            &bench::BenchArgs {
+                what,
+                nodes: nodes as usize,
+                reps: reps.map(|r| r as usize),
+                frames: frames.map(|f| f as usize),
+                graph,
+                json,
+            },
+        ),
     }
 }
 
@@ -298,7 +315,8 @@ fn evaluator(registry: &Arc<Registry>, graph: &Path, args: &EvalArgs) -> Evaluat
             .clone()
             .unwrap_or_else(|| graph.parent().unwrap_or(Path::new(".")).join(".t4d-cache"))
     });
-    Evaluator::new(registry.clone(), Arc::new(common::open_cache(dir)))
+    // The report needs only what a disk hit knows without loading (summaries, metrics): load nothing else.
+    Evaluator::new(registry.clone(), Arc::new(common::open_cache(dir))).with_target_loading(false)
 }
 
 /// Progress bars for cooking nodes, driven by runtime events.
@@ -364,7 +382,8 @@ fn warning_line(node: &str, message: &str) -> String {
 
 fn evaluate(ev: &Evaluator, g: &Graph, args: &EvalArgs) -> Result<EvalResult> {
     let (sink, _bars) = progress_sink(args.quiet);
-    let mut ev2 = Evaluator::new(ev.registry().clone(), ev.cache().clone());
+    let mut ev2 =
+        Evaluator::new(ev.registry().clone(), ev.cache().clone()).with_target_loading(false);
     ev2.set_events(sink);
     ev2.evaluate(g, &args.target).map_err(anyhow::Error::new)
 }
@@ -408,9 +427,9 @@ fn print_table(res: &EvalResult) {
             NodeStatus::Failed { error } => error.clone(),
             NodeStatus::Blocked { by } => format!("blocked by `{by}`"),
             _ => n
-                .outputs
+                .meta
                 .iter()
-                .map(|(k, v)| format!("{k}: {}", v.summary()))
+                .map(|(k, v)| format!("{k}: {}", v.summary))
                 .collect::<Vec<_>>()
                 .join("; "),
         };
@@ -423,7 +442,11 @@ fn print_table(res: &EvalResult) {
             detail
         );
     }
-    println!("total {:.1} ms", res.total_ms);
+    let t = res.timing();
+    println!(
+        "total {:.1} ms (summed over nodes: hashing {:.1} ms, loading {:.1} ms, cooking {:.1} ms)",
+        res.total_ms, t.hash_ms, t.load_ms, t.cook_ms
+    );
 }
 
 fn watch(path: &Path, registry: &Arc<Registry>, args: &EvalArgs) -> Result<i32> {
@@ -461,7 +484,8 @@ fn watch(path: &Path, registry: &Arc<Registry>, args: &EvalArgs) -> Result<i32> 
                     |op| apply_watch(&mut watcher, op),
                 );
                 let (sink, _bars) = progress_sink(args.quiet);
-                let mut ev2 = Evaluator::new(ev.registry().clone(), ev.cache().clone());
+                let mut ev2 = Evaluator::new(ev.registry().clone(), ev.cache().clone())
+                    .with_target_loading(false);
                 ev2.set_events(sink);
                 let cancel = ev2.cancel_token();
                 let mut superseded = false;
@@ -786,10 +810,9 @@ fn compare(
             .values()
             .filter(|n| n.type_name == "Evaluate")
             .find_map(|n| {
-                n.outputs
+                n.meta
                     .get("metrics")
-                    .and_then(|v| v.get::<t4d_nodes::types::Metrics>())
-                    .cloned()
+                    .and_then(t4d_nodes::types::Metrics::from_meta)
             });
         let get = |k: &str| metrics.as_ref().and_then(|m| m.values.get(k).copied());
         let computed: Vec<&str> = res
@@ -821,156 +844,6 @@ fn compare(
         }
     }
     Ok(code)
-}
-
-/// NICP throughput: register `frames` frames of the synthetic bend (`t4d_nodes::nicp::synthetic::bench_sequence`)
-/// with the default params, `reps` times; frames per second of the median repetition (kd-trees, normals, solve and
-/// the output positions included; the deformation graph is built once, outside the timing).
-fn bench_nicp(frames: usize, reps: usize) -> Result<i32> {
-    use t4d_nodes::nicp::{synthetic::bench_sequence, track, NicpParams};
-    let (mesh, clouds) = bench_sequence(frames + 1);
-    let graph = t4d_nodes::deform_graph::build_deform_graph(&mesh, 0.05, 8, 4)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let p = NicpParams::default();
-    let mut secs = Vec::new();
-    let mut last = None;
-    for _ in 0..reps.max(1) {
-        let t0 = Instant::now();
-        let traj = track(&mesh, &graph, &clouds, &p).map_err(|e| anyhow::anyhow!("{e}"))?;
-        secs.push(t0.elapsed().as_secs_f64());
-        last = traj.stats.last().cloned();
-    }
-    secs.sort_by(f64::total_cmp);
-    let med = secs[secs.len() / 2];
-    let diag = t4d_nodes::geom::bbox_diagonal(&mesh.positions);
-    println!(
-        "nicp benchmark: {} vertices, {} nodes, {} samples, {} points/frame, {} threads, {} iterations/frame",
-        mesh.positions.len(),
-        graph.nodes.len(),
-        p.samples.min(mesh.positions.len()),
-        clouds.frames[1].points.len(),
-        rayon::current_num_threads(),
-        p.iterations
-    );
-    println!(
-        "  {frames} frames: median {med:.3} s = {:.1} fps (best {:.1} fps, {} repetitions)",
-        frames as f64 / med,
-        frames as f64 / secs[0],
-        secs.len()
-    );
-    if let Some(s) = last {
-        println!(
-            "  last frame: residual {:.2e} ({:.3} % of the diagonal), {} iterations, inliers {:.1} %",
-            s.residual,
-            100.0 * s.residual / diag,
-            s.iterations,
-            100.0 * s.inlier_fraction
-        );
-    }
-    Ok(0)
-}
-
-/// Runtime overhead: a graph of `n` trivial nodes (a binary tree of Add over Constants), all cached.
-fn bench_overhead(registry: &Arc<Registry>, n: usize, reps: usize) -> Result<i32> {
-    let dir = std::env::temp_dir().join(format!("t4d-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    let path = dir.join("overhead.ron");
-    std::fs::write(&path, overhead_graph(n))?;
-    let cache_dir = dir.join(".t4d-cache");
-    let cold = {
-        let t0 = Instant::now();
-        let g = Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?;
-        let ev = Evaluator::new(registry.clone(), Arc::new(Cache::with_disk(&cache_dir)));
-        let r = ev.evaluate(&g, &[]).map_err(anyhow::Error::new)?;
-        if !r.ok() {
-            bail!("benchmark graph failed");
-        }
-        t0.elapsed().as_secs_f64() * 1e3
-    };
-    let mut mem = Vec::new();
-    let mut disk = Vec::new();
-    let ev = Evaluator::new(registry.clone(), Arc::new(Cache::with_disk(&cache_dir)));
-    ev.evaluate(
-        &Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?,
-        &[],
-    )
-    .map_err(anyhow::Error::new)?;
-    for _ in 0..reps {
-        let t0 = Instant::now();
-        let g = Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?;
-        let r = ev.evaluate(&g, &[]).map_err(anyhow::Error::new)?;
-        mem.push(t0.elapsed().as_secs_f64() * 1e3);
-        anyhow::ensure!(
-            r.nodes
-                .values()
-                .all(|n| matches!(n.status, NodeStatus::Cached { .. })),
-            "not all cached"
-        );
-        let t0 = Instant::now();
-        let g = Graph::load_valid(&path, registry).map_err(anyhow::Error::new)?;
-        let ev2 = Evaluator::new(registry.clone(), Arc::new(Cache::with_disk(&cache_dir)));
-        let r = ev2.evaluate(&g, &[]).map_err(anyhow::Error::new)?;
-        disk.push(t0.elapsed().as_secs_f64() * 1e3);
-        anyhow::ensure!(
-            r.nodes
-                .values()
-                .all(|n| matches!(n.status, NodeStatus::Cached { .. })),
-            "not all cached"
-        );
-    }
-    let med = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    println!(
-        "overhead benchmark: {n} nodes, {reps} repetitions (graph load + validate + evaluate)"
-    );
-    println!("  cold (all computed, disk writes): {cold:.2} ms");
-    println!(
-        "  all cached, memory (median):      {:.2} ms",
-        med(&mut mem)
-    );
-    println!(
-        "  all cached, new process / disk (median): {:.2} ms",
-        med(&mut disk)
-    );
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(0)
-}
-
-fn overhead_graph(n: usize) -> String {
-    let leaves = n.div_ceil(2).max(1);
-    let mut nodes = String::new();
-    let mut wires = String::new();
-    for i in 0..leaves {
-        nodes += &format!("    \"c{i}\": (type: \"Constant\", params: {{ \"value\": {i}.0 }}),\n");
-    }
-    // Sum the leaves pairwise into a tree of Add nodes.
-    let mut level: Vec<String> = (0..leaves).map(|i| format!("c{i}")).collect();
-    let mut k = 0;
-    let mut total = leaves;
-    while total < n {
-        let mut next = Vec::new();
-        let mut i = 0;
-        while i < level.len() && total < n {
-            let id = format!("add{k}");
-            k += 1;
-            total += 1;
-            nodes += &format!("    \"{id}\": (type: \"Add\", params: {{ \"offset\": 1.0 }}),\n");
-            wires += &format!("    (\"{}.out\", \"{id}.a\"),\n", level[i]);
-            if i + 1 < level.len() {
-                wires += &format!("    (\"{}.out\", \"{id}.b\"),\n", level[i + 1]);
-            }
-            next.push(id);
-            i += 2;
-        }
-        next.extend(level[i.min(level.len())..].iter().cloned());
-        if next.len() == level.len() {
-            break;
-        }
-        level = next;
-    }
-    format!("// generated by t4d-graph bench overhead\n(\n  version: 1,\n  nodes: {{\n{nodes}  }},\n  wires: [\n{wires}  ],\n)\n")
 }
 
 /// Carry out one [`t4d_runtime::watch::WatchOp`] on a notify watcher; true when it succeeded.

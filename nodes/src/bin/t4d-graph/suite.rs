@@ -294,7 +294,7 @@ impl Suite {
             .collect();
         let total = (cases.len() * methods.len()) as u64;
         let pb = progress_bar(total, "cases×methods");
-        let ev = Evaluator::new(registry.clone(), cache);
+        let ev = Evaluator::new(registry.clone(), cache).with_target_loading(false);
         let targets = vec!["evaluate".to_string(), "tracking".to_string()];
         let mut rows = Vec::new();
         for &ci in &cases {

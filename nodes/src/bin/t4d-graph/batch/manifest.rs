@@ -210,7 +210,7 @@ fn path_params(
 
 /// Every output path param of every node, moved into `dir` with its file name, so that a case writes only into
 /// its own folder.
-fn redirect_outputs(g: &mut Graph, registry: &Registry, dir: &Path) {
+pub(crate) fn redirect_outputs(g: &mut Graph, registry: &Registry, dir: &Path) {
     for (id, param, s) in path_params(g, registry, ParamKind::OutputPath) {
         let name = Path::new(&s)
             .file_name()

@@ -9,7 +9,7 @@
 //! failure (a file could not be read or written, the evaluation was cancelled: retry). A task killed by a
 //! signal exits 128 + the signal (transient too).
 
-mod manifest;
+pub(crate) mod manifest;
 mod slurm;
 mod summary;
 
@@ -312,7 +312,9 @@ pub fn run_case(
         }
         _ => {}
     }
-    let ev = Evaluator::new(registry.clone(), cache).with_events(log_sink(&case.id, quiet));
+    let ev = Evaluator::new(registry.clone(), cache)
+        .with_target_loading(false)
+        .with_events(log_sink(&case.id, quiet));
     let t0 = Instant::now();
     let res = ev
         .evaluate(&case.graph, &[])
