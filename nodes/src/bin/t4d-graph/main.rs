@@ -444,7 +444,7 @@ fn print_table(res: &EvalResult) {
     }
     let t = res.timing();
     println!(
-        "total {:.1} ms (summed over nodes: hashing {:.1} ms, loading {:.1} ms, cooking {:.1} ms)",
+        "total {:.1} ms (node times: hashing {:.1} ms, loading {:.1} ms, cooking {:.1} ms)",
         res.total_ms, t.hash_ms, t.load_ms, t.cook_ms
     );
 }
