@@ -78,7 +78,8 @@ pub struct NodeResult {
 pub struct Timing {
     /// Computing the cache key: params, input files' contents, input digests.
     pub hash_ms: f64,
-    /// Reading and decoding values from the disk cache (its inputs', and its own on an eager disk hit).
+    /// Reading the disk cache: its entry's manifest on a hit, and the values decoded (its inputs' before a
+    /// cook, its own when they are loaded).
     pub load_ms: f64,
     /// Running the node's `cook`.
     pub cook_ms: f64,

@@ -184,7 +184,9 @@ fn noop(
         loaded = log.loaded().len();
         // An SSDR edit (a new iteration count each time, so never cached).
         let log = EventLog::new();
-        let mut g3 = bench_graph(registry, path, Some(frames), &dir)?;
+        // Its outputs go elsewhere: written over the unchanged graph's, they would (rightly) make its next
+        // run cook the sinks again.
+        let mut g3 = bench_graph(registry, path, Some(frames), &dir.join("edit"))?;
         g3.set_param_cli(
             registry,
             &format!(
