@@ -914,6 +914,13 @@ pub fn update_transforms(
             }
         })
         .collect();
+    // The affine term's weight of each member, λ'_j w^p: the same for every frame and sweep, so computed once
+    // (powf dominated the sweeps' time).
+    let affine_w: Vec<Vec<f64>> = members
+        .iter()
+        .zip(&affine)
+        .map(|(m, &a)| m.iter().map(|&(_, w)| a * w.powf(p)).collect())
+        .collect();
     transforms
         .par_iter_mut()
         .zip(frames.par_iter())
@@ -931,7 +938,7 @@ pub fn update_transforms(
                     let old = m[j];
                     let (mut tl, mut tr, mut bl, mut br) =
                         (M3::zeros(), V3::zeros(), V3::zeros(), 0.0);
-                    for &(i, w) in &members[j] {
+                    for (&(i, w), &c) in members[j].iter().zip(&affine_w[j]) {
                         let u = &rest[i];
                         let q = f[i] - r[i] + w * old.apply(u);
                         tl += w * q * u.transpose();
@@ -939,7 +946,6 @@ pub fn update_transforms(
                         bl += w * w * u;
                         br += w * w;
                         if affine[j] > 0.0 {
-                            let c = affine[j] * w.powf(p);
                             tl += c * f[i] * u.transpose();
                             tr += c * f[i];
                             bl += c * u;
