@@ -106,10 +106,15 @@ impl EvalResult {
     pub fn meta(&self, node: &str, port: &str) -> Option<&OutputMeta> {
         self.nodes.get(node)?.meta.get(port)
     }
-    /// Time spent hashing, loading and cooking, summed over the nodes (group nodes are not counted twice).
+    /// Time spent hashing, loading and cooking, summed over the nodes (a group node's, its members' sum, is not
+    /// counted again).
     pub fn timing(&self) -> Timing {
         let mut t = Timing::default();
-        for r in self.nodes.values().filter(|r| r.from.is_empty()) {
+        for r in self
+            .nodes
+            .values()
+            .filter(|r| !crate::group::is_group_type(&r.type_name))
+        {
             t.hash_ms += r.timing.hash_ms;
             t.load_ms += r.timing.load_ms;
             t.cook_ms += r.timing.cook_ms;
@@ -505,8 +510,17 @@ impl Evaluator {
                 {
                     Some(i) => {
                         r.meta.insert(o.name.to_string(), i.meta.clone());
-                        if let Some(v) = &i.value {
-                            r.outputs.insert(o.name.to_string(), v.clone());
+                        match &i.value {
+                            Some(v) => {
+                                r.outputs.insert(o.name.to_string(), v.clone());
+                            }
+                            // Not loaded: its data is the upstream output's, loaded from there.
+                            None => {
+                                r.from.insert(
+                                    o.name.to_string(),
+                                    (i.from.clone(), i.from_port.clone()),
+                                );
+                            }
                         }
                     }
                     None => {
@@ -604,15 +618,27 @@ impl Evaluator {
             match r.get(*from) {
                 Some(up) if up.status.ok() => {
                     if let Some(meta) = up.meta.get(*from_port) {
+                        // A bypassed node passes an upstream output through: its data is that node's.
+                        let (mut node, mut out, mut res) =
+                            (from.to_string(), from_port.to_string(), up);
+                        for _ in 0..64 {
+                            let Some((n, p)) = res.from.get(&out) else {
+                                break;
+                            };
+                            let Some(next) = r.get(n) else {
+                                break;
+                            };
+                            (node, out, res) = (n.clone(), p.clone(), next);
+                        }
                         ins.insert(
                             port.to_string(),
                             InputRef {
                                 meta: meta.clone(),
                                 value: up.outputs.get(*from_port).cloned(),
-                                from: from.to_string(),
-                                from_port: from_port.to_string(),
-                                from_type: up.type_name.clone(),
-                                from_key: up.key,
+                                from: node,
+                                from_port: out,
+                                from_type: res.type_name.clone(),
+                                from_key: res.key,
                             },
                         );
                     }

@@ -448,3 +448,42 @@ fn an_unreadable_promised_value_is_recomputed() {
         "{warnings:?}"
     );
 }
+
+/// A bypassed node passes its upstream's output through without loading it; a node that cooks on it loads the
+/// upstream's value (no warning, no second pass), and a caller asking the bypassed node gets the same value.
+#[test]
+fn a_bypass_over_a_lazy_disk_hit_loads_from_its_upstream() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache_dir = dir.path().join(".t4d-cache");
+    let reg = registry();
+    let mut g = parse(DIAMOND, dir.path());
+    let e1 = t4d_runtime::Evaluator::new(reg.clone(), Arc::new(Cache::with_disk(&cache_dir)));
+    e1.evaluate(&g, &[]).unwrap();
+    g.nodes.get_mut("b").unwrap().bypass = true;
+    let log = EventLog::new();
+    let e2 = t4d_runtime::Evaluator::new(reg, Arc::new(Cache::with_disk(&cache_dir)))
+        .with_target_loading(false)
+        .with_events(log.sink());
+    let r = e2.evaluate(&g, &[]).unwrap();
+    assert!(r.ok());
+    assert_eq!(
+        log.cooked(),
+        ["d"],
+        "b passes a through, so d's input changed"
+    );
+    assert_eq!(log.loaded(), ["a.out", "c.out"]);
+    let warned = log
+        .events()
+        .iter()
+        .any(|e| matches!(e, t4d_runtime::Event::Warning { .. }));
+    assert!(!warned, "{:?}", log.events());
+    let scalar = |n: &str| {
+        e2.value(&r, n, "out")
+            .unwrap()
+            .get::<t4d_runtime::Scalar>()
+            .unwrap()
+            .0
+    };
+    assert_eq!(scalar("b"), 1.0);
+    assert_eq!(scalar("d"), 1.0 + 1.0 + 2.0);
+}

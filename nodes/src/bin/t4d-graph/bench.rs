@@ -345,7 +345,11 @@ fn e2e(
         let r = ev.evaluate(&g, &[])?;
         ms.push(t0.elapsed().as_secs_f64() * 1e3);
         must_succeed(&r, "cold run")?;
-        for (id, n) in r.nodes.iter().filter(|(_, n)| n.from.is_empty()) {
+        for (id, n) in r
+            .nodes
+            .iter()
+            .filter(|(_, n)| !t4d_runtime::is_group_type(&n.type_name))
+        {
             *per_node.entry(id.clone()).or_default() += n.timing.cook_ms;
         }
     }
