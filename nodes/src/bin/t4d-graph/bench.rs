@@ -136,10 +136,26 @@ fn must_succeed(r: &EvalResult, what: &str) -> Result<()> {
     Ok(())
 }
 
-fn temp_dir(tag: &str) -> Result<PathBuf> {
+/// A benchmark's scratch folder, removed when it goes out of scope (on errors too).
+struct Scratch(PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = PathBuf;
+    fn deref(&self) -> &PathBuf {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn temp_dir(tag: &str) -> Result<Scratch> {
     let dir = std::env::temp_dir().join(format!("t4d-bench-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
-    Ok(dir)
+    Ok(Scratch(dir))
 }
 
 /// A new "process" on the cache folder: a fresh evaluator and cache handle (no memory cache, no file-digest
@@ -218,7 +234,6 @@ fn noop(
         100.0 * e.median / cold_ms,
         cooked_edit.join(", ")
     );
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(serde_json::json!({
         "bench": "noop", "graph": path, "frames": frames, "cold_ms": cold_ms,
         "noop_ms": n, "noop_values_loaded": loaded,
@@ -311,7 +326,6 @@ fn ssdr(
     out!("  input: {traj}");
     out!("  SSDR cook: {}", s.line("ms"));
     out!("  output: {summary}");
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(
         serde_json::json!({ "bench": "ssdr", "graph": path, "ssdr_ms": s, "input": traj, "output": summary }),
     )
@@ -371,7 +385,6 @@ fn e2e(
         .map(|(k, v)| format!("{k} {v:.0} ms"))
         .collect();
     out!("  slowest nodes (mean cook): {}", shown.join(", "));
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(
         serde_json::json!({ "bench": "e2e", "graph": path, "frames": frames, "ms": s, "peak_rss_mb": rss,
         "cook_ms": top.into_iter().collect::<BTreeMap<_, _>>() }),
@@ -432,8 +445,7 @@ fn nicp(frames: usize, reps: usize) -> Result<serde_json::Value> {
 
 /// Runtime overhead: a graph of `n` trivial nodes (a binary tree of Add over Constants), all cached.
 fn overhead(registry: &Arc<Registry>, n: usize, reps: usize) -> Result<serde_json::Value> {
-    let dir = std::env::temp_dir().join(format!("t4d-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
+    let dir = temp_dir("overhead")?;
     let path = dir.join("overhead.ron");
     std::fs::write(&path, overhead_graph(n))?;
     let cache_dir = dir.join(".t4d-cache");
@@ -483,7 +495,6 @@ fn overhead(registry: &Arc<Registry>, n: usize, reps: usize) -> Result<serde_jso
     out!("  cold (all computed, disk writes): {cold:.2} ms");
     out!("  all cached, memory: {}", mem.line("ms"));
     out!("  all cached, new process / disk: {}", disk.line("ms"));
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(
         serde_json::json!({ "bench": "overhead", "nodes": n, "cold_ms": cold, "memory_ms": mem, "disk_ms": disk }),
     )
