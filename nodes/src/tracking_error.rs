@@ -17,6 +17,9 @@ use crate::types::{DepthVideo, Mesh, MeshSequence, Metrics, RenderTruth, Traject
 pub struct TrackingErrors {
     pub mean: Vec<f64>,
     pub max: Vec<f64>,
+    /// Per-frame 90th percentile of the vertices' errors: a lost limb is a few per cent of the captured pixels,
+    /// so it hardly moves the mean, but it shows here.
+    pub p90: Vec<f64>,
     pub diagonal: f64,
     /// Vertices with a ground-truth surface point (the others are skipped).
     pub vertices_measured: usize,
@@ -110,6 +113,8 @@ pub fn tracking_errors(
     let diagonal = bbox_diagonal(&frame0);
     let mut mean = Vec::with_capacity(n_frames);
     let mut max = Vec::with_capacity(n_frames);
+    let mut p90 = Vec::with_capacity(n_frames);
+    let mut errors = Vec::with_capacity(verts.len());
     for t in 0..n_frames {
         let tracked = &traj.positions[t];
         if tracked.len() != mesh.positions.len() {
@@ -120,6 +125,7 @@ pub fn tracking_errors(
             )));
         }
         let (mut sum, mut worst) = (0.0, 0.0f64);
+        errors.clear();
         for &v in &verts {
             let Some(p) = vt.point(&seq.frames[source_frame + t], v) else {
                 continue;
@@ -127,16 +133,29 @@ pub fn tracking_errors(
             let d = (tracked[v] - p).norm();
             sum += d;
             worst = worst.max(d);
+            errors.push(d);
         }
         mean.push(sum / verts.len() as f64);
         max.push(worst);
+        p90.push(quantile(&mut errors, 0.9));
     }
     Ok(TrackingErrors {
         mean,
         max,
+        p90,
         diagonal,
         vertices_measured: verts.len(),
     })
+}
+
+/// The `q` quantile (nearest rank, 0 ≤ q ≤ 1) of `v` (reordered); 0 when empty.
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let k = ((v.len() - 1) as f64 * q).round() as usize;
+    let (_, x, _) = v.select_nth_unstable_by(k, f64::total_cmp);
+    *x
 }
 
 t4d_runtime::params! {
@@ -154,7 +173,7 @@ impl Node for TrackingError {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "TrackingError",
-            1,
+            2,
             "Evaluation",
             "Registration accuracy: per-frame mean distance between tracked and true source-vertex positions, from a render's ground truth.",
         )
@@ -162,7 +181,7 @@ impl Node for TrackingError {
         .input("mesh", PortType::Mesh, "the source mesh (BackProject)")
         .input("video", PortType::DepthVideo, "the rendered depth video with ground truth (RenderDepth)")
         .input("truth", PortType::MeshSequence, "the rendered MeshSequence")
-        .output("metrics", PortType::Metrics, "mean_error, worst_frame_error, *_pct of the bbox diagonal; per-frame series")
+        .output("metrics", PortType::Metrics, "mean_error, worst_frame_error, p90_error (mean over frames of the per-frame 90th percentile), worst_frame_p90; *_pct of the bbox diagonal; per-frame series")
         .params::<TrackingErrorParams>()
     }
 
@@ -198,12 +217,22 @@ impl Node for TrackingError {
             "worst_frame_error_pct".into(),
             100.0 * worst / e.diagonal.max(f64::MIN_POSITIVE),
         );
+        let p90_all = e.p90.iter().sum::<f64>() / e.p90.len() as f64;
+        let p90_worst = e.p90.iter().copied().fold(0.0, f64::max);
+        for (name, v) in [("p90_error", p90_all), ("worst_frame_p90", p90_worst)] {
+            m.values.insert(name.into(), v);
+            m.values.insert(
+                format!("{name}_pct"),
+                100.0 * v / e.diagonal.max(f64::MIN_POSITIVE),
+            );
+        }
         m.values.insert("diagonal".into(), e.diagonal);
         m.values
             .insert("vertices_measured".into(), e.vertices_measured as f64);
         m.series.insert("error".into(), e.mean);
         m.series.insert("max_error".into(), e.max);
         m.series.insert("error_pct".into(), pct);
+        m.series.insert("p90_error".into(), e.p90);
         Outputs::new().with("metrics", m)
     }
 }
@@ -327,4 +356,18 @@ impl Node for TrueTrajectory {
 pub fn register(r: &mut Registry) {
     r.register(TrackingError);
     r.register(TrueTrajectory);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::quantile;
+
+    #[test]
+    fn quantile_is_the_nearest_rank() {
+        let mut v: Vec<f64> = (0..=10).rev().map(f64::from).collect();
+        assert_eq!(quantile(&mut v, 0.9), 9.0);
+        assert_eq!(quantile(&mut v, 0.0), 0.0);
+        assert_eq!(quantile(&mut v, 1.0), 10.0);
+        assert_eq!(quantile(&mut [], 0.5), 0.0);
+    }
 }

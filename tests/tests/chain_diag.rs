@@ -8,6 +8,10 @@
 //!      (Embed's joint mapping + bone heat weights, no hierarchy, identity frame);
 //!   4. Retarget as configured, and with frame = identity / bone_twist = false.
 //!
+//! With `ORACLE=1` it also prints quantiles of the per-vertex tracking error (against a TrueTrajectory it adds
+//! to the graph), and `GAP` (default 0.02) sets how near a captured vertex a target vertex must be to count as
+//! seen in step 2's split.
+//!
 //!   GRAPH=graphs/eval_oracle.ron SETS='render.azimuth_deg=90;render.elevation_deg=10' TRAJ=oracle \
 //!   cargo test --release -p t4d-tests --test chain_diag -- --ignored --nocapture
 
@@ -90,6 +94,61 @@ fn chain_decomposition() {
         .cloned()
         .unwrap();
     let s = 2.0 / geom::bbox_diagonal(&truth.frames[0]);
+    if std::env::var("ORACLE").is_ok() {
+        // Per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the
+        // tracker), in % of the capture's diagonal: the mean hides lost limbs, the upper quantiles show them.
+        let mut g2 = g.clone();
+        g2.nodes.insert(
+            "chain_diag_truth".into(),
+            t4d_runtime::graph::NodeDecl {
+                type_name: "TrueTrajectory".into(),
+                params: Default::default(),
+                bypass: false,
+            },
+        );
+        for (from, to) in [
+            ("backproject.mesh", "chain_diag_truth.mesh"),
+            ("render.video", "chain_diag_truth.video"),
+            ("source.sequence", "chain_diag_truth.truth"),
+        ] {
+            g2.wires.push(t4d_runtime::graph::Wire {
+                from: t4d_runtime::graph::PortRef::parse(from).unwrap(),
+                to: t4d_runtime::graph::PortRef::parse(to).unwrap(),
+            });
+        }
+        let r2 = ev
+            .evaluate(&g2, &["chain_diag_truth".to_string()])
+            .unwrap_or_else(|e| panic!("{e}"));
+        let orc = r2
+            .output("chain_diag_truth", "trajectory")
+            .and_then(|v| v.get::<Trajectory>())
+            .cloned()
+            .unwrap();
+        let d = geom::bbox_diagonal(&orc.positions[0]);
+        let mut all = Vec::new();
+        for t in 0..orc.positions.len().min(traj.positions.len()) {
+            let mut e: Vec<f64> = orc.positions[t]
+                .iter()
+                .zip(&traj.positions[t])
+                .map(|(a, b)| 100.0 * (a - b).norm() / d)
+                .collect();
+            e.sort_by(f64::total_cmp);
+            let q = |f: f64| e[((e.len() - 1) as f64 * f) as usize];
+            if t % 5 == 0 {
+                println!("   tracking frame {t}: mean {:.2} p50 {:.2} p90 {:.2} p99 {:.2} % of the diagonal", e.iter().sum::<f64>() / e.len() as f64, q(0.5), q(0.9), q(0.99));
+            }
+            all.extend(e);
+        }
+        all.sort_by(f64::total_cmp);
+        let q = |f: f64| all[((all.len() - 1) as f64 * f) as usize];
+        println!(
+            "0. tracking over all frames: p50 {:.2} p90 {:.2} p95 {:.2} p99 {:.2} %",
+            q(0.5),
+            q(0.9),
+            q(0.95),
+            q(0.99)
+        );
+    }
     let nf = skel.frames().min(truth.frames.len());
 
     // 1. SSDR reconstruction of the source trajectory.
@@ -151,6 +210,110 @@ fn chain_decomposition() {
         .collect();
     let (re, rr) = ratio(&near, &truth.frames[..nf], s);
     println!("2. nearest-source LBS:       RE {re:.4}  ratio {rr:.3}");
+    // 2b. The same split by whether the target vertex was seen (its nearest captured rest vertex within
+    //     `gap` of it): the seen part's error, and the hidden part moved like its nearest source vertex, kept
+    //     static, or moved rigidly with the root's bones.
+    let gap = std::env::var("GAP")
+        .ok()
+        .and_then(|g| g.parse().ok())
+        .unwrap_or(0.02);
+    let seen: Vec<bool> = tgt0
+        .iter()
+        .zip(&nearest)
+        .map(|(p, &i)| (skel.rest_vertices[i] - p).norm() < gap)
+        .collect();
+    let root_bones: Vec<usize> = (0..skel.bones.len())
+        .filter(|&b| skel.parents[skel.bones[b][0] as usize].is_none())
+        .collect();
+    let root_motion = |t: usize, p: &V3| -> V3 {
+        root_bones
+            .iter()
+            .map(|&b| {
+                let m = &skel.bone_transforms[t][b];
+                m.rotation * p + m.translation.vector
+            })
+            .sum::<V3>()
+            / root_bones.len().max(1) as f64
+    };
+    let sub_rms = |pred: &dyn Fn(usize, usize) -> V3, keep: bool| -> f64 {
+        let (mut e, mut n) = (0.0, 0usize);
+        for t in 0..nf {
+            for i in 0..tgt0.len() {
+                if seen[i] == keep {
+                    e += (s * (pred(t, i) - truth.frames[t][i])).norm_squared();
+                    n += 1;
+                }
+            }
+        }
+        (e / n.max(1) as f64).sqrt()
+    };
+    let nearest_pred = |t: usize, i: usize| near[t][i];
+    let static_pred = |_t: usize, i: usize| truth.frames[0][i];
+    let traj_pred = |t: usize, i: usize| {
+        let j = nearest[i];
+        to_t(tgt0[i] + traj.positions[t][j] - traj.positions[0][j])
+    };
+    let true_src = |t: usize, i: usize| {
+        // the captured vertex's own error: trajectory vs the SSDR reconstruction
+        to_t(tgt0[i] + recon[t][nearest[i]] - recon[0][nearest[i]])
+    };
+    for t in (0..nf).step_by(5) {
+        let (mut e, mut n, mut worst) = (0.0, 0usize, (0.0f64, 0usize));
+        for i in 0..tgt0.len() {
+            if seen[i] {
+                let d = (s * (traj_pred(t, i) - truth.frames[t][i])).norm();
+                e += d * d;
+                n += 1;
+                if d > worst.0 {
+                    worst = (d, i);
+                }
+            }
+        }
+        println!(
+            "   frame {t}: seen RMS (trajectory) {:.4}, worst {:.4} at target vertex {}",
+            (e / n.max(1) as f64).sqrt(),
+            worst.0,
+            worst.1
+        );
+    }
+    println!(
+        "2a. seen RMS, moved by the nearest captured vertex's trajectory {:.4}, by its SSDR reconstruction {:.4}; hidden: trajectory {:.4}",
+        sub_rms(&traj_pred, true),
+        sub_rms(&true_src, true),
+        sub_rms(&traj_pred, false)
+    );
+    let root_pred = |t: usize, i: usize| to_t(root_motion(t, &tgt0[i]));
+    println!(
+        "2b. seen {} / hidden {} target vertices (gap {gap}): seen RMS nearest {:.4} static {:.4}; hidden RMS nearest {:.4} static {:.4} root {:.4}",
+        seen.iter().filter(|&&x| x).count(),
+        seen.iter().filter(|&&x| !x).count(),
+        sub_rms(&nearest_pred, true),
+        sub_rms(&static_pred, true),
+        sub_rms(&nearest_pred, false),
+        sub_rms(&static_pred, false),
+        sub_rms(&root_pred, false),
+    );
+    let anim_pred = |t: usize, i: usize| anim.vertices[t][i];
+    println!(
+        "2d. the result (Retarget): seen RMS {:.4}, hidden RMS {:.4}",
+        sub_rms(&anim_pred, true),
+        sub_rms(&anim_pred, false)
+    );
+    for (name, hidden) in [("static", 0), ("root", 1)] {
+        let mixed: Vec<Vec<V3>> = (0..nf)
+            .map(|t| {
+                (0..tgt0.len())
+                    .map(|i| match (seen[i], hidden) {
+                        (true, _) => near[t][i],
+                        (false, 0) => truth.frames[0][i],
+                        _ => to_t(root_motion(t, &tgt0[i])),
+                    })
+                    .collect()
+            })
+            .collect();
+        let (re, rr) = ratio(&mixed, &truth.frames[..nf], s);
+        println!("2c. seen nearest, hidden {name}: RE {re:.4}  ratio {rr:.3}");
+    }
 
     // 3. rigid transforms through the rig mapping.
     let bone_of = |j: usize| -> Option<usize> {
