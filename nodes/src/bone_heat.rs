@@ -30,6 +30,23 @@ pub fn bone_heat_weights(
     parents: &[Option<u32>],
     grid_res: usize,
 ) -> Result<SparseWeights, String> {
+    bone_heat_weights_with_prior(mesh, joints, parents, grid_res, None)
+}
+
+/// Per given vertex: how much (0–1) to trust other evidence of which rig joints move it, and those joints'
+/// weights (the captured surface's, see [`crate::embed::captured_weights`]).
+pub type WeightPrior = Vec<Option<(f64, Vec<(u32, f64)>)>>;
+
+/// [`bone_heat_weights`], where a vertex with a prior `(a, w)` takes as its heat source p_i the blend
+/// (1 − a)·(nearest visible bone) + a·w instead of the nearest visible bone alone; the diffusion
+/// (−Δ + H) keeps the weights smooth across the blend. Weights of the root joint (no bone) are left out of w.
+pub fn bone_heat_weights_with_prior(
+    mesh: &Mesh,
+    joints: &[V3],
+    parents: &[Option<u32>],
+    grid_res: usize,
+    prior: Option<&WeightPrior>,
+) -> Result<SparseWeights, String> {
     crate::embed::validate_mesh(mesh, "bone heat")?;
     let nj = joints.len();
     if nj == 0 || parents.len() != nj {
@@ -160,12 +177,46 @@ pub fn bone_heat_weights(
     let llt = a
         .sp_cholesky(Side::Lower)
         .map_err(|e| format!("bone heat: Cholesky failed: {e:?}"))?;
+    // The prior per welded vertex (from its first given vertex), as (a, bone column, weight).
+    let mut welded_prior: Vec<Option<(f64, Vec<(usize, f64)>)>> = vec![None; n];
+    if let Some(pr) = prior {
+        let mut column = vec![usize::MAX; nj];
+        for (b, bone) in bones.iter().enumerate() {
+            column[bone.0 as usize] = b;
+        }
+        for (g, &w) in remap.iter().enumerate() {
+            let w = w as usize;
+            if welded_prior[w].is_some() {
+                continue;
+            }
+            if let Some(Some((a, pw))) = pr.get(g) {
+                let cols: Vec<(usize, f64)> = pw
+                    .iter()
+                    .filter_map(|&(j, x)| {
+                        let c = *column.get(j as usize)?;
+                        (c != usize::MAX && x > 0.0).then_some((c, x))
+                    })
+                    .collect();
+                let sum: f64 = cols.iter().map(|c| c.1).sum();
+                if sum > 0.0 && a.is_finite() && *a > 0.0 {
+                    let cols = cols.into_iter().map(|(c, x)| (c, x / sum)).collect();
+                    welded_prior[w] = Some((a.min(1.0), cols));
+                }
+            }
+        }
+    }
     let mut rhs = Mat::<f64>::zeros(n, nb.len());
     for i in 0..n {
         if hval[i] > 0.0 {
-            let share = hval[i] / heat[i].1.len() as f64;
+            let a = welded_prior[i].as_ref().map_or(0.0, |p| p.0);
+            let share = (1.0 - a) * hval[i] / heat[i].1.len() as f64;
             for &b in &heat[i].1 {
                 rhs[(i, b)] = share;
+            }
+            if let Some((a, cols)) = &welded_prior[i] {
+                for &(c, x) in cols {
+                    rhs[(i, c)] += a * hval[i] * x;
+                }
             }
         }
     }
@@ -292,6 +343,46 @@ mod tests {
                     prof[k - 1],
                     prof[k]
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn a_prior_moves_the_heat_source() {
+        let mesh = cylinder(1.0, 0.1, 0.025);
+        let joints = vec![
+            V3::new(0.0, 0.0, 0.0),
+            V3::new(0.5, 0.0, 0.0),
+            V3::new(1.0, 0.0, 0.0),
+        ];
+        let parents = vec![None, Some(0), Some(1)];
+        let weight =
+            |ws: &Vec<(u32, f64)>, j: u32| ws.iter().find(|x| x.0 == j).map_or(0.0, |x| x.1);
+        // No prior anywhere: bone heat exactly.
+        let none: WeightPrior = vec![None; mesh.positions.len()];
+        assert_eq!(
+            bone_heat_weights_with_prior(&mesh, &joints, &parents, 64, Some(&none)).unwrap(),
+            bone_heat_weights(&mesh, &joints, &parents, 64).unwrap()
+        );
+        // A full prior of joint 2 everywhere: (L + H) w = H·1 has the solution w = 1.
+        let all2: WeightPrior = vec![Some((1.0, vec![(2, 1.0)])); mesh.positions.len()];
+        let w = bone_heat_weights_with_prior(&mesh, &joints, &parents, 64, Some(&all2)).unwrap();
+        assert!(
+            w.iter().all(|ws| weight(ws, 2) > 1.0 - 1e-6),
+            "{:?}",
+            &w[..3]
+        );
+        // A prior only on the first half (x < 0.5) says joint 2: the first half follows it, and the weights
+        // stay smooth (no vertex jumps from bone 1 to bone 2 between neighbours far from the blend).
+        let half: WeightPrior = mesh
+            .positions
+            .iter()
+            .map(|p| (p.x < 0.4).then(|| (1.0, vec![(2, 1.0)])))
+            .collect();
+        let w = bone_heat_weights_with_prior(&mesh, &joints, &parents, 64, Some(&half)).unwrap();
+        for (p, ws) in mesh.positions.iter().zip(&w) {
+            if p.x < 0.25 {
+                assert!(weight(ws, 2) > 0.9, "x {}: {ws:?}", p.x);
             }
         }
     }

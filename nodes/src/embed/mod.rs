@@ -22,6 +22,7 @@
 //! is max(1, (compressed joints − 1) / 12); a single term above 1 still rejects a placement.
 
 pub mod astar;
+pub mod captured_weights;
 pub mod distance_field;
 pub mod refine;
 pub mod register;
@@ -63,6 +64,7 @@ t4d_runtime::params! {
         prior_in_budget: bool = false, "the offset prior counts toward the penalty budget (and a single prior term above 1 rejects a placement); false: it only ranks placements and cannot cost joints";
         skeleton_fill: f64 = 1.0, "skeleton extent relative to the medial structure's extent (placement `bbox`)", range(0.1, 2.0);
         placement: String = "registered".to_string(), "where the skeleton is put before the search: `bbox` = scaled to the medial structure's extent and centred on it; `registered` = where the registration put its rest vertices (scale and shift too; `bbox` when there is no registration)", choices(PLACEMENTS);
+        captured_weights: f64 = 0.16, "target vertices within this fraction of the target's largest side of the registered captured surface take its SSDR weights (blended into bone heat's from half this distance to this distance; 0 = bone heat only; needs `register`)", range(0.0, 1.0);
         anchor_prior: f64 = 0.0, "weight of the anchor prior: squared distance of each placed joint from its registered position, per medial extent² (outside the budget; only with placement `registered`)", range(0.0, 100.0);
     }
 }
@@ -551,8 +553,37 @@ pub fn embed(
         .iter()
         .map(|&j| skel.parents[j].map(|pp| rig_index[pp as usize]))
         .collect();
-    let weights =
-        crate::bone_heat::bone_heat_weights(target, &joints, &parents, p.grid_res.min(160))?;
+    // 5. Bone heat; where the target was seen, with the captured surface's own weights as its source term
+    // (captured_weights.rs).
+    let prior = match (&fit, p.captured_weights > 0.0) {
+        (Some(f), true) if skel.weights.len() == skel.rest_vertices.len() => {
+            let r =
+                *nalgebra::Rotation3::from_axis_angle(&Unit::new_normalize(tgt_up), f.yaw).matrix();
+            let captured: Vec<V3> = skel
+                .rest_vertices
+                .iter()
+                .map(|v| f.scale * (r * (base * v - f.centre)) + f.shift)
+                .collect();
+            let targets: Vec<V3> = target.positions.iter().map(|v| (v - lo) * s).collect();
+            let bone_joint =
+                captured_weights::bone_rig_joints(&skel.bones, &skel.parents, &rig_index);
+            Some(captured_weights::priors(
+                &targets,
+                &captured,
+                &skel.weights,
+                &bone_joint,
+                p.captured_weights * 0.9,
+            ))
+        }
+        _ => None,
+    };
+    let weights = crate::bone_heat::bone_heat_weights_with_prior(
+        target,
+        &joints,
+        &parents,
+        p.grid_res.min(160),
+        prior.as_ref(),
+    )?;
     tick("bone heat");
     let rig = Rig {
         mesh: target.clone(),
@@ -586,7 +617,7 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            11,
+            12,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )
