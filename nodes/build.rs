@@ -87,7 +87,8 @@ fn main() {
 }
 
 /// `name → files`: `src/foo.rs` and everything under `src/foo/` form module `foo`; `src/lib.rs` is `lib`.
-/// `src/bin/` (the CLI) is no node's code.
+/// `src/bin/` is no node's code (binaries; the t4d-graph CLI lived there before it moved to the `t4d-cli` crate,
+/// `cli/`, and was never part of a fingerprint).
 fn top_level_modules(src: &Path) -> std::io::Result<BTreeMap<String, Vec<PathBuf>>> {
     let mut out: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
     for e in fs::read_dir(src)? {
