@@ -272,7 +272,7 @@ fn log_sink(id: &str, quiet: bool) -> EventSink {
                 format!("node `{node}` cached ({level})")
             }
             Event::Failed { node, error } => format!("node `{node}` failed: {error}"),
-            Event::Warning { node, message } => crate::warning_line(node, message),
+            Event::Warning { node, message } => crate::eval::warning_line(node, message),
             _ => return,
         };
         eprintln!("[{id}] {line}");

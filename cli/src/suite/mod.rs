@@ -16,7 +16,11 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use t4d_runtime::{Cache, Evaluator, Graph, Registry};
 
-use crate::common::{bar_chart, progress_bar, BarGroup, Outcome};
+use crate::common::{progress_bar, Outcome, COLOURS};
+use crate::SuiteArgs;
+
+mod report;
+pub use report::{case_table, markdown, plot};
 
 /// Which half of the suite a case belongs to. Tune on `Tuning` only; `Check` measures generalisation.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, PartialOrd, Ord)]
@@ -333,225 +337,74 @@ impl Suite {
     }
 }
 
-fn fmt(v: Option<f64>, digits: usize) -> String {
-    match v {
-        Some(x) if x.is_finite() => format!("{x:.digits$}"),
-        _ => "–".into(),
+/// `t4d-graph suite`: run the selection, print the table, write OUT/table.md, results.json and the two plots.
+/// Exit code 0 when every evaluation succeeded, else 1.
+pub fn command(registry: &Arc<Registry>, a: SuiteArgs) -> Result<i32> {
+    let out = a.out.unwrap_or_else(|| {
+        let stem = a
+            .suite
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned());
+        PathBuf::from("out/suite").join(stem.unwrap_or_else(|| "suite".into()))
+    });
+    let out = std::env::current_dir().unwrap_or_default().join(out);
+    let mut extra = Vec::new();
+    for w in &a.with {
+        let (name, g) = w
+            .split_once('=')
+            .with_context(|| format!("--with {w:?}: expected NAME=GRAPH"))?;
+        let g = std::path::absolute(g).with_context(|| format!("--with {w:?}"))?;
+        extra.push((name.to_string(), g));
     }
-}
-
-fn mean(xs: impl Iterator<Item = f64>) -> Option<f64> {
-    let v: Vec<f64> = xs.filter(|x| x.is_finite()).collect();
-    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-}
-
-/// The file's methods that have rows, in table order.
-fn methods_run<'a>(file: &'a SuiteFile, rows: &[Row]) -> Vec<&'a str> {
-    file.methods
-        .iter()
-        .map(|(m, _)| m.as_str())
-        .filter(|m| rows.iter().any(|r| r.method == *m))
-        .collect()
-}
-
-/// Metric keys of a row that the table shows per method.
-const PER_METHOD: [(&str, &str, usize); 4] = [
-    ("pje", "PJE", 2),
-    ("re_ratio", "RE×", 2),
-    ("lpe_ratio", "LPE×", 2),
-    ("strain_p99_mean", "strain", 2),
-];
-
-/// Markdown: per half, a row per case (tracking, then per method PJE, RE and LPE over the floor, strain), the
-/// mean over the half, and how often the first method beats all others on both RE and LPE.
-pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
-    let methods = methods_run(file, rows);
-    let get = |case: &str, method: &str, key: &str| -> Option<f64> {
-        rows.iter()
-            .find(|r| r.case == case && r.method == method && r.ok)
-            .and_then(|r| r.values.get(key).copied())
+    let s = Suite::load(&a.suite, registry, &out, &extra)?;
+    let cache = if a.no_cache {
+        Cache::memory_only()
+    } else {
+        Cache::with_disk(a.cache_dir.unwrap_or_else(|| s.dir.join(".t4d-cache")))
     };
-    let mut s = String::new();
-    for half in [Half::Tuning, Half::Check] {
-        let cases: Vec<&Case> = file
-            .cases
-            .iter()
-            .filter(|c| c.half == half && rows.iter().any(|r| r.case == c.id))
-            .collect();
-        if cases.is_empty() {
-            continue;
-        }
-        s += &format!("\n### {} half ({} cases)\n\n", half.name(), cases.len());
-        s += "| case | track mean / worst % |";
-        for m in &methods {
-            for (_, h, _) in PER_METHOD {
-                s += &format!(" {m} {h} |");
+    let sel = Selection {
+        half: a.half.map(|h| {
+            if h == "check" {
+                Half::Check
+            } else {
+                Half::Tuning
             }
-        }
-        s += " time s |\n|---|---|";
-        for _ in &methods {
-            s += &"---|".repeat(PER_METHOD.len());
-        }
-        s += "---|\n";
-        let first = methods.first().copied().unwrap_or("");
-        for c in &cases {
-            let track = rows
-                .iter()
-                .find(|r| r.case == c.id && r.values.contains_key("track_mean_pct"))
-                .map(|r| {
-                    format!(
-                        "{} / {}",
-                        fmt(r.values.get("track_mean_pct").copied(), 2),
-                        fmt(r.values.get("track_worst_pct").copied(), 2)
-                    )
-                })
-                .unwrap_or_else(|| "–".into());
-            s += &format!("| {} | {track} |", c.id);
-            for m in &methods {
-                for (k, _, d) in PER_METHOD {
-                    s += &format!(" {} |", fmt(get(&c.id, m, k), d));
-                }
-            }
-            let secs: f64 = rows
-                .iter()
-                .filter(|r| r.case == c.id)
-                .map(|r| r.ms)
-                .sum::<f64>()
-                / 1e3;
-            s += &format!(" {secs:.1} |\n");
-        }
-        // mean row
-        let track_mean = mean(
-            cases
-                .iter()
-                .filter_map(|c| get(&c.id, first, "track_mean_pct")),
-        );
-        let track_worst = cases
-            .iter()
-            .filter_map(|c| get(&c.id, first, "track_worst_pct"))
-            .fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b))));
-        s += &format!(
-            "| **mean** (track: mean / max of worst) | {} / {} |",
-            fmt(track_mean, 2),
-            fmt(track_worst, 2)
-        );
-        for m in &methods {
-            for (k, _, d) in PER_METHOD {
-                s += &format!(
-                    " **{}** |",
-                    fmt(mean(cases.iter().filter_map(|c| get(&c.id, m, k))), d)
-                );
-            }
-        }
-        let secs: f64 = rows
-            .iter()
-            .filter(|r| cases.iter().any(|c| c.id == r.case))
-            .map(|r| r.ms)
-            .sum::<f64>()
-            / 1e3;
-        s += &format!(" {secs:.0} |\n");
-        let failed: Vec<String> = rows
-            .iter()
-            .filter(|r| !r.ok && cases.iter().any(|c| c.id == r.case))
-            .map(|r| format!("{}/{}", r.case, r.method))
-            .collect();
-        if methods.len() > 1 {
-            let wins = cases
-                .iter()
-                .filter(|c| {
-                    let (Some(re), Some(lpe)) = (get(&c.id, first, "re"), get(&c.id, first, "lpe"))
-                    else {
-                        return false;
-                    };
-                    methods[1..].iter().all(|m| {
-                        get(&c.id, m, "re").is_none_or(|x| re < x)
-                            && get(&c.id, m, "lpe").is_none_or(|x| lpe < x)
-                    })
-                })
-                .count();
-            s += &format!(
-                "\n{first} beats {} on both RE and LPE in {wins} of {} cases ({:.0} %).",
-                methods[1..].join(" and "),
-                cases.len(),
-                100.0 * wins as f64 / cases.len() as f64
-            );
-        }
-        let track_ok = cases
-            .iter()
-            .filter(|c| get(&c.id, first, "track_worst_pct").is_some_and(|w| w <= 1.5))
-            .count();
-        s += &format!(
-            " Tracking ≤ 1.5 % at every frame in {track_ok} of {} cases.",
-            cases.len()
-        );
-        if !failed.is_empty() {
-            s += &format!(" Failed: {}.", failed.join(", "));
-        }
-        s += "\n";
+        }),
+        cases: a.cases,
+        methods: a.methods,
+    };
+    let rows = s.run(registry, Arc::new(cache), &sel)?;
+    let table = markdown(&s.file, &rows);
+    println!("{table}");
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let mut legend = String::new();
+    for ((m, _), (_, colour)) in s.file.methods.iter().zip(COLOURS.iter().cycle()) {
+        legend += &format!("{m} {colour}, ");
     }
-    s
-}
-
-/// Case descriptions (model, clip, camera, sensor) as a markdown table.
-pub fn case_table(file: &SuiteFile) -> String {
-    let mut s = String::from(
-        "| case | half | model | clip | frames @ fps | azimuth / elevation ° | noise mm | target |\n|---|---|---|---|---|---|---|---|\n",
+    for (key, name) in [("re_ratio", "plot_re.png"), ("lpe_ratio", "plot_lpe.png")] {
+        let png = plot(&s.file, &rows, key, 2.0)?;
+        t4d_runtime::write_atomic(&out.join(name), &png)?;
+    }
+    let md = format!(
+        "# {}\n\n{}\n\n## Cases\n\n{}\n## Results\n{table}\n## Plots\n\nRE and LPE over the no-motion floor \
+         per case (numbered in table order; tuning half, then check half) and method ({}): the dashed lines \
+         are the floor (1) and the goal (0.5); bars are clipped at 2.\n\n![RE / floor](plot_re.png)\n\n\
+         ![LPE / floor](plot_lpe.png)\n",
+        a.suite.display(),
+        s.file.description,
+        case_table(&s.file),
+        legend.trim_end_matches(", ")
     );
-    for c in &file.cases {
-        s += &format!(
-            "| {} | {} | {} | {} | {} @ {} | {} / {} | {} | {} |\n",
-            c.id,
-            c.half.name(),
-            c.model,
-            if c.clip.is_empty() {
-                "(first)"
-            } else {
-                &c.clip
-            },
-            c.frames,
-            c.fps,
-            c.azimuth,
-            c.elevation,
-            c.noise_mm,
-            if c.target_bone_scale.is_empty() {
-                "self".to_string()
-            } else {
-                format!("`{}`", c.target_bone_scale)
-            }
-        );
-    }
-    s
-}
-
-/// A bar chart of one metric (e.g. `re_ratio`) per case (numbered 1… in table order, tuning half then check
-/// half, the halves separated by a gap) and method (coloured bars, [`crate::common::COLOURS`]), with dashed lines at 1 (the
-/// no-motion floor) and 0.5 (the goal). Bars are clipped at `ymax` (a clipped bar gets a black cap).
-pub fn plot(file: &SuiteFile, rows: &[Row], key: &str, ymax: f64) -> Result<Vec<u8>> {
-    let methods = methods_run(file, rows);
-    let mut groups: Vec<BarGroup> = Vec::new();
-    for half in [Half::Tuning, Half::Check] {
-        let mut first = true;
-        for c in file
-            .cases
-            .iter()
-            .filter(|c| c.half == half && rows.iter().any(|r| r.case == c.id))
-        {
-            let values = methods
-                .iter()
-                .map(|m| {
-                    rows.iter()
-                        .find(|r| r.case == c.id && r.method == *m && r.ok)
-                        .and_then(|r| r.values.get(key).copied())
-                })
-                .collect();
-            groups.push(BarGroup {
-                values,
-                gap_before: first && half == Half::Check && !groups.is_empty(),
-            });
-            first = false;
-        }
-    }
-    bar_chart(&groups, methods.len(), ymax)
+    t4d_runtime::write_atomic(&out.join("table.md"), md.as_bytes())?;
+    t4d_runtime::write_atomic(
+        &out.join("results.json"),
+        serde_json::to_string_pretty(&rows)?.as_bytes(),
+    )?;
+    println!(
+        "wrote {}/table.md, results.json, plot_re.png and plot_lpe.png",
+        out.display()
+    );
+    Ok(if rows.iter().all(|r| r.ok) { 0 } else { 1 })
 }
 
 #[cfg(test)]
