@@ -116,6 +116,7 @@ impl Outcome {
             for (k, out) in [
                 ("mean_error_pct", "track_mean_pct"),
                 ("worst_frame_error_pct", "track_worst_pct"),
+                ("p90_error_pct", "track_p90_pct"),
             ] {
                 if let Some(v) = m.values.get(k) {
                     values.insert(out.into(), *v);

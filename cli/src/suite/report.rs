@@ -55,7 +55,7 @@ pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
             continue;
         }
         s += &format!("\n### {} half ({} cases)\n\n", half.name(), cases.len());
-        s += "| case | track mean / worst % |";
+        s += "| case | track mean / worst / p90 % |";
         for m in &methods {
             for (_, h, _) in PER_METHOD {
                 s += &format!(" {m} {h} |");
@@ -73,9 +73,10 @@ pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
                 .find(|r| r.case == c.id && r.values.contains_key("track_mean_pct"))
                 .map(|r| {
                     format!(
-                        "{} / {}",
+                        "{} / {} / {}",
                         fmt(r.values.get("track_mean_pct").copied(), 2),
-                        fmt(r.values.get("track_worst_pct").copied(), 2)
+                        fmt(r.values.get("track_worst_pct").copied(), 2),
+                        fmt(r.values.get("track_p90_pct").copied(), 2)
                     )
                 })
                 .unwrap_or_else(|| "–".into());
@@ -103,10 +104,16 @@ pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
             .iter()
             .filter_map(|c| get(&c.id, first, "track_worst_pct"))
             .fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b))));
+        let track_p90 = mean(
+            cases
+                .iter()
+                .filter_map(|c| get(&c.id, first, "track_p90_pct")),
+        );
         s += &format!(
-            "| **mean** (track: mean / max of worst) | {} / {} |",
+            "| **mean** (track: mean / max of worst / mean p90) | {} / {} / {} |",
             fmt(track_mean, 2),
-            fmt(track_worst, 2)
+            fmt(track_worst, 2),
+            fmt(track_p90, 2)
         );
         for m in &methods {
             for (k, _, d) in PER_METHOD {
