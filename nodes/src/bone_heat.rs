@@ -285,15 +285,23 @@ mod tests {
     use super::*;
     use crate::embed::test_meshes::cylinder;
 
-    #[test]
-    fn weights_follow_bones_on_a_cylinder() {
-        let mesh = cylinder(1.0, 0.1, 0.025);
+    /// A unit cylinder along x with a two-bone chain on its axis (joints at x = 0, 0.5, 1).
+    fn two_bone_cylinder() -> (Mesh, Vec<V3>, Vec<Option<u32>>) {
         let joints = vec![
             V3::new(0.0, 0.0, 0.0),
             V3::new(0.5, 0.0, 0.0),
             V3::new(1.0, 0.0, 0.0),
         ];
-        let parents = vec![None, Some(0), Some(1)];
+        (
+            cylinder(1.0, 0.1, 0.025),
+            joints,
+            vec![None, Some(0), Some(1)],
+        )
+    }
+
+    #[test]
+    fn weights_follow_bones_on_a_cylinder() {
+        let (mesh, joints, parents) = two_bone_cylinder();
         let t = std::time::Instant::now();
         let w = bone_heat_weights(&mesh, &joints, &parents, 64).unwrap();
         eprintln!(
@@ -349,13 +357,7 @@ mod tests {
 
     #[test]
     fn a_prior_moves_the_heat_source() {
-        let mesh = cylinder(1.0, 0.1, 0.025);
-        let joints = vec![
-            V3::new(0.0, 0.0, 0.0),
-            V3::new(0.5, 0.0, 0.0),
-            V3::new(1.0, 0.0, 0.0),
-        ];
-        let parents = vec![None, Some(0), Some(1)];
+        let (mesh, joints, parents) = two_bone_cylinder();
         let weight =
             |ws: &Vec<(u32, f64)>, j: u32| ws.iter().find(|x| x.0 == j).map_or(0.0, |x| x.1);
         // No prior anywhere: bone heat exactly.

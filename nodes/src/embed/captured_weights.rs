@@ -10,8 +10,6 @@
 //! ([`crate::bone_heat::bone_heat_weights_with_prior`]), so the diffusion keeps the weights smooth: taking the
 //! captured weights vertex by vertex tore the mesh (strain p99 0.41 → 1.26 on the tuning half).
 
-use std::num::NonZeroUsize;
-
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
 use crate::bone_heat::WeightPrior;
@@ -60,11 +58,10 @@ pub fn priors(
     targets
         .iter()
         .map(|p| {
-            let nb = tree
+            let r = tree
                 .query(&[p.x, p.y, p.z])
-                .nearest_n::<SquaredEuclidean<f64>>(NonZeroUsize::MIN)
+                .nearest_one::<SquaredEuclidean<f64>>()
                 .execute();
-            let r = nb.first()?;
             let a = (2.0 * (1.0 - r.distance.max(0.0).sqrt() / gap)).clamp(0.0, 1.0);
             if a <= 0.0 {
                 return None;
