@@ -36,6 +36,11 @@
 //! iteration; each frame is warm-started from the previous one, and a trimmed rigid ICP (Kabsch) runs first when
 //! the frame moved far.
 //!
+//! An optional **rescue** (`rescue_trigger`, off by default: it tracks better on average but did not transfer
+//! better on the quality suite's tuning half, docs/quality.md): when a registered frame leaves too much of the
+//! frame unexplained, a pass with a far-reaching backward term and the constant-velocity prediction are
+//! registered too, and the pose with the lowest truncated symmetric chamfer distance is kept.
+//!
 //! Per-frame results are memoised in the node sub-cache, keyed on the previous frame's key, so that appending
 //! frames to a capture registers only the new frames ([`track_memo`]).
 
@@ -84,6 +89,9 @@ t4d_runtime::params! {
         occlusion_gate: bool = false, "samples behind the observed surface (hidden in this frame) take no closest-point correspondence, so they count as unseen and keep their shape (needs the capture's camera and pixels)";
         visibility_margin: f64 = 0.02, "depth tolerance of the occlusion gate and the free-space term", range(0.0, 1e9), unit("scene units");
         silhouette_margin_px: f64 = 2.0, "how far outside the silhouette a sample may project before the free-space term pulls it", range(0.0, 1e6), unit("px");
+        backward_gate: f64 = 1.0, "backward correspondences reach this × the forward gate (`max_distance`, widened in the first iterations)", range(0.0, 1e6);
+        rescue_trigger: f64 = 0.0, "when a registered frame leaves more than this fraction of its points unexplained (farther than `max_distance` from every deformed sample), two more poses are tried, the constant-velocity prediction and a pass whose backward term reaches `rescue_gate` × the gate, and the pose with the lowest truncated symmetric chamfer distance is kept (0 = off)", range(0.0, 1.0);
+        rescue_gate: f64 = 4.0, "reach of the backward term in the rescue pass, × the forward gate (0: no such pass)", range(0.0, 1e6);
     }
 }
 
@@ -817,7 +825,8 @@ impl<'a> Problem<'a> {
                     .nearest_one::<SquaredEuclidean<f64>>()
                     .execute();
                 let d = r.distance.max(0.0).sqrt();
-                if d > p.max_distance || d < p.backward_min_spacing * self.spacing {
+                if d > p.max_distance * p.backward_gate || d < p.backward_min_spacing * self.spacing
+                {
                     return None;
                 }
                 let (_, n) = def[r.item as usize];
@@ -1364,6 +1373,112 @@ impl<'a> Problem<'a> {
         (x, stats)
     }
 
+    /// Truncated symmetric chamfer distance between the deformed samples and the frame's points (a strided subset
+    /// of `backward_samples`), each distance capped at `tau`: the mean of min(d, τ)² over the samples plus the
+    /// same over the frame points; and the fraction of the frame points farther than τ from every sample
+    /// (unexplained). Gate-free, so poses reached from different starts compare fairly.
+    pub fn chamfer_score(
+        &self,
+        target: &Target,
+        x: &NodeTransforms,
+        tau: f64,
+        backward_samples: usize,
+    ) -> (f64, f64) {
+        let def: Vec<V3> = self.deformed_samples(x).into_iter().map(|d| d.0).collect();
+        if def.is_empty() || target.points.is_empty() {
+            return (0.0, 0.0);
+        }
+        let cap = |d: f64| d.min(tau).powi(2);
+        let fwd: f64 = def
+            .par_iter()
+            .with_min_len(256)
+            .map(|v| cap(target.nearest(v).1))
+            .sum::<f64>()
+            / def.len() as f64;
+        let pts: Vec<[f64; 3]> = def.iter().map(|v| [v.x, v.y, v.z]).collect();
+        let Ok(tree) = ImmutableKdTree::<f64, 3>::new_from_slice(&pts) else {
+            return (fwd, 0.0);
+        };
+        let stride = (target.points.len() / backward_samples.max(1)).max(1);
+        let back: Vec<f64> = (0..target.points.len())
+            .into_par_iter()
+            .step_by(stride)
+            .map(|j| {
+                let q = target.points[j];
+                tree.query(&[q.x, q.y, q.z])
+                    .nearest_one::<SquaredEuclidean<f64>>()
+                    .execute()
+                    .distance
+                    .max(0.0)
+                    .sqrt()
+            })
+            .collect();
+        let n = back.len().max(1) as f64;
+        let unexplained = back.iter().filter(|&&d| d > tau).count() as f64 / n;
+        (
+            fwd + back.iter().map(|&d| cap(d)).sum::<f64>() / n,
+            unexplained,
+        )
+    }
+
+    /// Mean relative ARAP residual over the graph edges, Σ c‖R_j d + g_j + t_j − g_k − t_k‖² / Σ c‖d‖²: how far
+    /// the pose is from a rigid one (0), whatever the frame's data.
+    pub fn bending(&self, x: &NodeTransforms) -> f64 {
+        let (num, den) = self.edges.iter().fold((0.0, 0.0), |(n, d), e| {
+            (
+                n + e.c * self.arap_residual(e, x).norm_squared(),
+                d + e.c * e.d.norm_squared(),
+            )
+        });
+        if den > 0.0 {
+            num / den
+        } else {
+            0.0
+        }
+    }
+
+    /// Register one frame from the previous one (`prev`; `prev2` the one before, for the prediction), with the
+    /// rescue of `rescue_trigger`: when the registered pose leaves too much of the frame unexplained, the
+    /// constant-velocity prediction and a pass with a far-reaching backward term are registered too, and the
+    /// pose with the lowest [`Problem::chamfer_score`] is kept.
+    pub fn register_frame_rescued(
+        &self,
+        target: &Target,
+        prev: &NodeTransforms,
+        prev2: Option<&NodeTransforms>,
+        p: &NicpParams,
+    ) -> Result<(NodeTransforms, FrameStats), NodeError> {
+        let first = self.register_frame(target, prev, p);
+        if p.rescue_trigger <= 0.0 {
+            return Ok(first);
+        }
+        let score =
+            |x: &NodeTransforms| self.chamfer_score(target, x, p.max_distance, p.backward_samples);
+        let (s0, unexplained) = score(&first.0);
+        if unexplained <= p.rescue_trigger {
+            return Ok(first);
+        }
+        let mut best = (s0, first);
+        let mut tries = Vec::new();
+        if p.rescue_gate > 0.0 {
+            let far = NicpParams {
+                backward_gate: p.rescue_gate,
+                ..p.clone()
+            };
+            tries.push(self.register_frame(target, &best.1 .0, &far));
+        }
+        if let Some(p2) = prev2 {
+            tries.push(self.register_frame(target, &extrapolate(p2, prev)?, p));
+        }
+        for t in tries {
+            let s = score(&t.0).0;
+            if s < best.0 {
+                best = (s, t);
+            }
+        }
+        Ok(best.1)
+    }
+
     /// Eq. 4 at `x` with correspondences found at `x` (diagnostics: compare the energy of two poses).
     pub fn icp_energy(&self, target: &Target, x: &NodeTransforms, p: &NicpParams) -> f64 {
         self.energy(x, &self.correspondences(target, x, p), p)
@@ -1656,11 +1771,10 @@ pub fn track_memo(
                         stats,
                     }
                 } else {
-                    let init = match (&prev2, p.predict) {
-                        (Some(p2), true) => extrapolate(p2, &prev)?,
-                        _ => prev.clone(),
+                    let (x, stats) = match (&prev2, p.predict) {
+                        (Some(p2), true) => pr.register_frame(&target, &extrapolate(p2, &prev)?, p),
+                        _ => pr.register_frame_rescued(&target, &prev, prev2.as_ref(), p)?,
                     };
-                    let (x, stats) = pr.register_frame(&target, &init, p);
                     FrameRecord {
                         transforms: x,
                         stats,

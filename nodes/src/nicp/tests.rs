@@ -467,12 +467,9 @@ fn normal_augmented_search_matches_where_normals_agree() {
     assert_eq!(cloud.points[i].y, 0.0);
 }
 
-/// A flat patch facing a pinhole camera jumps sideways, farther than every correspondence gate (0.18 between the
-/// old and the new patch, the widest gate is 3 × 0.05): closest points and the backward term find nothing, so the
-/// patch stays; the free-space term pulls the samples that project outside the new silhouette onto it, so the
-/// patch follows (rigid ICP off in both runs, to isolate the term).
-#[test]
-fn free_space_term_follows_a_jump_closest_points_cannot() {
+/// A flat patch facing a pinhole camera (64 × 64 px) that jumps sideways by `shift` = 0.3 between frames 0 and 1:
+/// the source mesh (the frame-0 pixels as a grid), its deformation graph, the two clouds and the shift.
+fn jump_scene() -> (Mesh, DeformGraph, PointClouds, V3) {
     use crate::types::{Camera, PointCloud, M4};
     let cam = Camera {
         width: 64,
@@ -531,18 +528,35 @@ fn free_space_term_follows_a_jump_closest_points_cannot() {
         fps: 30.0,
         camera: Some(cam),
     };
-    let err = |p: &NicpParams| {
-        let traj = track(&mesh, &graph, &clouds, p).unwrap();
-        let truth: Vec<V3> = mesh.positions.iter().map(|v| v + shift).collect();
-        mean_err(&traj.positions[1], &truth)
-    };
-    let base = NicpParams {
+    (mesh, graph, clouds, shift)
+}
+
+/// NICP on [`jump_scene`] with rigid ICP off (to isolate the terms), 30 iterations.
+fn jump_base() -> NicpParams {
+    NicpParams {
         rigid_iterations: 0,
         iterations: 30,
         ..Default::default()
-    };
-    let without = err(&base);
-    let with = err(&NicpParams {
+    }
+}
+
+/// The mean vertex error of frame 1 of [`jump_scene`] tracked with `p`.
+fn jump_error(p: &NicpParams) -> f64 {
+    let (mesh, graph, clouds, shift) = jump_scene();
+    let traj = track(&mesh, &graph, &clouds, p).unwrap();
+    let truth: Vec<V3> = mesh.positions.iter().map(|v| v + shift).collect();
+    mean_err(&traj.positions[1], &truth)
+}
+
+/// A flat patch facing a pinhole camera jumps sideways, farther than every correspondence gate (0.18 between the
+/// old and the new patch, the widest gate is 3 × 0.05): closest points and the backward term find nothing, so the
+/// patch stays; the free-space term pulls the samples that project outside the new silhouette onto it, so the
+/// patch follows (rigid ICP off in both runs, to isolate the term).
+#[test]
+fn free_space_term_follows_a_jump_closest_points_cannot() {
+    let base = jump_base();
+    let without = jump_error(&base);
+    let with = jump_error(&NicpParams {
         w_free_space: 1.0,
         occlusion_gate: true,
         ..base.clone()
@@ -558,4 +572,61 @@ fn free_space_term_follows_a_jump_closest_points_cannot() {
         with < 0.15 * without,
         "free space {with}, without {without}"
     );
+}
+
+/// The rescue's score, known values: a pose on its cloud scores 0 with nothing unexplained; a pose moved farther
+/// than τ from every point scores τ² on each side (2τ²) with everything unexplained; rigid motions do not bend.
+#[test]
+fn chamfer_score_and_bending_known_values() {
+    let (mesh, graph, clouds, _) = jump_scene();
+    let pr = Problem::new(&mesh, &graph, 5000).unwrap();
+    let target = Target::new(&clouds.frames[0], None, 0, 0.0).unwrap();
+    let n = graph.nodes.len();
+    let id = NodeTransforms::identity(n);
+    let (s, u) = pr.chamfer_score(&target, &id, 0.05, 100_000);
+    assert!(s < 1e-20 && u == 0.0, "on the cloud: {s} {u}");
+    let far = NodeTransforms {
+        rotations: vec![M3::identity(); n],
+        translations: vec![V3::new(0.0, 0.0, 1.0); n],
+    };
+    let (s, u) = pr.chamfer_score(&target, &far, 0.05, 100_000);
+    assert!(
+        (s - 2.0 * 0.05f64.powi(2)).abs() < 1e-12 && u == 1.0,
+        "far: {s} {u}"
+    );
+    assert!(pr.bending(&id) < 1e-24 && pr.bending(&far) < 1e-24);
+    // A rigid rotation about a point: every node gets R and the translation of the rotation about the centre.
+    let r = Rotation3::from_axis_angle(&V3::y_axis(), 0.4).into_inner();
+    let c = V3::new(0.1, 0.0, 1.0);
+    let rot = NodeTransforms {
+        rotations: vec![r; n],
+        translations: graph.nodes.iter().map(|g| r * (g - c) + c - g).collect(),
+    };
+    assert!(
+        pr.bending(&rot) < 1e-20,
+        "rigid rotation bends {}",
+        pr.bending(&rot)
+    );
+    // Half the nodes shifted: bends.
+    let mut bent = NodeTransforms::identity(n);
+    for t in bent.translations.iter_mut().take(n / 2) {
+        *t = V3::new(0.0, 0.0, 0.02);
+    }
+    assert!(pr.bending(&bent) > 1e-4);
+}
+
+/// The same jump (0.3, twice the widest forward gate): closest points stay; with the rescue, the frame leaves
+/// the new patch unexplained, so a pass whose backward term reaches 4 × the gate is tried and kept.
+#[test]
+fn rescue_follows_a_jump_closest_points_cannot() {
+    let base = jump_base();
+    let without = jump_error(&base);
+    let with = jump_error(&NicpParams {
+        rescue_trigger: 0.01,
+        ..base.clone()
+    });
+    eprintln!("mean error: closest points {without:.4}, with the rescue {with:.4}");
+    // Measured: 0.300 (the patch did not move) against 0.026.
+    assert!(without > 0.25, "closest points alone follow ({without})");
+    assert!(with < 0.2 * without, "rescue {with}, without {without}");
 }
