@@ -24,9 +24,10 @@ use petgraph::graph::UnGraph;
 use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
+use crate::skeleton::{check_trajectory, knn_graph, nearest_points};
 use crate::ssdr::{
-    check_trajectory, cluster_transforms, knn_graph, nearest_points, normalise, reconstruct,
-    sequence_rmse, smoothness_weights, ssdr_with_laplacian, Rt, SsdrOptions,
+    cluster_transforms, normalise, reconstruct, sequence_rmse, smoothness_weights,
+    ssdr_with_laplacian, Rt, SsdrOptions,
 };
 use crate::types::{Mesh, MotionSkeleton, SparseWeights, Trajectory, V3};
 use crate::zhang::{farthest_point_sample, skeleton_from_cluster_tree};
@@ -398,7 +399,7 @@ pub fn bone_tree(
         .filter(|&j| !members[j].is_empty())
         .min_by(|&a, &b| (cent[a] - c).norm().total_cmp(&(cent[b] - c).norm()))
         .unwrap_or(0);
-    let (parents, _) = crate::ssdr::orient_tree(k, &edges, root)
+    let (parents, _) = crate::skeleton::orient_tree(k, &edges, root)
         .ok_or_else(|| NodeError::Other("bone spanning tree is not connected".into()))?;
     Ok(parents)
 }
@@ -477,8 +478,8 @@ pub fn register(r: &mut Registry) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::skeleton::validate_skeleton;
     use crate::ssdr::synth::*;
-    use crate::ssdr::validate_skeleton;
 
     fn ok() -> Result<(), NodeError> {
         Ok(())

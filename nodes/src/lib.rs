@@ -23,6 +23,7 @@ pub mod nicp;
 // Skeletonization and baselines.
 pub mod curve_skeleton;
 pub mod le;
+pub mod skeleton;
 pub mod split_bones;
 pub mod ssdr;
 pub mod zhang;

@@ -30,9 +30,9 @@ use std::collections::HashMap;
 use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
+use crate::skeleton::check_trajectory;
 use crate::ssdr::{
-    check_trajectory, choose_root, cluster_transforms, joint_motion, joint_vertex_sets_from_curve,
-    reconstruct, Rt,
+    choose_root, cluster_transforms, joint_motion, joint_vertex_sets_from_curve, reconstruct, Rt,
 };
 use crate::types::{CurveSkeleton, MotionSkeleton, Trajectory, M3, V3};
 
@@ -690,8 +690,8 @@ pub fn register(r: &mut Registry) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::skeleton::validate_skeleton;
     use crate::ssdr::synth::*;
-    use crate::ssdr::validate_skeleton;
 
     #[test]
     fn decomposes_a_star_and_a_cycle() {

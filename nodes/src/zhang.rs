@@ -25,7 +25,8 @@ use petgraph::graph::UnGraph;
 use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
-use crate::ssdr::{check_trajectory, cluster_transforms, knn_graph, nearest_points, normalise, Rt};
+use crate::skeleton::{check_trajectory, knn_graph, nearest_points};
+use crate::ssdr::{cluster_transforms, normalise, Rt};
 use crate::types::{Mesh, MotionSkeleton, SparseWeights, Trajectory, V3};
 
 /// Farthest-point sampling of `k` indices (deterministic, starting at the point farthest from the centroid).
@@ -612,7 +613,7 @@ pub fn cluster_mst(
                 .total_cmp(&(cent(&members[b]) - c).norm())
         })
         .unwrap_or(0);
-    let (parents, _) = crate::ssdr::orient_tree(k, &edges, root)
+    let (parents, _) = crate::skeleton::orient_tree(k, &edges, root)
         .ok_or_else(|| NodeError::Other("cluster spanning tree is not connected".into()))?;
     Ok(parents)
 }
@@ -679,8 +680,8 @@ pub fn register(r: &mut Registry) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::skeleton::validate_skeleton;
     use crate::ssdr::synth::*;
-    use crate::ssdr::validate_skeleton;
 
     #[test]
     fn joint_between_recovers_a_hinge() {

@@ -154,7 +154,7 @@ pub struct ShortestPaths {
 /// spheres with the smallest surface gap |c_a − c_b| − r_a − r_b. Returns the number of edges added.
 pub fn bridge_components(spheres: &[Sphere], adj: &mut [Vec<u32>]) -> usize {
     let n = spheres.len().min(adj.len());
-    let (comp, count) = crate::ssdr::graph_components(&adj[..n]);
+    let (comp, count) = crate::skeleton::graph_components(&adj[..n]);
     if count <= 1 {
         return 0;
     }
