@@ -25,10 +25,9 @@ use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
 use crate::skeleton::{check_trajectory, knn_graph, nearest_points};
-use crate::ssdr::{
-    cluster_transforms, normalise, reconstruct, sequence_rmse, smoothness_weights,
-    ssdr_with_laplacian, Rt, SsdrOptions,
-};
+use crate::ssdr::transforms::{cluster_transforms, reconstruct, sequence_rmse, Rt};
+use crate::ssdr::weights::{normalise, smoothness_weights};
+use crate::ssdr::{ssdr_with_laplacian, SsdrOptions};
 use crate::types::{Mesh, MotionSkeleton, SparseWeights, Trajectory, V3};
 use crate::zhang::{farthest_point_sample, skeleton_from_cluster_tree};
 
@@ -479,7 +478,7 @@ pub fn register(r: &mut Registry) {
 mod tests {
     use super::*;
     use crate::skeleton::validate_skeleton;
-    use crate::ssdr::synth::*;
+    use crate::ssdr::tests::synth::*;
 
     fn ok() -> Result<(), NodeError> {
         Ok(())

@@ -31,9 +31,8 @@ use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
 use crate::skeleton::check_trajectory;
-use crate::ssdr::{
-    choose_root, cluster_transforms, joint_motion, joint_vertex_sets_from_curve, reconstruct, Rt,
-};
+use crate::ssdr::motion::{choose_root, joint_motion, joint_vertex_sets_from_curve};
+use crate::ssdr::transforms::{cluster_transforms, reconstruct, Rt};
 use crate::types::{CurveSkeleton, MotionSkeleton, Trajectory, M3, V3};
 
 /// Options of [`split_bones`].
@@ -691,7 +690,7 @@ pub fn register(r: &mut Registry) {
 mod tests {
     use super::*;
     use crate::skeleton::validate_skeleton;
-    use crate::ssdr::synth::*;
+    use crate::ssdr::tests::synth::*;
 
     #[test]
     fn decomposes_a_star_and_a_cycle() {

@@ -26,7 +26,8 @@ use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
 use crate::skeleton::{check_trajectory, knn_graph, nearest_points};
-use crate::ssdr::{cluster_transforms, normalise, Rt};
+use crate::ssdr::transforms::{cluster_transforms, Rt};
+use crate::ssdr::weights::normalise;
 use crate::types::{Mesh, MotionSkeleton, SparseWeights, Trajectory, V3};
 
 /// Farthest-point sampling of `k` indices (deterministic, starting at the point farthest from the centroid).
@@ -681,7 +682,7 @@ pub fn register(r: &mut Registry) {
 mod tests {
     use super::*;
     use crate::skeleton::validate_skeleton;
-    use crate::ssdr::synth::*;
+    use crate::ssdr::tests::synth::*;
 
     #[test]
     fn joint_between_recovers_a_hinge() {

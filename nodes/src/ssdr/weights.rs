@@ -1,0 +1,339 @@
+//! SSDR's weights block, paper Eq. 12–13 (Transfer4D Sec. 4.3; Dem Bones' weights update): per vertex a convex
+//! QP on the simplex with at most `max_influences` non-zero weights, regularised toward the implicitly smoothed
+//! weights of the motion-aware smoothness graph.
+
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+
+use super::transforms::Rt;
+use super::SsdrOptions;
+use crate::skeleton::model_size;
+use crate::types::{SparseWeights, V3};
+
+/// Row-normalised motion-aware smoothness weights over a graph (Dem Bones `computeSmoothSolver`):
+/// edge (i, j) weighs 1 / (RMS_t(‖v_i^t − v_j^t‖ − ‖u_i − u_j‖) + ε).
+pub fn smoothness_weights(
+    rest: &[V3],
+    frames: &[Vec<V3>],
+    adj: &[Vec<u32>],
+) -> Vec<Vec<(u32, f64)>> {
+    let (mut total, mut count) = (0.0, 0usize);
+    for (i, a) in adj.iter().enumerate() {
+        for &j in a {
+            total += (rest[i] - rest[j as usize]).norm();
+            count += 1;
+        }
+    }
+    let eps = 1e-6 * total / count.max(1) as f64 + 1e-300;
+    let nf = frames.len().max(1) as f64;
+    adj.par_iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let mut row: Vec<(u32, f64)> = a
+                .iter()
+                .map(|&j| {
+                    let du = (rest[i] - rest[j as usize]).norm();
+                    let dev: f64 = frames
+                        .iter()
+                        .map(|f| ((f[i] - f[j as usize]).norm() - du).powi(2))
+                        .sum();
+                    (j, 1.0 / ((dev / nf).sqrt() + eps))
+                })
+                .collect();
+            let s: f64 = row.iter().map(|x| x.1).sum();
+            if s > 0.0 {
+                for x in &mut row {
+                    x.1 /= s;
+                }
+            }
+            row
+        })
+        .collect()
+}
+
+/// Implicit Laplacian smoothing (I + step·(I − P))⁻¹ of dense per-vertex weights (`w[i][j]`), by Jacobi iterations
+/// (contraction factor step/(1+step), run to 1e-4), then clipped and renormalised per vertex.
+pub fn smooth_dense(w: &[Vec<f64>], lap: &[Vec<(u32, f64)>], step: f64) -> Vec<Vec<f64>> {
+    let nb = w.first().map_or(0, Vec::len);
+    let n = w.len();
+    let flat: Vec<f64> = w.iter().flat_map(|r| r.iter().copied()).collect();
+    let mut x = flat.clone();
+    let mut next = vec![0.0; n * nb];
+    let rate = step / (1.0 + step);
+    let iters = if rate <= 0.0 || nb == 0 {
+        0
+    } else {
+        ((1e-4f64).ln() / rate.ln()).ceil().clamp(1.0, 100.0) as usize
+    };
+    for _ in 0..iters {
+        next.par_chunks_mut(nb).enumerate().for_each(|(i, acc)| {
+            acc.copy_from_slice(&flat[i * nb..(i + 1) * nb]);
+            for &(j, p) in &lap[i] {
+                let xj = &x[j as usize * nb..(j as usize + 1) * nb];
+                for (a, v) in acc.iter_mut().zip(xj) {
+                    *a += step * p * v;
+                }
+            }
+            for a in acc.iter_mut() {
+                *a /= 1.0 + step;
+            }
+        });
+        std::mem::swap(&mut x, &mut next);
+    }
+    x.chunks(nb.max(1))
+        .zip(w)
+        .map(|(xi, wi)| {
+            let mut xi: Vec<f64> = xi.iter().map(|v| v.max(0.0)).collect();
+            let s: f64 = xi.iter().sum();
+            if s < 0.1 {
+                xi.clone_from(wi);
+            } else {
+                for v in xi.iter_mut() {
+                    *v /= s;
+                }
+            }
+            xi
+        })
+        .collect()
+}
+
+/// Minimise ½ xᵀQx − cᵀx subject to x ≥ 0, Σ x = 1 (primal active-set method, exact for small dense problems).
+/// `x0` is a starting guess (projected onto the simplex).
+pub fn simplex_qp(q: &DMatrix<f64>, c: &DVector<f64>, x0: &DVector<f64>) -> DVector<f64> {
+    let n = c.len();
+    if n == 0 {
+        return DVector::zeros(0);
+    }
+    let mut x = x0.map(|v| if v.is_finite() { v.max(0.0) } else { 0.0 });
+    let s = x.sum();
+    if s > 1e-12 {
+        x /= s;
+    } else {
+        x.fill(1.0 / n as f64);
+    }
+    let mut free: Vec<bool> = x.iter().map(|v| *v > 0.0).collect();
+    for _ in 0..(10 * n + 20) {
+        let idx: Vec<usize> = (0..n).filter(|&i| free[i]).collect();
+        let m = idx.len();
+        // KKT system [Q_FF 1; 1ᵀ 0] [z; ν] = [c_F; 1].
+        let mut k = DMatrix::zeros(m + 1, m + 1);
+        let mut rhs = DVector::zeros(m + 1);
+        for (a, &i) in idx.iter().enumerate() {
+            for (b, &j) in idx.iter().enumerate() {
+                k[(a, b)] = q[(i, j)];
+            }
+            k[(a, m)] = 1.0;
+            k[(m, a)] = 1.0;
+            rhs[a] = c[i];
+        }
+        rhs[m] = 1.0;
+        let sol = k.clone().lu().solve(&rhs).or_else(|| {
+            for a in 0..m {
+                k[(a, a)] += 1e-12 * (1.0 + q[(idx[a], idx[a])].abs());
+            }
+            k.lu().solve(&rhs)
+        });
+        let Some(sol) = sol else {
+            return x;
+        };
+        let z: Vec<f64> = (0..m).map(|a| sol[a]).collect();
+        if z.iter().all(|v| *v >= -1e-14) {
+            for (a, &i) in idx.iter().enumerate() {
+                x[i] = z[a].max(0.0);
+            }
+            // Multipliers of the bound constraints: λ_i = g_i − μ with g = Qx − c, μ = g on the free set.
+            let g = q * &x - c;
+            let mu = idx.iter().map(|&i| g[i]).sum::<f64>() / m as f64;
+            let scale = 1e-12 * (1.0 + c.amax() + q.amax());
+            let worst = (0..n)
+                .filter(|&i| !free[i])
+                .map(|i| (i, g[i] - mu))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            match worst {
+                Some((i, l)) if l < -scale => free[i] = true,
+                _ => break,
+            }
+        } else {
+            // Step from x toward z until the first free variable hits zero.
+            let mut alpha = 1.0;
+            let mut block = None;
+            for (a, &i) in idx.iter().enumerate() {
+                if z[a] < 0.0 {
+                    let r = x[i] / (x[i] - z[a]);
+                    if r < alpha {
+                        alpha = r;
+                        block = Some(i);
+                    }
+                }
+            }
+            for (a, &i) in idx.iter().enumerate() {
+                x[i] += alpha * (z[a] - x[i]);
+            }
+            if let Some(i) = block {
+                x[i] = 0.0;
+                free[i] = false;
+            }
+            for &i in &idx {
+                if x[i] <= 1e-15 {
+                    x[i] = 0.0;
+                    free[i] = false;
+                }
+            }
+            if !free.iter().any(|f| *f) {
+                return x0.clone();
+            }
+        }
+    }
+    let s = x.sum();
+    if s > 0.0 {
+        x /= s;
+    }
+    x
+}
+
+/// Bones sharing a joint with each bone.
+pub fn bone_neighbours(bones: &[[u32; 2]]) -> Vec<Vec<u32>> {
+    let mut out = vec![Vec::new(); bones.len()];
+    for a in 0..bones.len() {
+        for b in 0..bones.len() {
+            if a != b && bones[a].iter().any(|j| bones[b].contains(j)) {
+                out[a].push(b as u32);
+            }
+        }
+    }
+    out
+}
+
+/// One weights block: `weights_iters` rounds of smoothing + per-vertex constrained least squares.
+#[allow(clippy::too_many_arguments)]
+pub fn update_weights(
+    rest: &[V3],
+    frames: &[Vec<V3>],
+    transforms: &[Vec<Rt>],
+    weights: &SparseWeights,
+    lap: &[Vec<(u32, f64)>],
+    neighbours: Option<&[Vec<u32>]>,
+    n_bones: usize,
+    opt: &SsdrOptions,
+) -> SparseWeights {
+    let nf = frames.len();
+    let ms = model_size(rest).max(1e-12);
+    let reg_scale = ms * ms * nf as f64;
+    let lambda = opt.weights_smooth;
+    let mut w = weights.clone();
+    for _ in 0..opt.weights_iters.max(1) {
+        let dense: Vec<Vec<f64>> = w
+            .iter()
+            .map(|wi| {
+                let mut d = vec![0.0; n_bones];
+                for &(j, x) in wi {
+                    if (j as usize) < n_bones {
+                        d[j as usize] += x;
+                    }
+                }
+                d
+            })
+            .collect();
+        let ws = smooth_dense(&dense, lap, opt.weights_smooth_step);
+        w = (0..rest.len())
+            .into_par_iter()
+            .map(|i| {
+                // Candidate bones.
+                let dom = w[i]
+                    .first()
+                    .map(|x| x.0 as usize)
+                    .unwrap_or_else(|| argmax(&ws[i]));
+                let mut cand: Vec<usize> = match neighbours {
+                    Some(nb) => {
+                        let mut c = vec![dom];
+                        if let Some(list) = nb.get(dom) {
+                            c.extend(list.iter().map(|&b| b as usize));
+                        }
+                        c.extend(w[i].iter().map(|x| x.0 as usize));
+                        c
+                    }
+                    None => (0..n_bones)
+                        .filter(|&j| ws[i][j] > 1e-12 || j == dom)
+                        .collect(),
+                };
+                cand.sort_unstable();
+                cand.dedup();
+                cand.sort_by(|&a, &b| ws[i][b].total_cmp(&ws[i][a]).then(a.cmp(&b)));
+                if let Some(p) = cand.iter().position(|&b| b == dom) {
+                    cand.remove(p);
+                    cand.insert(0, dom);
+                }
+                cand.truncate(opt.nnz.max(1));
+                let solve = |cand: &[usize]| -> DVector<f64> {
+                    let m = cand.len();
+                    // y[j][t] = M_j^t u_i.
+                    let y: Vec<Vec<V3>> = cand
+                        .iter()
+                        .map(|&j| transforms.iter().map(|f| f[j].apply(&rest[i])).collect())
+                        .collect();
+                    let mut q = DMatrix::zeros(m, m);
+                    let mut c = DVector::zeros(m);
+                    for a in 0..m {
+                        for b in a..m {
+                            let v: f64 = (0..nf).map(|t| y[a][t].dot(&y[b][t])).sum();
+                            q[(a, b)] = v / reg_scale;
+                            q[(b, a)] = v / reg_scale;
+                        }
+                        q[(a, a)] += lambda;
+                        let v: f64 = (0..nf).map(|t| y[a][t].dot(&frames[t][i])).sum();
+                        c[a] = v / reg_scale + lambda * ws[i][cand[a]];
+                    }
+                    let x0 = DVector::from_iterator(
+                        m,
+                        cand.iter()
+                            .map(|&j| w[i].iter().find(|x| x.0 as usize == j).map_or(0.0, |x| x.1)),
+                    );
+                    simplex_qp(&q, &c, &x0)
+                };
+                let x = solve(&cand);
+                let mut out: Vec<(u32, f64)> = cand
+                    .iter()
+                    .zip(x.iter())
+                    .filter(|(_, v)| **v > 1e-9)
+                    .map(|(&j, &v)| (j as u32, v))
+                    .collect();
+                out.sort_by(|a, b| b.1.total_cmp(&a.1));
+                if out.len() > opt.max_influences.max(1) {
+                    out.truncate(opt.max_influences.max(1));
+                    let keep: Vec<usize> = out.iter().map(|x| x.0 as usize).collect();
+                    let x = solve(&keep);
+                    out = keep
+                        .iter()
+                        .zip(x.iter())
+                        .filter(|(_, v)| **v > 1e-9)
+                        .map(|(&j, &v)| (j as u32, v))
+                        .collect();
+                    out.sort_by(|a, b| b.1.total_cmp(&a.1));
+                }
+                normalise(&mut out);
+                if out.is_empty() {
+                    out.push((dom as u32, 1.0));
+                }
+                out
+            })
+            .collect();
+    }
+    w
+}
+
+fn argmax(v: &[f64]) -> usize {
+    (0..v.len())
+        .max_by(|&a, &b| v[a].total_cmp(&v[b]))
+        .unwrap_or(0)
+}
+
+/// Normalise sparse weights to sum 1 (dropping non-positive entries).
+pub fn normalise(w: &mut Vec<(u32, f64)>) {
+    w.retain(|x| x.1 > 0.0 && x.1.is_finite());
+    let s: f64 = w.iter().map(|x| x.1).sum();
+    if s > 0.0 {
+        for x in w.iter_mut() {
+            x.1 /= s;
+        }
+    }
+}
