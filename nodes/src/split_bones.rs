@@ -30,10 +30,9 @@ use std::collections::HashMap;
 use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
-use crate::ssdr::{
-    check_trajectory, choose_root, cluster_transforms, joint_motion, joint_vertex_sets_from_curve,
-    reconstruct, Rt,
-};
+use crate::skeleton::check_trajectory;
+use crate::ssdr::motion::{choose_root, joint_motion, joint_vertex_sets_from_curve};
+use crate::ssdr::transforms::{cluster_transforms, reconstruct, Rt};
 use crate::types::{CurveSkeleton, MotionSkeleton, Trajectory, M3, V3};
 
 /// Options of [`split_bones`].
@@ -690,8 +689,8 @@ pub fn register(r: &mut Registry) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ssdr::synth::*;
-    use crate::ssdr::validate_skeleton;
+    use crate::skeleton::validate_skeleton;
+    use crate::ssdr::tests::synth::*;
 
     #[test]
     fn decomposes_a_star_and_a_cycle() {
