@@ -1395,8 +1395,7 @@ impl<'a> Problem<'a> {
             .map(|v| cap(target.nearest(v).1))
             .sum::<f64>()
             / def.len() as f64;
-        let pts: Vec<[f64; 3]> = def.iter().map(|v| [v.x, v.y, v.z]).collect();
-        let Ok(tree) = ImmutableKdTree::<f64, 3>::new_from_slice(&pts) else {
+        let Ok(tree) = crate::skeleton::kd_tree(&def) else {
             return (fwd, 0.0);
         };
         let stride = (target.points.len() / backward_samples.max(1)).max(1);
@@ -1419,22 +1418,6 @@ impl<'a> Problem<'a> {
             fwd + back.iter().map(|&d| cap(d)).sum::<f64>() / n,
             unexplained,
         )
-    }
-
-    /// Mean relative ARAP residual over the graph edges, Σ c‖R_j d + g_j + t_j − g_k − t_k‖² / Σ c‖d‖²: how far
-    /// the pose is from a rigid one (0), whatever the frame's data.
-    pub fn bending(&self, x: &NodeTransforms) -> f64 {
-        let (num, den) = self.edges.iter().fold((0.0, 0.0), |(n, d), e| {
-            (
-                n + e.c * self.arap_residual(e, x).norm_squared(),
-                d + e.c * e.d.norm_squared(),
-            )
-        });
-        if den > 0.0 {
-            num / den
-        } else {
-            0.0
-        }
     }
 
     /// Register one frame from the previous one (`prev`; `prev2` the one before, for the prediction), with the

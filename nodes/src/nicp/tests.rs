@@ -575,9 +575,9 @@ fn free_space_term_follows_a_jump_closest_points_cannot() {
 }
 
 /// The rescue's score, known values: a pose on its cloud scores 0 with nothing unexplained; a pose moved farther
-/// than τ from every point scores τ² on each side (2τ²) with everything unexplained; rigid motions do not bend.
+/// than τ from every point scores τ² on each side (2τ²) with everything unexplained.
 #[test]
-fn chamfer_score_and_bending_known_values() {
+fn chamfer_score_known_values() {
     let (mesh, graph, clouds, _) = jump_scene();
     let pr = Problem::new(&mesh, &graph, 5000).unwrap();
     let target = Target::new(&clouds.frames[0], None, 0, 0.0).unwrap();
@@ -594,25 +594,6 @@ fn chamfer_score_and_bending_known_values() {
         (s - 2.0 * 0.05f64.powi(2)).abs() < 1e-12 && u == 1.0,
         "far: {s} {u}"
     );
-    assert!(pr.bending(&id) < 1e-24 && pr.bending(&far) < 1e-24);
-    // A rigid rotation about a point: every node gets R and the translation of the rotation about the centre.
-    let r = Rotation3::from_axis_angle(&V3::y_axis(), 0.4).into_inner();
-    let c = V3::new(0.1, 0.0, 1.0);
-    let rot = NodeTransforms {
-        rotations: vec![r; n],
-        translations: graph.nodes.iter().map(|g| r * (g - c) + c - g).collect(),
-    };
-    assert!(
-        pr.bending(&rot) < 1e-20,
-        "rigid rotation bends {}",
-        pr.bending(&rot)
-    );
-    // Half the nodes shifted: bends.
-    let mut bent = NodeTransforms::identity(n);
-    for t in bent.translations.iter_mut().take(n / 2) {
-        *t = V3::new(0.0, 0.0, 0.02);
-    }
-    assert!(pr.bending(&bent) > 1e-4);
 }
 
 /// The same jump (0.3, twice the widest forward gate): closest points stay; with the rescue, the frame leaves
