@@ -8,6 +8,11 @@
 //!   NeuralTracking's `compute_edges_geodesic`), weight exp(−d²/2σ²). A node with fewer than 2 geodesic neighbours
 //!   (a small connected component) is linked to its Euclidean nearest nodes instead, so the graph spans meshes with
 //!   several components and every node is constrained by the ARAP term.
+//! - **Islands** ([`link_islands`]): a part the capture shows apart from the body (a far leg seen between the
+//!   near ones, a hand in front of the chest) is a component of its own, held by nothing but its data. While it
+//!   is hidden nothing moves it, so it stays where it was in frame 0 while the body walks on. Each node of every
+//!   component but the largest is linked (both ways) to its `island_links` Euclidean nearest nodes outside it,
+//!   until the graph is connected, so a hidden part keeps following its surroundings rigidly.
 //! - **Vertex weights** (Eq. 3): each vertex is bound to its ≤ `max_weights` (4) geodesically nearest nodes with
 //!   w = exp(−d²/2σ²), normalised to sum 1 (Euclidean nearest nodes for vertices that no node reaches along the mesh).
 
@@ -19,6 +24,7 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
+use crate::skeleton::{graph_components, kd_tree, nearest_n};
 use crate::types::{DeformGraph, Mesh, V3};
 
 /// Build the embedded deformation graph of `mesh` (see the module docs).
@@ -171,6 +177,64 @@ pub fn build_deform_graph(
         vertex_weights,
         sigma,
     })
+}
+
+/// Link the components of the node graph (see the module docs): every node of each component other than the
+/// largest gains edges, both ways, to its `links` Euclidean nearest nodes outside its component (weight
+/// exp(−d²/2σ²), floored at 10⁻² like the small-component fallback), repeated until the graph is connected.
+/// `links` = 0 leaves the graph as it is.
+pub fn link_islands(g: &mut DeformGraph, links: usize) -> Result<(), NodeError> {
+    let n = g.nodes.len();
+    if links == 0 || n < 2 {
+        return Ok(());
+    }
+    let sigma = g.sigma;
+    let gauss = |d2: f64| (-d2 / (2.0 * sigma * sigma)).exp().max(1e-2);
+    loop {
+        let mut adj = vec![Vec::new(); n];
+        for (k, e) in g.edges.iter().enumerate() {
+            for &(m, _) in e {
+                adj[k].push(m);
+                adj[m as usize].push(k as u32);
+            }
+        }
+        let (comp, count) = graph_components(&adj);
+        if count <= 1 {
+            return Ok(());
+        }
+        let mut members = vec![Vec::new(); count];
+        for (k, &c) in comp.iter().enumerate() {
+            members[c as usize].push(k as u32);
+        }
+        // The largest component (the lowest index among equals) stays as it is.
+        let main = (0..count)
+            .max_by_key(|&c| (members[c].len(), std::cmp::Reverse(c)))
+            .unwrap_or(0);
+        let mut added: Vec<(u32, u32, f64)> = Vec::new();
+        for (c, mine) in members.iter().enumerate() {
+            if c == main {
+                continue;
+            }
+            let others: Vec<u32> = (0..n as u32)
+                .filter(|&k| comp[k as usize] as usize != c)
+                .collect();
+            let pts: Vec<V3> = others.iter().map(|&k| g.nodes[k as usize]).collect();
+            let tree = kd_tree(&pts)?;
+            for &a in mine {
+                for (o, d2) in nearest_n(&tree, &g.nodes[a as usize], links.min(others.len())) {
+                    added.push((a, others[o as usize], gauss(d2)));
+                }
+            }
+        }
+        for (a, b, w) in added {
+            for (x, y) in [(a, b), (b, a)] {
+                let e = &mut g.edges[x as usize];
+                if !e.iter().any(|&(o, _)| o == y) {
+                    e.push((y, w));
+                }
+            }
+        }
+    }
 }
 
 /// exp(−d²/2σ²) weights of candidates sorted by increasing distance, normalised to sum 1 (computed relative to
@@ -379,6 +443,7 @@ t4d_runtime::params! {
         node_coverage: f64 = 0.05, "node coverage σ: minimum node spacing and weight falloff", range(1e-6, 1e6), unit("scene units");
         neighbors: usize = 8, "graph neighbours per node (geodesic, Euclidean fallback for small components)", range(1.0, 64.0);
         max_weights: usize = 4, "nodes that influence each vertex (Eq. 3)", range(1.0, 16.0);
+        island_links: usize = 2, "each node of a graph component apart from the largest (a part the capture shows detached, such as a far leg) is linked both ways to this many Euclidean nearest nodes outside it, so that while hidden it follows its surroundings instead of staying put (0 = off)", range(0.0, 64.0);
     }
 }
 
@@ -389,7 +454,7 @@ impl Node for DeformGraphBuild {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "DeformGraphBuild",
-            1,
+            2,
             "Registration",
             "Embedded deformation graph (Sumner 2007): greedy σ-spaced nodes, 8 geodesic neighbours, \
              4 node weights per vertex (Eq. 3).",
@@ -401,14 +466,14 @@ impl Node for DeformGraphBuild {
     fn cook(&self, ctx: &CookCtx, inputs: &Inputs) -> Result<Outputs, NodeError> {
         let p: DeformGraphBuildParams = ctx.params()?;
         let mesh = inputs.get::<Mesh>("mesh")?;
-        let g = build_deform_graph(&mesh, p.node_coverage, p.neighbors, p.max_weights).map_err(
-            |e| match e {
+        let mut g = build_deform_graph(&mesh, p.node_coverage, p.neighbors, p.max_weights)
+            .map_err(|e| match e {
                 NodeError::Invalid(m) => {
                     NodeError::Invalid(format!("node `{}`: {m}", ctx.node_id()))
                 }
                 e => e,
-            },
-        )?;
+            })?;
+        link_islands(&mut g, p.island_links)?;
         Outputs::new().with("graph", g)
     }
 }
@@ -532,6 +597,57 @@ pub(crate) mod tests {
             .expect("the isolated vertex is a node");
         assert_eq!(g.edges[lone].len(), 8);
         assert!(g.edges[lone].iter().all(|&(_, w)| w > 0.0));
+    }
+
+    #[test]
+    fn islands_are_linked_to_their_surroundings() {
+        // A big sheet and two small patches beside it: three components, joined by the links both ways.
+        let big = grid(30, 30, 1.0, 1.0, V3::zeros());
+        let p1 = grid(5, 5, 0.15, 0.15, V3::new(1.1, 0.2, 0.0));
+        let p2 = grid(5, 5, 0.15, 0.15, V3::new(0.2, 1.1, 0.0));
+        let m = merge(&merge(&big, &p1), &p2);
+        let mut g = build_deform_graph(&m, 0.05, 8, 4).unwrap();
+        let side = |g: &DeformGraph, k: usize| {
+            let v = g.node_vertex[k] as usize;
+            usize::from(v >= big.positions.len())
+                + usize::from(v >= big.positions.len() + p1.positions.len())
+        };
+        // Without links no edge crosses between the parts.
+        for (k, e) in g.edges.iter().enumerate() {
+            assert!(e.iter().all(|&(o, _)| side(&g, o as usize) == side(&g, k)));
+        }
+        let before = g.edges.clone();
+        link_islands(&mut g, 0).unwrap();
+        assert_eq!(g.edges, before);
+        link_islands(&mut g, 2).unwrap();
+        // Every patch node now has exactly 2 links to the sheet (the nearest outside nodes), mirrored on the sheet.
+        let mut crossing = 0;
+        for (k, e) in g.edges.iter().enumerate() {
+            for &(o, w) in e {
+                let (sk, so) = (side(&g, k), side(&g, o as usize));
+                if sk != so {
+                    crossing += 1;
+                    assert!(
+                        g.edges[o as usize].iter().any(|&(x, _)| x as usize == k),
+                        "links go both ways"
+                    );
+                    let d = (g.nodes[k] - g.nodes[o as usize]).norm();
+                    assert!((w - (-(d * d) / (2.0 * 0.05 * 0.05)).exp().max(1e-2)).abs() < 1e-12);
+                }
+            }
+            if side(&g, k) != 0 {
+                let out = e
+                    .iter()
+                    .filter(|&&(o, _)| side(&g, o as usize) == 0)
+                    .count();
+                assert_eq!(out, 2, "patch node {k}");
+            }
+        }
+        assert!(crossing > 0);
+        // Connected now, and linking again adds nothing.
+        let after = g.edges.clone();
+        link_islands(&mut g, 2).unwrap();
+        assert_eq!(g.edges, after);
     }
 
     #[test]

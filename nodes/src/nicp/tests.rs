@@ -611,3 +611,55 @@ fn rescue_follows_a_jump_closest_points_cannot() {
     assert!(without > 0.25, "closest points alone follow ({without})");
     assert!(with < 0.2 * without, "rescue {with}, without {without}");
 }
+
+/// A detached part that the camera never sees (a far leg apart from the body in the frame-0 mesh) follows the
+/// body when the deformation graph links its island to its surroundings; unlinked, nothing moves it.
+#[test]
+fn hidden_island_follows_the_body_when_linked() {
+    let body = tube(R, L, 40, 31, V3::zeros());
+    let island = tube(0.03, 0.15, 16, 8, V3::new(0.25, 0.2, 0.0));
+    let mut mesh = body.clone();
+    let o = body.positions.len() as u32;
+    mesh.positions.extend(island.positions.iter().copied());
+    mesh.triangles.extend(
+        island
+            .triangles
+            .iter()
+            .map(|t| [t[0] + o, t[1] + o, t[2] + o]),
+    );
+    let frames = 6;
+    let motion = |t: usize| {
+        let a = t as f64 / (frames - 1) as f64;
+        rigid(V3::z(), 0.25 * a, V3::new(0.03, 0.01, -0.02) * a)
+    };
+    // Only the body is observed.
+    let clouds = PointClouds {
+        frames: (0..frames)
+            .map(|t| tube_cloud(R, L, 150, 110, V3::zeros(), &motion(t), &all))
+            .collect(),
+        fps: 30.0,
+        camera: None,
+    };
+    // Point-to-plane only, as in `rigid_motion_is_recovered`: the tube itself is then tracked exactly.
+    let p = NicpParams {
+        w_point: 0.0,
+        ..Default::default()
+    };
+    let island_error = |links: usize| {
+        let mut graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
+        crate::deform_graph::link_islands(&mut graph, links).unwrap();
+        let traj = track(&mesh, &graph, &clouds, &p).unwrap();
+        let f = motion(frames - 1);
+        let truth: Vec<V3> = mesh.positions[o as usize..].iter().map(|v| f(v)).collect();
+        mean_err(&traj.positions[frames - 1][o as usize..], &truth)
+    };
+    let diag = crate::geom::bbox_diagonal(&mesh.positions);
+    let (linked, unlinked) = (island_error(2), island_error(0));
+    eprintln!(
+        "hidden island, last frame: mean error {:.4} % of diag linked, {:.2} % unlinked",
+        100.0 * linked / diag,
+        100.0 * unlinked / diag
+    );
+    assert!(linked < 1e-3 * diag, "linked {linked}");
+    assert!(unlinked > 0.05 * diag, "unlinked {unlinked}");
+}
