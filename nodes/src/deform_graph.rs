@@ -12,7 +12,9 @@
 //!   near ones, a hand in front of the chest) is a component of its own, held by nothing but its data. While it
 //!   is hidden nothing moves it, so it stays where it was in frame 0 while the body walks on. Each node of every
 //!   component but the largest is linked (both ways) to its `island_links` Euclidean nearest nodes outside it,
-//!   until the graph is connected, so a hidden part keeps following its surroundings rigidly.
+//!   until the graph is connected. The links are kept apart from the edges (`DeformGraph::links`): NICP holds
+//!   them only while a node of theirs is unseen, so a hidden part keeps following its surroundings rigidly and a
+//!   seen one is not dragged along by a neighbour it is not attached to (the near leg).
 //! - **Vertex weights** (Eq. 3): each vertex is bound to its ≤ `max_weights` (4) geodesically nearest nodes with
 //!   w = exp(−d²/2σ²), normalised to sum 1 (Euclidean nearest nodes for vertices that no node reaches along the mesh).
 
@@ -174,15 +176,16 @@ pub fn build_deform_graph(
         nodes,
         node_vertex,
         edges,
+        links: Vec::new(),
         vertex_weights,
         sigma,
     })
 }
 
 /// Link the components of the node graph (see the module docs): every node of each component other than the
-/// largest gains edges, both ways, to its `links` Euclidean nearest nodes outside its component (weight
-/// exp(−d²/2σ²), floored at 10⁻² like the small-component fallback), repeated until the graph is connected.
-/// `links` = 0 leaves the graph as it is.
+/// largest gains links (`g.links`), both ways, to its `links` Euclidean nearest nodes outside its component
+/// (weight exp(−d²/2σ²), floored at 10⁻² like the small-component fallback), repeated until edges and links
+/// connect the graph. `links` = 0 leaves the graph as it is.
 pub fn link_islands(g: &mut DeformGraph, links: usize) -> Result<(), NodeError> {
     let n = g.nodes.len();
     if links == 0 || n < 2 {
@@ -190,9 +193,13 @@ pub fn link_islands(g: &mut DeformGraph, links: usize) -> Result<(), NodeError> 
     }
     let sigma = g.sigma;
     let gauss = |d2: f64| (-d2 / (2.0 * sigma * sigma)).exp().max(1e-2);
+    if g.links.len() != n {
+        g.links = vec![Vec::new(); n];
+    }
     loop {
         let mut adj = vec![Vec::new(); n];
-        for (k, e) in g.edges.iter().enumerate() {
+        for (k, e) in g.edges.iter().chain(&g.links).enumerate() {
+            let k = k % n;
             for &(m, _) in e {
                 adj[k].push(m);
                 adj[m as usize].push(k as u32);
@@ -228,7 +235,7 @@ pub fn link_islands(g: &mut DeformGraph, links: usize) -> Result<(), NodeError> 
         }
         for (a, b, w) in added {
             for (x, y) in [(a, b), (b, a)] {
-                let e = &mut g.edges[x as usize];
+                let e = &mut g.links[x as usize];
                 if !e.iter().any(|&(o, _)| o == y) {
                     e.push((y, w));
                 }
@@ -616,24 +623,25 @@ pub(crate) mod tests {
         for (k, e) in g.edges.iter().enumerate() {
             assert!(e.iter().all(|&(o, _)| side(&g, o as usize) == side(&g, k)));
         }
-        let before = g.edges.clone();
+        let before = g.clone();
         link_islands(&mut g, 0).unwrap();
-        assert_eq!(g.edges, before);
+        assert_eq!(g, before);
         link_islands(&mut g, 2).unwrap();
-        // Every patch node now has exactly 2 links to the sheet (the nearest outside nodes), mirrored on the sheet.
+        // The edges stay as they were; every patch node now has exactly 2 links to the sheet (the nearest outside
+        // nodes), mirrored on the sheet, and no link stays within a part.
+        assert_eq!(g.edges, before.edges);
         let mut crossing = 0;
-        for (k, e) in g.edges.iter().enumerate() {
+        for (k, e) in g.links.iter().enumerate() {
             for &(o, w) in e {
                 let (sk, so) = (side(&g, k), side(&g, o as usize));
-                if sk != so {
-                    crossing += 1;
-                    assert!(
-                        g.edges[o as usize].iter().any(|&(x, _)| x as usize == k),
-                        "links go both ways"
-                    );
-                    let d = (g.nodes[k] - g.nodes[o as usize]).norm();
-                    assert!((w - (-(d * d) / (2.0 * 0.05 * 0.05)).exp().max(1e-2)).abs() < 1e-12);
-                }
+                assert_ne!(sk, so);
+                crossing += 1;
+                assert!(
+                    g.links[o as usize].iter().any(|&(x, _)| x as usize == k),
+                    "links go both ways"
+                );
+                let d = (g.nodes[k] - g.nodes[o as usize]).norm();
+                assert!((w - (-(d * d) / (2.0 * 0.05 * 0.05)).exp().max(1e-2)).abs() < 1e-12);
             }
             if side(&g, k) != 0 {
                 let out = e
@@ -645,9 +653,9 @@ pub(crate) mod tests {
         }
         assert!(crossing > 0);
         // Connected now, and linking again adds nothing.
-        let after = g.edges.clone();
+        let after = g.clone();
         link_islands(&mut g, 2).unwrap();
-        assert_eq!(g.edges, after);
+        assert_eq!(g, after);
     }
 
     #[test]

@@ -213,11 +213,19 @@ pub fn validate_inputs(mesh: &Mesh, graph: &DeformGraph) -> Result<(), NodeError
             )));
         }
     }
-    for (k, e) in graph.edges.iter().enumerate() {
-        if e.iter()
-            .any(|&(o, x)| o as usize >= nn || o as usize == k || !x.is_finite() || x < 0.0)
-        {
-            return Err(err(format!("graph node {k} has an invalid edge")));
+    if !graph.links.is_empty() && graph.links.len() != nn {
+        return Err(err(format!(
+            "the graph has {} island link lists for {nn} nodes",
+            graph.links.len()
+        )));
+    }
+    for (what, lists) in [("edge", &graph.edges), ("island link", &graph.links)] {
+        for (k, e) in lists.iter().enumerate() {
+            if e.iter()
+                .any(|&(o, x)| o as usize >= nn || o as usize == k || !x.is_finite() || x < 0.0)
+            {
+                return Err(err(format!("graph node {k} has an invalid {what}")));
+            }
         }
     }
     Ok(())
@@ -394,6 +402,8 @@ struct Edge {
     j: u32,
     k: u32,
     c: f64,
+    /// An island link (`DeformGraph::links`): held only while one of its nodes is unseen.
+    link: bool,
     d: V3,
     jj: u32,
     kk: u32,
@@ -516,7 +526,8 @@ impl<'a> Problem<'a> {
                 }
             }
         }
-        for (j, e) in graph.edges.iter().enumerate() {
+        for (j, e) in graph.edges.iter().chain(&graph.links).enumerate() {
+            let j = j % nn;
             for &(k, _) in e {
                 let (x, y) = ((j as u32).min(k), (j as u32).max(k));
                 pairs.push((x, y));
@@ -560,16 +571,22 @@ impl<'a> Problem<'a> {
                 hi: influences.len(),
             });
         }
+        // Σα over the edges only: the links leave the ARAP term of a connected graph as it is.
         let alpha_sum: f64 = graph.edges.iter().flatten().map(|e| e.1).sum();
         let mut edges = Vec::new();
         if alpha_sum > 0.0 {
-            for (j, e) in graph.edges.iter().enumerate() {
+            let lists = graph.edges.iter().map(|e| (e, false));
+            for (j, (e, link)) in lists
+                .chain(graph.links.iter().map(|e| (e, true)))
+                .enumerate()
+            {
                 for &(k, a) in e {
-                    let j = j as u32;
+                    let j = (j % nn) as u32;
                     edges.push(Edge {
                         j,
                         k,
                         c: a / alpha_sum,
+                        link,
                         d: graph.nodes[k as usize] - graph.nodes[j as usize],
                         jj: block_id(j, j),
                         kk: block_id(k, k),
@@ -865,8 +882,16 @@ impl<'a> Problem<'a> {
 
     /// Energy with the forward correspondences and the uniform ARAP weight (frame statistics).
     fn energy_fwd(&self, x: &NodeTransforms, corr: &[Option<Corr>], p: &NicpParams) -> f64 {
-        let w = vec![p.w_arap; self.edges.len()];
+        let w = self.uniform_weights(p.w_arap);
         self.data_fwd(x, corr, p) + self.arap_energy(x, &w)
+    }
+
+    /// `w` on every edge, 0 on the island links (they hold only at unseen nodes).
+    fn uniform_weights(&self, w: f64) -> Vec<f64> {
+        self.edges
+            .iter()
+            .map(|e| if e.link { 0.0 } else { w })
+            .collect()
     }
 
     /// Σ_e w_e c_e ‖r_e‖² with per-edge ARAP weights `w`.
@@ -879,7 +904,8 @@ impl<'a> Problem<'a> {
     }
 
     /// Per-edge ARAP weights from the nodes' data support: the fraction of a node's sample weight that has a
-    /// forward correspondence. Edges between well-seen nodes get `w_arap`, edges at unseen nodes `w_arap_unseen`.
+    /// forward correspondence. Edges between well-seen nodes get `w_arap`, edges at unseen nodes `w_arap_unseen`;
+    /// island links get `w_arap_unseen` at an unseen node and nothing between seen ones.
     fn arap_weights(&self, fwd: &[Option<Corr>], p: &NicpParams) -> Vec<f64> {
         let nn = self.n_nodes();
         let (mut seen, mut all) = (vec![0.0f64; nn], vec![0.0f64; nn]);
@@ -900,7 +926,8 @@ impl<'a> Problem<'a> {
             .iter()
             .map(|e| {
                 let u = 1.0 - support[e.j as usize].min(support[e.k as usize]);
-                p.w_arap + (p.w_arap_unseen - p.w_arap) * u * u
+                let seen = if e.link { 0.0 } else { p.w_arap };
+                seen + (p.w_arap_unseen - seen) * u * u
             })
             .collect()
     }
@@ -1500,7 +1527,7 @@ impl<'a> Problem<'a> {
                 .collect(),
             back: Vec::new(),
             free: Vec::new(),
-            arap: vec![w_arap; self.edges.len()],
+            arap: self.uniform_weights(w_arap),
         };
         let mut x = init.clone();
         let mut lambda = p.lm_lambda;

@@ -170,6 +170,12 @@ pub struct DeformGraph {
     pub node_vertex: Vec<u32>,
     /// Per node: neighbour nodes with edge weights.
     pub edges: Vec<Vec<(u32, f64)>>,
+    /// Per node (or empty): links to nodes of other components of the graph, with weights. Unlike `edges` they
+    /// only hold while one of their nodes is unseen, so that a part the capture shows detached (a far leg)
+    /// follows its surroundings while hidden and moves freely while seen
+    /// ([`crate::deform_graph::link_islands`]).
+    #[serde(default)]
+    pub links: Vec<Vec<(u32, f64)>>,
     /// Per mesh vertex: ≤ 4 nodes with normalised weights (Eq. 3).
     pub vertex_weights: SparseWeights,
     /// Node coverage σ used for the weights.
@@ -362,8 +368,14 @@ impl PortValue for DeformGraph {
     const PORT: PortType = PortType::DeformGraph;
     fn summary(&self) -> String {
         let e: usize = self.edges.iter().map(Vec::len).sum();
+        let l: usize = self.links.iter().map(Vec::len).sum();
+        let links = if l > 0 {
+            format!(", {} island links", l / 2)
+        } else {
+            String::new()
+        };
         format!(
-            "{} nodes, {} edges, σ {}",
+            "{} nodes, {} edges{links}, σ {}",
             self.nodes.len(),
             e / 2,
             self.sigma
