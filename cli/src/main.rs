@@ -156,6 +156,13 @@ enum Cmd {
 }
 
 fn main() {
+    // Library diagnostics go through `log`: `T4D_LOG=debug` (or `embed=debug`, env_logger's filter syntax)
+    // prints them; warnings by default.
+    env_logger::Builder::new()
+        .filter_level(log::LevelFilter::Warn)
+        .parse_env("T4D_LOG")
+        .format_timestamp(None)
+        .init();
     let cli = Cli::parse();
     let code = match run(cli) {
         Ok(code) => code,

@@ -1,16 +1,6 @@
 //! `t4d-editor [GRAPH]`: the visual graph editor.
 //!
-//! Options:
-//!   --no-cache             keep the cache in memory only (default: `.t4d-cache` beside the graph, as the CLI)
-//!   --no-watch             do not reload when the graph file or its inputs change on disk
-//!   --select NODE          select a node (its output shows in the viewport)
-//!   --pin NODE             pin NODE's viewport beside the selected node's (side by side)
-//!   --profiler             open the profiler panel
-//!   --size WxH             window size in points (default 1600x900)
-//!   --measure-fps SECS     repaint continuously and report frame rates on stderr (overall and while NICP
-//!                          cooks), then quit when the evaluation is done or after SECS
-//!   --screenshot PNG       when the evaluation is done, wait --delay seconds (default 2), save a screenshot
-//!                          and quit (`--screenshot-at SECS`: at SECS after start instead, done or not)
+//! Options: `t4d-editor --help` (the `Args` struct below).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -20,77 +10,56 @@ use t4d_editor::app::FrameStats;
 use t4d_editor::{AppOptions, EditorApp};
 use t4d_runtime::Cache;
 
-#[derive(Default)]
-struct Args {
-    graph: Option<PathBuf>,
-    no_cache: bool,
-    no_watch: bool,
-    select: Option<String>,
-    pin: Option<String>,
-    profiler: bool,
-    size: (f32, f32),
-    measure_fps: Option<f64>,
-    screenshot: Option<PathBuf>,
-    delay: f64,
-    /// Take the screenshot this many seconds after start, done or not.
-    shot_at: Option<f64>,
+/// Window size `WxH` in points.
+fn parse_size(v: &str) -> Result<(f32, f32), String> {
+    let (w, h) = v
+        .split_once('x')
+        .ok_or_else(|| format!("{v}: expected WxH"))?;
+    let w: f32 = w.parse().map_err(|_| format!("{v}: bad width"))?;
+    let h: f32 = h.parse().map_err(|_| format!("{v}: bad height"))?;
+    if !(w.is_finite() && h.is_finite() && w > 0.0 && h > 0.0) {
+        return Err(format!("{v}: width and height must be positive"));
+    }
+    Ok((w, h))
 }
 
-fn parse_args() -> Result<Args, String> {
-    let mut a = Args {
-        size: (1600.0, 900.0),
-        delay: 2.0,
-        ..Default::default()
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(s) = it.next() {
-        let mut val = |name: &str| it.next().ok_or_else(|| format!("{name} needs a value"));
-        match s.as_str() {
-            "--no-cache" => a.no_cache = true,
-            "--no-watch" => a.no_watch = true,
-            "--select" => a.select = Some(val("--select")?),
-            "--pin" => a.pin = Some(val("--pin")?),
-            "--profiler" => a.profiler = true,
-            "--size" => {
-                let v = val("--size")?;
-                let (w, h) = v
-                    .split_once('x')
-                    .ok_or_else(|| format!("--size {v}: expected WxH"))?;
-                a.size = (
-                    w.parse().map_err(|_| format!("--size {v}: bad width"))?,
-                    h.parse().map_err(|_| format!("--size {v}: bad height"))?,
-                );
-            }
-            "--measure-fps" => {
-                let v = val("--measure-fps")?;
-                a.measure_fps = Some(
-                    v.parse()
-                        .map_err(|_| format!("--measure-fps {v}: not a number"))?,
-                );
-            }
-            "--screenshot" => a.screenshot = Some(PathBuf::from(val("--screenshot")?)),
-            "--screenshot-at" => {
-                let v = val("--screenshot-at")?;
-                a.shot_at = Some(
-                    v.parse()
-                        .map_err(|_| format!("--screenshot-at {v}: not a number"))?,
-                );
-            }
-            "--delay" => {
-                let v = val("--delay")?;
-                a.delay = v
-                    .parse()
-                    .map_err(|_| format!("--delay {v}: not a number"))?;
-            }
-            "-h" | "--help" => {
-                println!("usage: t4d-editor [GRAPH] [--no-cache] [--no-watch] [--select NODE] [--size WxH] [--measure-fps SECS] [--screenshot PNG [--delay SECS | --screenshot-at SECS]]");
-                std::process::exit(0);
-            }
-            s if s.starts_with('-') => return Err(format!("unknown option {s}")),
-            s => a.graph = Some(PathBuf::from(s)),
-        }
-    }
-    Ok(a)
+/// The visual graph editor.
+#[derive(clap::Parser, Debug)]
+#[command(name = "t4d-editor", version)]
+struct Args {
+    /// Graph file (.ron) to open
+    graph: Option<PathBuf>,
+    /// Keep the cache in memory only (default: `.t4d-cache` beside the graph, as the CLI)
+    #[arg(long)]
+    no_cache: bool,
+    /// Do not reload when the graph file or its inputs change on disk
+    #[arg(long)]
+    no_watch: bool,
+    /// Select a node (its output shows in the viewport)
+    #[arg(long, value_name = "NODE")]
+    select: Option<String>,
+    /// Pin NODE's viewport beside the selected node's (side by side)
+    #[arg(long, value_name = "NODE")]
+    pin: Option<String>,
+    /// Open the profiler panel
+    #[arg(long)]
+    profiler: bool,
+    /// Window size in points
+    #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "1600x900")]
+    size: (f32, f32),
+    /// Repaint continuously and report frame rates on stderr (overall and while NICP cooks), then quit when the
+    /// evaluation is done or after SECS
+    #[arg(long, value_name = "SECS")]
+    measure_fps: Option<f64>,
+    /// When the evaluation is done, wait --delay seconds, save a screenshot and quit
+    #[arg(long, value_name = "PNG")]
+    screenshot: Option<PathBuf>,
+    /// Seconds to wait before the screenshot
+    #[arg(long, value_name = "SECS", default_value_t = 2.0)]
+    delay: f64,
+    /// Take the screenshot this many seconds after start, done or not
+    #[arg(long = "screenshot-at", value_name = "SECS")]
+    shot_at: Option<f64>,
 }
 
 struct Shell {
@@ -212,13 +181,13 @@ fn save_png(path: &std::path::Path, img: &egui::ColorImage) -> Result<(), String
 }
 
 fn main() {
-    let args = match parse_args() {
-        Ok(a) => a,
-        Err(e) => {
-            eprintln!("error: {e}");
-            std::process::exit(2);
-        }
-    };
+    env_logger::Builder::new()
+        .filter_level(log::LevelFilter::Warn)
+        .parse_env("T4D_LOG")
+        .format_timestamp(None)
+        .init();
+    // clap prints usage errors and exits with 2, --help and --version with 0.
+    let args = <Args as clap::Parser>::parse();
     let registry = Arc::new(t4d_nodes::registry());
     let cache = if args.no_cache {
         Cache::memory_only()

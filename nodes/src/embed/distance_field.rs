@@ -303,13 +303,10 @@ impl DistanceField {
                 }
             }
         }
-        let trace = std::env::var_os("T4D_EMBED_TRACE").is_some();
-        if trace {
-            eprintln!(
-                "distance field: band at {:.3} s",
-                t0.elapsed().as_secs_f64()
-            );
-        }
+        log::debug!(
+            "distance field: band at {:.3} s",
+            t0.elapsed().as_secs_f64()
+        );
         let mut heap: BinaryHeap<Entry> = (0..total)
             .filter(|&id| closest[id] != u32::MAX)
             .map(|id| Entry(best[id], id))
@@ -374,12 +371,10 @@ impl DistanceField {
                 }
             })
             .collect();
-        if trace {
-            eprintln!(
-                "distance field: distances at {:.3} s",
-                t0.elapsed().as_secs_f64()
-            );
-        }
+        log::debug!(
+            "distance field: distances at {:.3} s",
+            t0.elapsed().as_secs_f64()
+        );
         Ok(DistanceField {
             origin,
             h,

@@ -223,16 +223,16 @@ fn embed_oriented(
             return Err("the root joint could not be placed".into());
         }
         let first = cs.chain[res.deepest][0];
-        if std::env::var_os("T4D_EMBED_TRACE").is_some() {
-            eprintln!(
-                "embed: round {round}: {} compressed joints {:?}, reached {}, dropping compressed {} (joint {first}), {} expansions",
-                cs.len(),
-                cs.full,
-                res.reached,
-                res.deepest,
-                res.expansions
-            );
-            eprintln!("embed:   {}", prob.explain(res.deepest));
+        log::debug!(
+            "embed: round {round}: {} compressed joints {:?}, reached {}, dropping compressed {} (joint {first}), {} expansions",
+            cs.len(),
+            cs.full,
+            res.reached,
+            res.deepest,
+            res.expansions
+        );
+        if log::log_enabled!(log::Level::Debug) {
+            log::debug!("embed:   {}", prob.explain(res.deepest));
         }
         mark_subtree(parents, &mut active, first);
         if round >= max_rounds {
@@ -280,13 +280,8 @@ pub fn embed(
     let src_up = parse_axis(&p.source_up)?;
     let tgt_up = parse_axis(&p.target_up)?;
 
-    let trace = std::env::var_os("T4D_EMBED_TRACE").is_some();
     let t0 = std::time::Instant::now();
-    let tick = |what: &str| {
-        if trace {
-            eprintln!("embed: {what} at {:.3} s", t0.elapsed().as_secs_f64());
-        }
-    };
+    let tick = |what: &str| log::debug!("embed: {what} at {:.3} s", t0.elapsed().as_secs_f64());
     // 1. Weld, normalise. Every component counts: a character built of separate pieces (RobotExpressive: 63)
     // is the union of their interiors.
     let (welded, _) = crate::geom::weld(target, 1e-7);
@@ -336,16 +331,14 @@ pub fn embed(
     } else {
         None
     };
-    if trace {
-        if let Some(f) = &fit {
-            eprintln!(
-                "embed: registered yaw {:.1}°, scale {:.4}, residual {:.5}, inliers {:.3}",
-                f.yaw.to_degrees(),
-                f.scale,
-                f.residual.sqrt(),
-                f.inliers
-            );
-        }
+    if let Some(f) = &fit {
+        log::debug!(
+            "embed: registered yaw {:.1}°, scale {:.4}, residual {:.5}, inliers {:.3}",
+            f.yaw.to_degrees(),
+            f.scale,
+            f.residual.sqrt(),
+            f.inliers
+        );
     }
     let yaw_of = |v: usize| (v % 4) as f64 * std::f64::consts::FRAC_PI_2;
     // Orientation variants: (report index, rotation).
@@ -504,23 +497,19 @@ pub fn embed(
             match search(&[(0, m)], placed) {
                 Ok(r) => (Some(f), r),
                 Err(e) => {
-                    if trace {
-                        eprintln!("embed: registered orientation failed ({e}); yaw search");
-                    }
+                    log::debug!("embed: registered orientation failed ({e}); yaw search");
                     (None, search(&yaw_variants(), None)?)
                 }
             }
         }
         None => (None, search(&yaw_variants(), None)?),
     };
-    if trace {
-        eprintln!(
-            "embed: chosen orientation {orientation}{}, {} of {nj} joints, penalty {:.3}",
-            if fit.is_some() { " (registered)" } else { "" },
-            o.count,
-            o.penalty
-        );
-    }
+    log::debug!(
+        "embed: chosen orientation {orientation}{}, {} of {nj} joints, penalty {:.3}",
+        if fit.is_some() { " (registered)" } else { "" },
+        o.count,
+        o.penalty
+    );
 
     tick("discrete embedding");
     // 4. Refinement over the embedded joints.
