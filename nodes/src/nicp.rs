@@ -91,6 +91,7 @@ t4d_runtime::params! {
         silhouette_margin_px: f64 = 2.0, "how far outside the silhouette a sample may project before the free-space term pulls it", range(0.0, 1e6), unit("px");
         backward_gate: f64 = 1.0, "backward correspondences reach this × the forward gate (`max_distance`, widened in the first iterations)", range(0.0, 1e6);
         rescue_trigger: f64 = 0.0, "when a registered frame leaves more than this fraction of its points unexplained (farther than `max_distance` from every deformed sample), two more poses are tried, the constant-velocity prediction and a pass whose backward term reaches `rescue_gate` × the gate, and the pose with the lowest truncated symmetric chamfer distance is kept (0 = off)", range(0.0, 1.0);
+        w_island: f64 = 3.0, "ARAP weight of the deformation graph's island links (`DeformGraph::links`) at an unseen node, blended by (1 − the less-seen node's support)² like `w_arap_unseen`; nothing between seen nodes", range(0.0, 1e6);
         rescue_gate: f64 = 4.0, "reach of the backward term in the rescue pass, × the forward gate (0: no such pass)", range(0.0, 1e6);
     }
 }
@@ -905,7 +906,7 @@ impl<'a> Problem<'a> {
 
     /// Per-edge ARAP weights from the nodes' data support: the fraction of a node's sample weight that has a
     /// forward correspondence. Edges between well-seen nodes get `w_arap`, edges at unseen nodes `w_arap_unseen`;
-    /// island links get `w_arap_unseen` at an unseen node and nothing between seen ones.
+    /// island links get `w_island` at an unseen node and nothing between seen ones.
     fn arap_weights(&self, fwd: &[Option<Corr>], p: &NicpParams) -> Vec<f64> {
         let nn = self.n_nodes();
         let (mut seen, mut all) = (vec![0.0f64; nn], vec![0.0f64; nn]);
@@ -926,8 +927,11 @@ impl<'a> Problem<'a> {
             .iter()
             .map(|e| {
                 let u = 1.0 - support[e.j as usize].min(support[e.k as usize]);
-                let seen = if e.link { 0.0 } else { p.w_arap };
-                seen + (p.w_arap_unseen - seen) * u * u
+                if e.link {
+                    p.w_island * u * u
+                } else {
+                    p.w_arap + (p.w_arap_unseen - p.w_arap) * u * u
+                }
             })
             .collect()
     }
