@@ -450,7 +450,7 @@ t4d_runtime::params! {
         node_coverage: f64 = 0.05, "node coverage σ: minimum node spacing and weight falloff", range(1e-6, 1e6), unit("scene units");
         neighbors: usize = 8, "graph neighbours per node (geodesic, Euclidean fallback for small components)", range(1.0, 64.0);
         max_weights: usize = 4, "nodes that influence each vertex (Eq. 3)", range(1.0, 16.0);
-        island_links: usize = 2, "each node of a graph component apart from the largest (a part the capture shows detached, such as a far leg) is linked both ways to this many Euclidean nearest nodes outside it, so that while hidden it follows its surroundings instead of staying put (0 = off)", range(0.0, 64.0);
+        island_links: usize = 0, "each node of a graph component apart from the largest (a part the capture shows detached, such as a far leg) is linked both ways to this many Euclidean nearest nodes outside it, so that while hidden it follows its surroundings instead of staying put (0 = off)", range(0.0, 64.0);
     }
 }
 
