@@ -242,6 +242,7 @@ impl<'a> Problem<'a> {
         );
         Corrs {
             arap: self.arap_weights(&fwd, p),
+            anchors: self.island_anchors(x, &fwd, p),
             back,
             free,
             fwd,
@@ -375,6 +376,9 @@ pub(super) struct Corrs {
     pub(super) free: Vec<(u32, Corr)>,
     /// ARAP weight per edge.
     pub(super) arap: Vec<f64>,
+    /// Island anchors (node, target translation, weight): `w ‖t_node − target‖²` (see
+    /// [`Problem::island_anchors`]); empty unless `w_island_body` > 0 and the graph has islands.
+    pub(super) anchors: Vec<(u32, V3, f64)>,
 }
 
 #[derive(Clone, Copy, Debug)]

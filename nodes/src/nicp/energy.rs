@@ -64,7 +64,10 @@ impl<'a> Problem<'a> {
                 r.dot(&(self.data_matrix(c, p) * r))
             })
             .collect();
-        back.iter().sum::<f64>() + self.data_fwd(x, &corr.fwd, p) + self.arap_energy(x, &corr.arap)
+        back.iter().sum::<f64>()
+            + self.data_fwd(x, &corr.fwd, p)
+            + self.arap_energy(x, &corr.arap)
+            + self.anchor_energy(x, &corr.anchors)
     }
 
     /// Energy with the forward correspondences and the uniform ARAP weight (frame statistics).
@@ -101,29 +104,13 @@ impl<'a> Problem<'a> {
     /// fraction of the sample weight of all its nodes: a part the frame does not show at all follows its
     /// surroundings, a part it shows even in part is left to its data.
     pub(super) fn arap_weights(&self, fwd: &[Option<Corr>], p: &NicpParams) -> Vec<f64> {
-        let nn = self.n_nodes();
-        let (mut seen, mut all) = (vec![0.0f64; nn], vec![0.0f64; nn]);
-        for (s, c) in self.samples.iter().zip(fwd) {
-            for &(k, w) in &self.influences[s.lo..s.hi] {
-                all[k as usize] += w;
-                if c.is_some() {
-                    seen[k as usize] += w;
-                }
-            }
-        }
+        let (seen, all) = self.node_support(fwd);
         let support: Vec<f64> = seen
             .iter()
             .zip(&all)
             .map(|(s, a)| if *a > 0.0 { s / a } else { 0.0 })
             .collect();
-        let (mut island_seen, mut island_all) = (
-            vec![0.0f64; self.n_components],
-            vec![0.0f64; self.n_components],
-        );
-        for (k, &c) in self.component.iter().enumerate() {
-            island_seen[c as usize] += seen[k];
-            island_all[c as usize] += all[k];
-        }
+        let (island_seen, island_all) = self.component_support(&seen, &all);
         self.edges
             .iter()
             .map(|e| match e.island {
@@ -138,6 +125,101 @@ impl<'a> Problem<'a> {
                 }
             })
             .collect()
+    }
+
+    /// Per node: the sample weight with a forward correspondence, and all its sample weight.
+    fn node_support(&self, fwd: &[Option<Corr>]) -> (Vec<f64>, Vec<f64>) {
+        let nn = self.n_nodes();
+        let (mut seen, mut all) = (vec![0.0f64; nn], vec![0.0f64; nn]);
+        for (s, c) in self.samples.iter().zip(fwd) {
+            for &(k, w) in &self.influences[s.lo..s.hi] {
+                all[k as usize] += w;
+                if c.is_some() {
+                    seen[k as usize] += w;
+                }
+            }
+        }
+        (seen, all)
+    }
+
+    /// [`Self::node_support`] summed per component of the graph's edges.
+    fn component_support(&self, seen: &[f64], all: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let (mut cs, mut ca) = (
+            vec![0.0f64; self.n_components],
+            vec![0.0f64; self.n_components],
+        );
+        for (k, &c) in self.component.iter().enumerate() {
+            cs[c as usize] += seen[k];
+            ca[c as usize] += all[k];
+        }
+        (cs, ca)
+    }
+
+    /// Anchors that carry hidden islands with the body (`w_island_body`): the body (the largest component of the
+    /// graph's edges) moves by the rigid transform T that best fits its seen nodes' current positions (weighted
+    /// Kabsch, weights their support); each node k of another component is pulled towards T(g_k) with weight
+    /// `w_island_body` × (1 − the island's seen fraction)² / (number of nodes). A part the frame does not show
+    /// moves with the body as a whole instead of staying where it was; one it shows is left to its data.
+    pub(super) fn island_anchors(
+        &self,
+        x: &NodeTransforms,
+        fwd: &[Option<Corr>],
+        p: &NicpParams,
+    ) -> Vec<(u32, V3, f64)> {
+        if p.w_island_body <= 0.0 || self.n_components < 2 {
+            return Vec::new();
+        }
+        let (seen, all) = self.node_support(fwd);
+        let (cs, ca) = self.component_support(&seen, &all);
+        let mut size = vec![0usize; self.n_components];
+        for &c in &self.component {
+            size[c as usize] += 1;
+        }
+        let main = (0..self.n_components)
+            .max_by_key(|&c| (size[c], std::cmp::Reverse(c)))
+            .unwrap_or(0) as u32;
+        let (mut src, mut dst, mut w) = (Vec::new(), Vec::new(), Vec::new());
+        for (k, &c) in self.component.iter().enumerate() {
+            if c == main && all[k] > 0.0 && seen[k] > 0.0 {
+                let g = self.graph.nodes[k];
+                src.push(g);
+                dst.push(g + x.translations[k]);
+                w.push(seen[k] / all[k]);
+            }
+        }
+        if src.len() < 3 {
+            return Vec::new();
+        }
+        let Some(body) = crate::geom::kabsch(&src, &dst, Some(&w)) else {
+            return Vec::new();
+        };
+        let nn = self.n_nodes() as f64;
+        self.component
+            .iter()
+            .enumerate()
+            .filter(|&(_, &c)| c != main)
+            .filter_map(|(k, &c)| {
+                let a = ca[c as usize];
+                let u = 1.0 - if a > 0.0 { cs[c as usize] / a } else { 0.0 };
+                let weight = p.w_island_body * u * u / nn;
+                let g = self.graph.nodes[k];
+                let target = body.transform_point(&g.into()).coords - g;
+                (weight > 0.0).then_some((k as u32, target, weight))
+            })
+            .collect()
+    }
+
+    /// Index of node k's diagonal block (the last of its column).
+    fn diagonal_block(&self, k: usize) -> usize {
+        self.col_block_start[k + 1] - 1
+    }
+
+    /// Σ w ‖t_k − target‖² over the island anchors.
+    fn anchor_energy(&self, x: &NodeTransforms, anchors: &[(u32, V3, f64)]) -> f64 {
+        anchors
+            .iter()
+            .map(|(k, q, w)| w * (x.translations[*k as usize] - q).norm_squared())
+            .sum()
     }
 
     fn data_fwd(&self, x: &NodeTransforms, corr: &[Option<Corr>], p: &NicpParams) -> f64 {
@@ -283,6 +365,15 @@ impl<'a> Problem<'a> {
                 blocks[e.jk as usize] += cross;
             } else {
                 blocks[e.jk as usize] += cross.transpose();
+            }
+        }
+        // Island anchors: residual t_k − target, Jacobian [0 I] on node k's (rotation, translation) increment.
+        for &(k, q, w) in &corr.anchors {
+            let k = k as usize;
+            let r = x.translations[k] - q;
+            for d in 0..3 {
+                grad[6 * k + 3 + d] += w * r[d];
+                blocks[self.diagonal_block(k)][(3 + d, 3 + d)] += w;
             }
         }
         (blocks, grad)

@@ -189,6 +189,7 @@ impl<'a> Problem<'a> {
             ..Default::default()
         };
         let corr = Corrs {
+            anchors: Vec::new(),
             fwd: self
                 .samples
                 .iter()

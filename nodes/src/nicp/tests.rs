@@ -376,6 +376,17 @@ fn gradient_matches_finite_differences() {
             .map(|i| (i as u32, corr(i, 2.5)))
             .collect(),
         arap: (0..pr.edges.len()).map(|e| 0.1 + 0.01 * e as f64).collect(),
+        // Anchors on every seventh node.
+        anchors: (0..pr.graph.nodes.len())
+            .step_by(7)
+            .map(|k| {
+                (
+                    k as u32,
+                    V3::new(0.01, -0.02 * k as f64, 0.005),
+                    0.3 + 0.1 * k as f64,
+                )
+            })
+            .collect(),
     };
     let p = NicpParams {
         w_point: 0.3,
@@ -613,7 +624,8 @@ fn rescue_follows_a_jump_closest_points_cannot() {
 }
 
 /// A detached part that the camera never sees (a far leg apart from the body in the frame-0 mesh) follows the
-/// body when the deformation graph links its island to its surroundings; unlinked, nothing moves it.
+/// body when the deformation graph links its island to its surroundings, or when NICP anchors it to the body's
+/// rigid motion (`w_island_body`); with neither, nothing moves it.
 #[test]
 fn hidden_island_follows_the_body_when_linked() {
     let body = tube(R, L, 40, 31, V3::zeros());
@@ -645,21 +657,31 @@ fn hidden_island_follows_the_body_when_linked() {
         w_point: 0.0,
         ..Default::default()
     };
-    let island_error = |links: usize| {
+    let island_error = |links: usize, w_island_body: f64| {
         let mut graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
         crate::deform_graph::link_islands(&mut graph, links).unwrap();
+        let p = NicpParams {
+            w_island_body,
+            ..p.clone()
+        };
         let traj = track(&mesh, &graph, &clouds, &p).unwrap();
         let f = motion(frames - 1);
         let truth: Vec<V3> = mesh.positions[o as usize..].iter().map(|v| f(v)).collect();
         mean_err(&traj.positions[frames - 1][o as usize..], &truth)
     };
     let diag = crate::geom::bbox_diagonal(&mesh.positions);
-    let (linked, unlinked) = (island_error(2), island_error(0));
+    let (linked, unlinked, anchored) = (
+        island_error(2, 0.0),
+        island_error(0, 0.0),
+        island_error(0, 3.0),
+    );
     eprintln!(
-        "hidden island, last frame: mean error {:.4} % of diag linked, {:.2} % unlinked",
+        "hidden island, last frame: mean error {:.4} % of diag linked, {:.4} % anchored to the body, {:.2} % neither",
         100.0 * linked / diag,
+        100.0 * anchored / diag,
         100.0 * unlinked / diag
     );
     assert!(linked < 1e-3 * diag, "linked {linked}");
+    assert!(anchored < 1e-3 * diag, "anchored {anchored}");
     assert!(unlinked > 0.05 * diag, "unlinked {unlinked}");
 }
