@@ -158,7 +158,7 @@ impl<'a> Problem<'a> {
     /// Anchors that carry hidden islands with the body (`w_island_body`): the body (the largest component of the
     /// graph's edges) moves by the rigid transform T that best fits its seen nodes' current positions (weighted
     /// Kabsch, weights their support); each node k of another component is pulled towards T(g_k) with weight
-    /// `w_island_body` × (1 − the island's seen fraction)² / (number of nodes). A part the frame does not show
+    /// `w_island_body` × (1 − f / `island_body_seen`)₊² / (number of nodes), f the island's seen fraction. A part the frame does not show
     /// moves with the body as a whole instead of staying where it was; one it shows is left to its data.
     pub(super) fn island_anchors(
         &self,
@@ -200,7 +200,8 @@ impl<'a> Problem<'a> {
             .filter(|&(_, &c)| c != main)
             .filter_map(|(k, &c)| {
                 let a = ca[c as usize];
-                let u = 1.0 - if a > 0.0 { cs[c as usize] / a } else { 0.0 };
+                let f = if a > 0.0 { cs[c as usize] / a } else { 0.0 };
+                let u = (1.0 - f / p.island_body_seen.max(1e-9)).max(0.0);
                 let weight = p.w_island_body * u * u / nn;
                 let g = self.graph.nodes[k];
                 let target = body.transform_point(&g.into()).coords - g;

@@ -103,6 +103,7 @@ t4d_runtime::params! {
         rescue_trigger: f64 = 0.0, "when a registered frame leaves more than this fraction of its points unexplained (farther than `max_distance` from every deformed sample), two more poses are tried, the constant-velocity prediction and a pass whose backward term reaches `rescue_gate` × the gate, and the pose with the lowest truncated symmetric chamfer distance is kept (0 = off)", range(0.0, 1.0);
         w_island: f64 = 3.0, "ARAP weight of the deformation graph's island links (`DeformGraph::links`) while their island is unseen, × (1 − the seen fraction of the island's samples)²: a detached part the frame does not show follows its surroundings, one it shows is left to its data", range(0.0, 1e6);
         w_island_body: f64 = 0.0, "weight of the anchors that carry the deformation graph's islands (components apart from the largest: a far leg the frame-0 view shows detached) with the body's rigid motion while the frame does not show them, × (1 − the island's seen fraction)² (0 = off)", range(0.0, 1e6);
+        island_body_seen: f64 = 1.0, "an island whose seen fraction of samples reaches this gets no body anchor; below, the anchor's weight falls as (1 − seen / this)²", range(1e-6, 1.0);
         rescue_gate: f64 = 4.0, "reach of the backward term in the rescue pass, × the forward gate (0: no such pass)", range(0.0, 1e6);
     }
 }
