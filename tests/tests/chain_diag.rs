@@ -15,17 +15,9 @@
 //!   GRAPH=graphs/eval_oracle.ron SETS='render.azimuth_deg=90;render.elevation_deg=10' TRAJ=oracle \
 //!   cargo test --release -p t4d-tests --test chain_diag -- --ignored --nocapture
 
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-
 use t4d_nodes::geom;
 use t4d_nodes::retarget::{self, FrameAlign, RetargetOptions};
 use t4d_nodes::types::{Animation, MeshSequence, MotionSkeleton, Rig, Trajectory, V3};
-use t4d_runtime::{Cache, Evaluator, Graph};
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
 
 fn ratio(pred: &[Vec<V3>], truth: &[Vec<V3>], s: f64) -> (f64, f64) {
     let n = pred.len().min(truth.len());
@@ -40,23 +32,8 @@ fn ratio(pred: &[Vec<V3>], truth: &[Vec<V3>], s: f64) -> (f64, f64) {
 #[test]
 #[ignore]
 fn chain_decomposition() {
-    let graph = std::env::var("GRAPH")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| repo().join("graphs/eval_oracle.ron"));
     let traj_node = std::env::var("TRAJ").unwrap_or_else(|_| "oracle".into());
-    let reg = Arc::new(t4d_nodes::registry());
-    let mut g = Graph::load(&graph).unwrap_or_else(|e| panic!("{e}"));
-    let cwd = std::env::current_dir().unwrap();
-    if let Ok(sets) = std::env::var("SETS") {
-        for a in sets.split(';').filter(|s| !s.is_empty()) {
-            g.set_param_cli(&reg, a, &cwd)
-                .unwrap_or_else(|e| panic!("{e}"));
-        }
-    }
-    let cache_dir = std::env::var("CACHE")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| graph.parent().unwrap().join(".t4d-cache"));
-    let ev = Evaluator::new(reg, Arc::new(Cache::with_disk(cache_dir)));
+    let (g, ev) = t4d_tests::diag_graph("graphs/eval_oracle.ron");
     let targets: Vec<String> = [
         "retarget",
         "skeleton",

@@ -4,32 +4,12 @@
 //!   SETS='render.azimuth_deg=300;render.elevation_deg=30' \
 //!   cargo test --release -p t4d-tests --test graph_diag -- --ignored --nocapture
 
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-
 use t4d_nodes::types::{DeformGraph, Mesh};
-use t4d_runtime::{Cache, Evaluator, Graph};
 
 #[test]
 #[ignore]
 fn deform_graph_components() {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let graph = std::env::var("GRAPH")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| repo.join("graphs/eval.ron"));
-    let reg = Arc::new(t4d_nodes::registry());
-    let mut g = Graph::load(&graph).unwrap_or_else(|e| panic!("{e}"));
-    let cwd = std::env::current_dir().unwrap();
-    if let Ok(sets) = std::env::var("SETS") {
-        for a in sets.split(';').filter(|s| !s.is_empty()) {
-            g.set_param_cli(&reg, a, &cwd)
-                .unwrap_or_else(|e| panic!("{e}"));
-        }
-    }
-    let cache_dir = std::env::var("CACHE")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| graph.parent().unwrap().join(".t4d-cache"));
-    let ev = Evaluator::new(reg, Arc::new(Cache::with_disk(cache_dir)));
+    let (g, ev) = t4d_tests::diag_graph("graphs/eval.ron");
     let r = ev
         .evaluate(&g, &["graph".to_string(), "backproject".to_string()])
         .unwrap_or_else(|e| panic!("{e}"));
