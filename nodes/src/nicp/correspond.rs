@@ -194,7 +194,7 @@ impl<'a> Problem<'a> {
     }
 
     /// [`Problem::correspond`] for already deformed samples `def` (position, normal).
-    fn correspond_at(
+    pub(super) fn correspond_at(
         &self,
         target: &Target,
         def: &[(V3, V3)],
@@ -242,11 +242,53 @@ impl<'a> Problem<'a> {
         );
         Corrs {
             arap: self.arap_weights(&fwd, p),
-            anchors: self.island_anchors(x, &fwd, p),
+            anchors: self.island_anchors(
+                x,
+                &fwd,
+                self.island_visibility(target, &def, p).as_deref(),
+                p,
+            ),
             back,
             free,
             fwd,
         }
+    }
+
+    /// Per component of the graph: the depth-tested seen fraction of its camera-facing samples (on the observed
+    /// surface, not behind it; samples in free space count for neither), for `island_visibility`. None when it is
+    /// off, no anchors are wanted, or the frame has no view.
+    pub(super) fn island_visibility(
+        &self,
+        target: &Target,
+        def: &[(V3, V3)],
+        p: &NicpParams,
+    ) -> Option<Vec<f64>> {
+        if !p.island_visibility || p.w_island_body <= 0.0 || self.n_components < 2 {
+            return None;
+        }
+        let view = target.view.as_ref()?;
+        let seen: Vec<Option<bool>> = def
+            .par_iter()
+            .with_min_len(256)
+            .map(|(v, n)| {
+                if !view.faces_camera(v, n) {
+                    return None;
+                }
+                match view.classify(v, p.visibility_margin, p.silhouette_margin_px) {
+                    visibility::Seen::Consistent => Some(true),
+                    visibility::Seen::Occluded => Some(false),
+                    visibility::Seen::FreeSpace { .. } => None,
+                }
+            })
+            .collect();
+        let (s, a) = self.node_support_by(|i| seen[i]);
+        let (cs, ca) = self.component_support(&s, &a);
+        Some(
+            cs.iter()
+                .zip(&ca)
+                .map(|(s, a)| if *a > 0.0 { s / a } else { 0.0 })
+                .collect(),
+        )
     }
 
     /// Free-space correspondences ([`visibility`]): every sample the frame's camera would have seen where it saw

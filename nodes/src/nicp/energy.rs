@@ -129,21 +129,30 @@ impl<'a> Problem<'a> {
 
     /// Per node: the sample weight with a forward correspondence, and all its sample weight.
     fn node_support(&self, fwd: &[Option<Corr>]) -> (Vec<f64>, Vec<f64>) {
+        self.node_support_by(|i| Some(fwd[i].is_some()))
+    }
+
+    /// Per node: the sample weight of the samples `seen(i)` calls seen, and of all it does not leave out (None).
+    pub(super) fn node_support_by(
+        &self,
+        seen: impl Fn(usize) -> Option<bool>,
+    ) -> (Vec<f64>, Vec<f64>) {
         let nn = self.n_nodes();
-        let (mut seen, mut all) = (vec![0.0f64; nn], vec![0.0f64; nn]);
-        for (s, c) in self.samples.iter().zip(fwd) {
+        let (mut seen_w, mut all) = (vec![0.0f64; nn], vec![0.0f64; nn]);
+        for (i, s) in self.samples.iter().enumerate() {
+            let Some(is_seen) = seen(i) else { continue };
             for &(k, w) in &self.influences[s.lo..s.hi] {
                 all[k as usize] += w;
-                if c.is_some() {
-                    seen[k as usize] += w;
+                if is_seen {
+                    seen_w[k as usize] += w;
                 }
             }
         }
-        (seen, all)
+        (seen_w, all)
     }
 
     /// [`Self::node_support`] summed per component of the graph's edges.
-    fn component_support(&self, seen: &[f64], all: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    pub(super) fn component_support(&self, seen: &[f64], all: &[f64]) -> (Vec<f64>, Vec<f64>) {
         let (mut cs, mut ca) = (
             vec![0.0f64; self.n_components],
             vec![0.0f64; self.n_components],
@@ -160,10 +169,13 @@ impl<'a> Problem<'a> {
     /// Kabsch, weights their support); each node k of another component is pulled towards T(g_k) with weight
     /// `w_island_body` × (1 − f / `island_body_seen`)₊² / (number of nodes), f the island's seen fraction. A part the frame does not show
     /// moves with the body as a whole instead of staying where it was; one it shows is left to its data.
+    /// `visible`, when given, is each component's depth-tested visibility (`island_visibility`): f is then the larger
+    /// of the two, so an island counts as unseen only when its samples neither match nor show in the depth image.
     pub(super) fn island_anchors(
         &self,
         x: &NodeTransforms,
         fwd: &[Option<Corr>],
+        visible: Option<&[f64]>,
         p: &NicpParams,
     ) -> Vec<(u32, V3, f64)> {
         if p.w_island_body <= 0.0 || self.n_components < 2 {
@@ -200,7 +212,8 @@ impl<'a> Problem<'a> {
             .filter(|&(_, &c)| c != main)
             .filter_map(|(k, &c)| {
                 let a = ca[c as usize];
-                let f = if a > 0.0 { cs[c as usize] / a } else { 0.0 };
+                let matched = if a > 0.0 { cs[c as usize] / a } else { 0.0 };
+                let f = visible.map_or(matched, |v| matched.max(v[c as usize]));
                 let u = (1.0 - f / p.island_body_seen.max(1e-9)).max(0.0);
                 let weight = p.w_island_body * u * u / nn;
                 let g = self.graph.nodes[k];

@@ -138,7 +138,10 @@ pub fn track_memo(
                     .as_ref()
                     .ok_or_else(|| NodeError::Other("NICP: setup failed".into()))?;
                 let mut target = Target::new(cloud, camera_center, t, p.normal_search)?;
-                if p.w_free_space > 0.0 || p.occlusion_gate {
+                if p.w_free_space > 0.0
+                    || p.occlusion_gate
+                    || (p.island_visibility && p.w_island_body > 0.0)
+                {
                     target = target.with_view(cloud, clouds.camera.as_ref());
                 }
                 let rec = if t == 0 {

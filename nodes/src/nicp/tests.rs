@@ -478,44 +478,47 @@ fn normal_augmented_search_matches_where_normals_agree() {
     assert_eq!(cloud.points[i].y, 0.0);
 }
 
-/// A flat patch facing a pinhole camera (64 × 64 px) that jumps sideways by `shift` = 0.3 between frames 0 and 1:
-/// the source mesh (the frame-0 pixels as a grid), its deformation graph, the two clouds and the shift.
-fn jump_scene() -> (Mesh, DeformGraph, PointClouds, V3) {
-    use crate::types::{Camera, PointCloud, M4};
-    let cam = Camera {
+/// The 64 × 64 px pinhole camera at the origin, looking along +z, of the patch scenes.
+fn patch_camera() -> crate::types::Camera {
+    crate::types::Camera {
         width: 64,
         height: 64,
         fx: 100.0,
         fy: 100.0,
         cx: 32.0,
         cy: 32.0,
-        cam_to_world: M4::identity(),
-    };
-    let (half, shift) = (0.06, V3::new(0.3, 0.0, 0.0));
-    let cloud_of = |off: V3| {
-        let mut c = PointCloud::default();
-        for v in 0..64u32 {
-            for u in 0..64u32 {
-                let p = cam.back_project(u as f64, v as f64, 1.0);
-                if (p.x - off.x).abs() <= half && (p.y - off.y).abs() <= half {
-                    c.points.push(p);
-                    c.normals.push(V3::new(0.0, 0.0, -1.0));
-                    c.pixel.push(v * 64 + u);
-                }
+        cam_to_world: crate::types::M4::identity(),
+    }
+}
+
+/// The pixels of a square patch (half size `half`, centre `off` in x / y, at depth `depth`) facing the camera,
+/// as a point cloud with pixel indices; pixels where `hidden` holds are left out (something nearer covers them).
+fn patch_cloud(off: V3, half: f64, depth: f64, hidden: &dyn Fn(u32) -> bool) -> PointCloud {
+    let cam = patch_camera();
+    let mut c = PointCloud::default();
+    for v in 0..64u32 {
+        for u in 0..64u32 {
+            let p = cam.back_project(u as f64, v as f64, depth);
+            if (p.x - off.x).abs() <= half && (p.y - off.y).abs() <= half && !hidden(v * 64 + u) {
+                c.points.push(p);
+                c.normals.push(V3::new(0.0, 0.0, -1.0));
+                c.pixel.push(v * 64 + u);
             }
         }
-        c
-    };
-    // The source mesh: the frame-0 pixels as a grid.
-    let c0 = cloud_of(V3::zeros());
-    let index: HashMap<u32, u32> = c0
+    }
+    c
+}
+
+/// A cloud's pixels as a grid mesh (neighbouring pixels joined), appended to `mesh`.
+fn append_grid(mesh: &mut Mesh, c: &PointCloud) {
+    let o = mesh.positions.len() as u32;
+    let index: HashMap<u32, u32> = c
         .pixel
         .iter()
         .enumerate()
-        .map(|(i, &px)| (px, i as u32))
+        .map(|(i, &px)| (px, o + i as u32))
         .collect();
-    let mut triangles = Vec::new();
-    for &px in &c0.pixel {
+    for &px in &c.pixel {
         let (r, d, rd) = (
             index.get(&(px + 1)),
             index.get(&(px + 64)),
@@ -523,23 +526,88 @@ fn jump_scene() -> (Mesh, DeformGraph, PointClouds, V3) {
         );
         if let (Some(&r), Some(&d), Some(&rd)) = (r, d, rd) {
             let a = index[&px];
-            triangles.push([a, d, r]);
-            triangles.push([r, d, rd]);
+            mesh.triangles.push([a, d, r]);
+            mesh.triangles.push([r, d, rd]);
         }
     }
-    let mesh = Mesh {
-        positions: c0.points.clone(),
-        normals: c0.normals.clone(),
-        triangles,
-        ..Default::default()
-    };
+    mesh.positions.extend(c.points.iter().copied());
+    mesh.normals.extend(c.normals.iter().copied());
+}
+
+/// A flat patch facing a pinhole camera (64 × 64 px) that jumps sideways by `shift` = 0.3 between frames 0 and 1:
+/// the source mesh (the frame-0 pixels as a grid), its deformation graph, the two clouds and the shift.
+fn jump_scene() -> (Mesh, DeformGraph, PointClouds, V3) {
+    let (half, shift) = (0.06, V3::new(0.3, 0.0, 0.0));
+    let c0 = patch_cloud(V3::zeros(), half, 1.0, &|_| false);
+    let mut mesh = Mesh::default();
+    append_grid(&mut mesh, &c0);
     let graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
     let clouds = PointClouds {
-        frames: vec![c0, cloud_of(shift)],
+        frames: vec![c0, patch_cloud(shift, half, 1.0, &|_| false)],
         fps: 30.0,
-        camera: Some(cam),
+        camera: Some(patch_camera()),
     };
     (mesh, graph, clouds, shift)
+}
+
+/// `island_visibility`'s depth test, known values: a body patch at depth 1 with a small island patch 0.04
+/// behind its middle. Hidden there, the island's samples still all find the body within the gate (a match count
+/// calls it seen), but the depth test calls it unseen (fraction 0) and the body seen (1); moved beside the body,
+/// in view, both are seen; turned away from the camera, the island's samples count for neither (fraction 0).
+#[test]
+fn island_visibility_is_depth_tested() {
+    let body_cloud = patch_cloud(V3::zeros(), 0.15, 1.0, &|_| false);
+    let visibility = |island_off: V3, island_normal: V3, frame: &PointCloud| {
+        let mut island = patch_cloud(island_off, 0.05, 1.04, &|_| false);
+        for n in &mut island.normals {
+            *n = island_normal;
+        }
+        let mut mesh = Mesh::default();
+        append_grid(&mut mesh, &body_cloud);
+        append_grid(&mut mesh, &island);
+        let graph = build_deform_graph(&mesh, 0.02, 8, 4).unwrap();
+        let pr = Problem::new(&mesh, &graph, 100_000).unwrap();
+        assert_eq!(pr.n_components, 2);
+        let target = Target::new(frame, None, 0, 0.0)
+            .unwrap()
+            .with_view(frame, Some(&patch_camera()));
+        let p = NicpParams {
+            w_island_body: 0.3,
+            island_visibility: true,
+            ..Default::default()
+        };
+        let x = NodeTransforms::identity(graph.nodes.len());
+        let def = pr.deformed_samples(&x);
+        let matched = pr
+            .correspond_at(&target, &def, &p)
+            .iter()
+            .zip(&pr.samples)
+            .filter(|(c, s)| c.is_some() && s.vertex as usize >= body_cloud.points.len())
+            .count();
+        let v = pr.island_visibility(&target, &def, &p).unwrap();
+        // Component ids are in vertex order: the body first.
+        (v, matched)
+    };
+    let toward = V3::new(0.0, 0.0, -1.0);
+    let (hidden, matched) = visibility(V3::zeros(), toward, &body_cloud);
+    assert!(matched > 0, "the hidden island's samples match the body");
+    assert_eq!(hidden, vec![1.0, 0.0], "hidden behind the body");
+    let beside = V3::new(0.22, 0.0, 0.0);
+    let mut frame = body_cloud.clone();
+    let island_seen = patch_cloud(beside, 0.05, 1.04, &|_| false);
+    frame.points.extend(island_seen.points.iter().copied());
+    frame.normals.extend(island_seen.normals.iter().copied());
+    frame.pixel.extend(island_seen.pixel.iter().copied());
+    assert_eq!(
+        visibility(beside, toward, &frame).0,
+        vec![1.0, 1.0],
+        "in view"
+    );
+    assert_eq!(
+        visibility(beside, -toward, &frame).0,
+        vec![1.0, 0.0],
+        "turned away"
+    );
 }
 
 /// NICP on [`jump_scene`] with rigid ICP off (to isolate the terms), 30 iterations.

@@ -98,6 +98,11 @@ impl DepthView {
         })
     }
 
+    /// Whether a surface point `v` with normal `n` (world frame) faces the camera.
+    pub fn faces_camera(&self, v: &V3, n: &V3) -> bool {
+        n.dot(&(self.c2w.1 - v)) > 0.0
+    }
+
     /// Classify the world point `v`: `margin` (world units) is the depth tolerance, `silhouette_px` how far
     /// (pixels) outside the silhouette a projection may fall before it counts as free space.
     pub fn classify(&self, v: &V3, margin: f64, silhouette_px: f64) -> Seen {
