@@ -254,9 +254,9 @@ impl<'a> Problem<'a> {
         }
     }
 
-    /// Per component of the graph: the depth-tested seen fraction of its camera-facing samples (on the observed
-    /// surface, not behind it; samples in free space count for neither), for `island_visibility`. None when it is
-    /// off, no anchors are wanted, or the frame has no view.
+    /// Per component of the graph: the depth-tested visible fraction of its camera-facing samples (not hidden behind
+    /// the observed surface; 1 without any such sample: nothing says it is hidden), for `island_visibility`. A part
+    /// lost in free space is not hidden. None when it is off, no anchors are wanted, or the frame has no view.
     pub(super) fn island_visibility(
         &self,
         target: &Target,
@@ -274,11 +274,10 @@ impl<'a> Problem<'a> {
                 if !view.faces_camera(v, n) {
                     return None;
                 }
-                match view.classify(v, p.visibility_margin, p.silhouette_margin_px) {
-                    visibility::Seen::Consistent => Some(true),
-                    visibility::Seen::Occluded => Some(false),
-                    visibility::Seen::FreeSpace { .. } => None,
-                }
+                Some(
+                    view.classify(v, p.visibility_margin, f64::INFINITY)
+                        != visibility::Seen::Occluded,
+                )
             })
             .collect();
         let (s, a) = self.node_support_by(|i| seen[i]);
@@ -286,7 +285,7 @@ impl<'a> Problem<'a> {
         Some(
             cs.iter()
                 .zip(&ca)
-                .map(|(s, a)| if *a > 0.0 { s / a } else { 0.0 })
+                .map(|(s, a)| if *a > 0.0 { s / a } else { 1.0 })
                 .collect(),
         )
     }

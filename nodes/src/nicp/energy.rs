@@ -214,6 +214,10 @@ impl<'a> Problem<'a> {
                 let a = ca[c as usize];
                 let matched = if a > 0.0 { cs[c as usize] / a } else { 0.0 };
                 let f = visible.map_or(matched, |v| matched.max(v[c as usize]));
+                log::trace!(
+                    "island anchor: node {k} component {c}: matched {matched:.3}, visible {:.3}",
+                    visible.map_or(f64::NAN, |v| v[c as usize])
+                );
                 let u = (1.0 - f / p.island_body_seen.max(1e-9)).max(0.0);
                 let weight = p.w_island_body * u * u / nn;
                 let g = self.graph.nodes[k];

@@ -553,7 +553,7 @@ fn jump_scene() -> (Mesh, DeformGraph, PointClouds, V3) {
 /// `island_visibility`'s depth test, known values: a body patch at depth 1 with a small island patch 0.04
 /// behind its middle. Hidden there, the island's samples still all find the body within the gate (a match count
 /// calls it seen), but the depth test calls it unseen (fraction 0) and the body seen (1); moved beside the body,
-/// in view, both are seen; turned away from the camera, the island's samples count for neither (fraction 0).
+/// in view, both are seen, and so it is where the camera saw nothing (lost, not hidden); turned away from the camera, the island's samples are not tested (fraction 1).
 #[test]
 fn island_visibility_is_depth_tested() {
     let body_cloud = patch_cloud(V3::zeros(), 0.15, 1.0, &|_| false);
@@ -603,10 +603,24 @@ fn island_visibility_is_depth_tested() {
         vec![1.0, 1.0],
         "in view"
     );
+    // Where the camera saw nothing (lost in free space, not hidden); farther out than `beside`, whose edge
+    // samples lie within the depth test's 2 pixels of the body's edge.
+    let away = V3::new(-0.24, 0.0, 0.0);
+    assert_eq!(
+        visibility(away, toward, &body_cloud).0,
+        vec![1.0, 1.0],
+        "in free space"
+    );
+    // Turned away from the camera, its samples are not tested: nothing says it is hidden.
     assert_eq!(
         visibility(beside, -toward, &frame).0,
-        vec![1.0, 0.0],
+        vec![1.0, 1.0],
         "turned away"
+    );
+    assert_eq!(
+        visibility(V3::zeros(), -toward, &body_cloud).0,
+        vec![1.0, 1.0],
+        "hidden, turned away"
     );
 }
 
