@@ -230,6 +230,18 @@ impl<'a> Problem<'a> {
         x: &NodeTransforms,
         p: &NicpParams,
     ) -> Corrs {
+        self.correspondences_from(target, x, None, p)
+    }
+
+    /// [`Problem::correspondences`] with the island anchors' reference pose: the frame's starting pose `from`
+    /// when `island_body_from_previous` is set (None: frame 0's).
+    pub(super) fn correspondences_from(
+        &self,
+        target: &Target,
+        x: &NodeTransforms,
+        from: Option<&NodeTransforms>,
+        p: &NicpParams,
+    ) -> Corrs {
         let def = self.deformed_samples(x);
         let ((fwd, back), free) = rayon::join(
             || {
@@ -244,6 +256,7 @@ impl<'a> Problem<'a> {
             arap: self.arap_weights(&fwd, p),
             anchors: self.island_anchors(
                 x,
+                from.filter(|_| p.island_body_from_previous),
                 &fwd,
                 self.island_visibility(target, &def, p).as_deref(),
                 p,
@@ -363,7 +376,7 @@ impl<'a> Problem<'a> {
                 let (_, n) = def[r.item as usize];
                 let c = gate.corr(q, target.normals[j], &n, d, p.huber)?;
                 Some((
-                    r.item as u32,
+                    r.item,
                     Corr {
                         psi: c.psi * scale,
                         ..c

@@ -169,11 +169,15 @@ impl<'a> Problem<'a> {
     /// Kabsch, weights their support); each node k of another component is pulled towards T(g_k) with weight
     /// `w_island_body` × (1 − f / `island_body_seen`)₊² / (number of nodes), f the island's seen fraction. A part the frame does not show
     /// moves with the body as a whole instead of staying where it was; one it shows is left to its data.
+    /// With `from` (`island_body_from_previous`), T is the body's motion since that pose (the frame's start) and
+    /// node k is pulled towards T(g_k + t_k(from)): an island keeps the pose relative to the body it had when the
+    /// frame began, not the one of frame 0.
     /// `visible`, when given, is each component's depth-tested visibility (`island_visibility`): f is then the larger
     /// of the two, so an island counts as unseen only when its samples neither match nor show in the depth image.
     pub(super) fn island_anchors(
         &self,
         x: &NodeTransforms,
+        from: Option<&NodeTransforms>,
         fwd: &[Option<Corr>],
         visible: Option<&[f64]>,
         p: &NicpParams,
@@ -194,7 +198,7 @@ impl<'a> Problem<'a> {
         for (k, &c) in self.component.iter().enumerate() {
             if c == main && all[k] > 0.0 && seen[k] > 0.0 {
                 let g = self.graph.nodes[k];
-                src.push(g);
+                src.push(g + from.map_or(V3::zeros(), |f| f.translations[k]));
                 dst.push(g + x.translations[k]);
                 w.push(seen[k] / all[k]);
             }
@@ -221,7 +225,8 @@ impl<'a> Problem<'a> {
                 let u = (1.0 - f / p.island_body_seen.max(1e-9)).max(0.0);
                 let weight = p.w_island_body * u * u / nn;
                 let g = self.graph.nodes[k];
-                let target = body.transform_point(&g.into()).coords - g;
+                let start = g + from.map_or(V3::zeros(), |f| f.translations[k]);
+                let target = body.transform_point(&start.into()).coords - g;
                 (weight > 0.0).then_some((k as u32, target, weight))
             })
             .collect()

@@ -25,6 +25,7 @@
 //!   point in position + κ·normal space (a 6-D kd-tree), so that on curved surfaces it matches where the normals
 //!   agree; plain closest points let the tracked surface slide around its curvature, which on the Fox was most
 //!   of the remaining error.
+//!
 //! Correspondences farther than `max_distance` (3× in the first iteration, 2× in the second: coarse to fine) or
 //! whose normals disagree by more than `max_normal_angle_deg` are dropped; the rest are Huber-weighted (ψ). Unlike the paper's code (Adam on a GPU, 100 iterations per frame, ~30 s
 //! per frame) we solve it like NeuralTracking / DynamicFusion: Levenberg–Marquardt on the sparse normal equations
@@ -104,6 +105,7 @@ t4d_runtime::params! {
         w_island: f64 = 3.0, "ARAP weight of the deformation graph's island links (`DeformGraph::links`) while their island is unseen, × (1 − the seen fraction of the island's samples)²: a detached part the frame does not show follows its surroundings, one it shows is left to its data", range(0.0, 1e6);
         w_island_body: f64 = 0.0, "weight of the anchors that carry the deformation graph's islands (components apart from the largest: a far leg the frame-0 view shows detached) with the body's rigid motion while the frame does not show them, × (1 − the island's seen fraction)² (0 = off)", range(0.0, 1e6);
         island_visibility: bool = false, "with `w_island_body`: an island's seen fraction is depth-tested (the share of its camera-facing samples not hidden behind the observed surface) instead of its share of matched samples, so a far leg hidden behind the near one counts as unseen although its samples match the near leg (needs the capture's camera and pixels)";
+        island_body_from_previous: bool = false, "with `w_island_body`: an island keeps the pose relative to the body that it had when the frame's registration began (the previous frame's result), not its frame-0 pose";
         island_body_seen: f64 = 1.0, "an island whose seen fraction of samples reaches this gets no body anchor; below, the anchor's weight falls as (1 − seen / this)²", range(1e-6, 1.0);
         rescue_gate: f64 = 4.0, "reach of the backward term in the rescue pass, × the forward gate (0: no such pass)", range(0.0, 1e6);
     }

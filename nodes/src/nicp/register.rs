@@ -34,7 +34,7 @@ impl<'a> Problem<'a> {
                 max_distance: p.max_distance * (3.0 - it as f64).max(1.0),
                 ..p.clone()
             };
-            let corr = self.correspondences(target, &x, &gate);
+            let corr = self.correspondences_from(target, &x, Some(init), &gate);
             if corr.fwd.iter().all(Option::is_none) && corr.back.is_empty() && corr.free.is_empty()
             {
                 last_corr = Some(corr.fwd);

@@ -98,6 +98,7 @@ impl<'a> Problem<'a> {
         let mut y: Vec<f64> = x.iter().zip(shift).map(|(x, s)| x * s).collect();
         for c in 0..self.n_nodes() {
             let xc = nalgebra::Vector6::from_column_slice(&x[6 * c..6 * c + 6]);
+            #[allow(clippy::needless_range_loop)] // bi indexes both self.blocks and blocks
             for bi in self.col_block_start[c]..self.col_block_start[c + 1] {
                 let r = self.blocks[bi].0 as usize;
                 let blk = &blocks[bi];
@@ -121,6 +122,7 @@ impl<'a> Problem<'a> {
     /// gradients preconditioned with it: between iterations the matrix changes little (correspondences creep), so
     /// a few triangular solves replace a new factorisation. When that does not reach the tolerance (or there is no
     /// factor yet) the matrix is factorised afresh, solved directly, and the factor kept.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(pap > 0.0)` also stops on NaN
     fn solve(
         &self,
         blocks: &[M6],

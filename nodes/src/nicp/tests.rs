@@ -45,7 +45,7 @@ fn bend_error(clouds: &PointClouds, total: f64, p: &NicpParams) -> f64 {
     let mut worst: f64 = 0.0;
     for t in 0..frames {
         let f = bend(total * t as f64 / (frames - 1) as f64, L);
-        let truth: Vec<V3> = mesh.positions.iter().map(|v| f(v)).collect();
+        let truth: Vec<V3> = mesh.positions.iter().map(&f).collect();
         let e = mean_err(&traj.positions[t], &truth) / diag;
         eprintln!(
             "frame {t}: mean error {:.3} % of diag, residual {:.5}, inliers {:.2}, iterations {}",
@@ -82,7 +82,7 @@ fn rigid_motion_is_recovered() {
         ..Default::default()
     };
     let traj = track(&mesh, &graph, &clouds, &p).unwrap();
-    let truth: Vec<V3> = mesh.positions.iter().map(|v| f(v)).collect();
+    let truth: Vec<V3> = mesh.positions.iter().map(&f).collect();
     let diag = crate::geom::bbox_diagonal(&mesh.positions);
     let e = mean_err(&traj.positions[1], &truth);
     eprintln!(
@@ -739,31 +739,39 @@ fn hidden_island_follows_the_body_when_linked() {
         w_point: 0.0,
         ..Default::default()
     };
-    let island_error = |links: usize, w_island_body: f64| {
+    let island_error = |links: usize, w_island_body: f64, island_body_from_previous: bool| {
         let mut graph = build_deform_graph(&mesh, 0.05, 8, 4).unwrap();
         crate::deform_graph::link_islands(&mut graph, links).unwrap();
         let p = NicpParams {
             w_island_body,
+            island_body_from_previous,
             ..p.clone()
         };
         let traj = track(&mesh, &graph, &clouds, &p).unwrap();
         let f = motion(frames - 1);
-        let truth: Vec<V3> = mesh.positions[o as usize..].iter().map(|v| f(v)).collect();
+        let truth: Vec<V3> = mesh.positions[o as usize..].iter().map(&f).collect();
         mean_err(&traj.positions[frames - 1][o as usize..], &truth)
     };
     let diag = crate::geom::bbox_diagonal(&mesh.positions);
-    let (linked, unlinked, anchored) = (
-        island_error(2, 0.0),
-        island_error(0, 0.0),
-        island_error(0, 3.0),
+    let (linked, unlinked, anchored, from_previous) = (
+        island_error(2, 0.0, false),
+        island_error(0, 0.0, false),
+        island_error(0, 3.0, false),
+        island_error(0, 3.0, true),
     );
     eprintln!(
-        "hidden island, last frame: mean error {:.4} % of diag linked, {:.4} % anchored to the body, {:.2} % neither",
+        "hidden island, last frame: mean error {:.4} % of diag linked, {:.4} % anchored to the body ({:.4} % from the previous frame), {:.2} % neither",
         100.0 * linked / diag,
         100.0 * anchored / diag,
+        100.0 * from_previous / diag,
         100.0 * unlinked / diag
     );
     assert!(linked < 1e-3 * diag, "linked {linked}");
     assert!(anchored < 1e-3 * diag, "anchored {anchored}");
+    // Anchored frame to frame (the pose relative to the body at each frame's start), the same rigid motion.
+    assert!(
+        from_previous < 1e-3 * diag,
+        "anchored from the previous frame {from_previous}"
+    );
     assert!(unlinked > 0.05 * diag, "unlinked {unlinked}");
 }
