@@ -1,6 +1,8 @@
 //! `t4d-graph batch`: manifest validation, a local batch with a broken case, --resume, --index from the
 //! schedulers' variables, exit codes, the Slurm scripts and their submission (with a stand-in `sbatch`), and
 //! four processes evaluating one graph into one cache folder at once.
+// Tests may panic on failure: unwrap/expect in the helpers outside #[test] too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,4 +1,6 @@
 //! The `t4d-graph` command line: exit codes, error messages, --set, --report, caching across processes.
+// Tests may panic on failure: unwrap/expect in the helpers outside #[test] too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::Path;
 use std::process::Command;

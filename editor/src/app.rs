@@ -564,27 +564,25 @@ impl EditorApp {
         ui.horizontal(|ui| {
             ui.label(RichText::new("Viewport").strong());
             match (&self.pinned, &selected) {
-                (Some((p, _)), _) => {
+                (Some((p, _)), _)
                     if ui
                         .button(format!("unpin `{p}`"))
                         .on_hover_text("back to one view")
-                        .clicked()
-                    {
-                        self.pinned = None;
-                    }
+                        .clicked() =>
+                {
+                    self.pinned = None;
                 }
-                (None, Some(id)) => {
+                (None, Some(id))
                     if ui
                         .button("pin")
                         .on_hover_text(
                             "keep this view; select another node to see both side by side",
                         )
-                        .clicked()
-                    {
-                        let mut v = self.viewport.clone();
-                        v.salt = "pinned";
-                        self.pinned = Some((id.clone(), v));
-                    }
+                        .clicked() =>
+                {
+                    let mut v = self.viewport.clone();
+                    v.salt = "pinned";
+                    self.pinned = Some((id.clone(), v));
                 }
                 _ => {}
             }

@@ -193,14 +193,14 @@ pub fn show(ui: &mut Ui, model: &mut EditorModel) {
                 }
                 let label = ui.label(name);
                 let hover = format!(
-                    "{}{}{}",
+                    "{}{}\ndefault: {}",
                     spec.doc,
                     if spec.unit.is_empty() {
                         String::new()
                     } else {
                         format!(" [{}]", spec.unit)
                     },
-                    format!("\ndefault: {}", spec.default)
+                    spec.default
                 );
                 let label = label.on_hover_text(hover);
                 if let Some(v) = param_widget(ui, spec, &value, label.id, model, &id) {

@@ -857,8 +857,10 @@ mod tests {
 
     #[test]
     fn animation_preview_has_frames_and_geometry() {
-        let mut a = Animation::default();
-        a.fps = 30.0;
+        let mut a = Animation {
+            fps: 30.0,
+            ..Default::default()
+        };
         a.rig.mesh.positions = vec![V3::zeros(), V3::x(), V3::y()];
         a.rig.mesh.triangles = vec![[0, 1, 2]];
         a.rig.joints = vec![V3::zeros(), V3::y()];

@@ -1,4 +1,6 @@
 //! Copy, paste, duplicate and delete of nodes (issue 17), through the real UI's shortcuts.
+// Tests may panic on failure: unwrap/expect in the helpers outside #[test] too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::sync::Arc;
 

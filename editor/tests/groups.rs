@@ -3,6 +3,8 @@
 //! the node's "Swap type" menu cooks exactly the new group's members and what is downstream; double-clicking it
 //! shows its inside with the outer evaluation's badges, a save there re-evaluates the graph, and the breadcrumb
 //! goes back out; "Group selected" and "Ungroup" are single undo steps that keep the graph's meaning.
+// Tests may panic on failure: unwrap/expect in the helpers outside #[test] too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

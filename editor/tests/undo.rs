@@ -1,6 +1,8 @@
 //! Undo/redo (issue 17), driven through the real UI with egui_kittest: every kind of edit undoes and redoes to
 //! the exact graph (compared by its saved RON), a drag is one step, undoing a param edit re-cooks nothing, and
 //! the unsaved-changes marker follows the history across a save.
+// Tests may panic on failure: unwrap/expect in the helpers outside #[test] too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;
 use std::sync::Arc;

@@ -178,7 +178,8 @@ pub fn bone_heat_weights_with_prior(
         .sp_cholesky(Side::Lower)
         .map_err(|e| format!("bone heat: Cholesky failed: {e:?}"))?;
     // The prior per welded vertex (from its first given vertex), as (a, bone column, weight).
-    let mut welded_prior: Vec<Option<(f64, Vec<(usize, f64)>)>> = vec![None; n];
+    type Prior = Option<(f64, Vec<(usize, f64)>)>;
+    let mut welded_prior: Vec<Prior> = vec![None; n];
     if let Some(pr) = prior {
         let mut column = vec![usize::MAX; nj];
         for (b, bone) in bones.iter().enumerate() {

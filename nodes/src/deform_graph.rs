@@ -91,7 +91,7 @@ pub fn build_deform_graph(
 
     // 2. Per-node Dijkstra over the mesh: geodesic neighbour nodes and node-to-vertex distances.
     let reach = 2.0 * sigma;
-    let per_node: Vec<(Vec<(u32, f64)>, Vec<(u32, f64)>)> = node_vertex
+    let per_node: Vec<(Reached, Reached)> = node_vertex
         .par_iter()
         .enumerate()
         .map_init(
@@ -383,6 +383,9 @@ struct DijkstraScratch {
     heap: BinaryHeap<HeapItem>,
 }
 
+/// Vertices or nodes reached by [`DijkstraScratch::run`], with their geodesic distances.
+type Reached = Vec<(u32, f64)>;
+
 impl DijkstraScratch {
     fn new(n: usize) -> Self {
         DijkstraScratch {
@@ -402,7 +405,7 @@ impl DijkstraScratch {
         src: u32,
         mut visit: impl FnMut(u32, f64, usize) -> (Option<u32>, bool),
         max_found: usize,
-    ) -> (Vec<(u32, f64)>, Vec<(u32, f64)>) {
+    ) -> (Reached, Reached) {
         let mut found = Vec::new();
         let mut settled = Vec::new();
         self.dist[src as usize] = 0.0;

@@ -440,7 +440,7 @@ mod tests {
         assert!(welded_edges(&p, &[[0, 1, 4]]).is_err());
         assert!(welded_edges(&[], &[]).unwrap().is_empty());
         assert!(sequence_strain(&[], &[], WELD_TOL).unwrap().is_none());
-        assert!(sequence_strain(&[p.clone()], &[], WELD_TOL)
+        assert!(sequence_strain(std::slice::from_ref(&p), &[], WELD_TOL)
             .unwrap()
             .is_none());
     }

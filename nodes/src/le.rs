@@ -152,6 +152,9 @@ fn prune_small(labels: &mut [u32], min: usize) -> usize {
     c as usize
 }
 
+/// (labels, bone count, per-bone per-frame transforms).
+pub type Clusters = (Vec<u32>, usize, Vec<Vec<Rt>>);
+
 /// Initial rigid clustering (step 1). Returns (labels, bone count, transforms).
 pub fn init_clusters(
     rest: &[V3],
@@ -159,7 +162,7 @@ pub fn init_clusters(
     adj: &[Vec<u32>],
     k: usize,
     iters: usize,
-) -> Result<(Vec<u32>, usize, Vec<Vec<Rt>>), NodeError> {
+) -> Result<Clusters, NodeError> {
     let seeds = farthest_point_sample(rest, k.max(1));
     let spos: Vec<V3> = seeds.iter().map(|&i| rest[i as usize]).collect();
     let mut labels: Vec<u32> = nearest_points(&spos, rest, 1)?

@@ -1228,8 +1228,10 @@ pub(crate) mod tests {
     #[test]
     fn folder_round_trips_depth_exactly() {
         let seq = fox_sequence(3);
-        let mut s = RenderSettings::default();
-        s.noise_mm = 2.0;
+        let s = RenderSettings {
+            noise_mm: 2.0,
+            ..Default::default()
+        };
         let r = render_depth(&seq, &s).unwrap();
         let dir = tempfile::tempdir().unwrap();
         // A stale frame from an earlier, longer render is removed.
@@ -1393,8 +1395,10 @@ pub(crate) mod tests {
     fn fox_120_frames_pipeline_bench() {
         let seq = fox_sequence(120);
         let (r, w1, c1) = timed(|| render_depth(&seq, &RenderSettings::default()).unwrap());
-        let mut no_truth = RenderSettings::default();
-        no_truth.ground_truth = false;
+        let no_truth = RenderSettings {
+            ground_truth: false,
+            ..Default::default()
+        };
         let (r2, w2, c2) = timed(|| render_depth(&seq, &no_truth).unwrap());
         let ((_, bytes), w3, c3) = timed(|| t4d_runtime::Value::encode(r.video.clone()).unwrap());
         let ((_, bytes2), w4, c4) = timed(|| t4d_runtime::Value::encode(r2.video.clone()).unwrap());

@@ -242,6 +242,7 @@ pub fn size_ratio(rig: &Rig, source_rest: &[V3]) -> f64 {
 /// The source-frame point standing for target point `x` under the rest similarity of the embedding:
 /// `c_s + A⁻¹ (x − c_t) / k`, with `c_s`, `c_t` the centroids of the embedded joints (source rest / rig) and `A`,
 /// `k` the frame rotation and size ratio.
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(ratio > 0.0)` also rejects NaN
 pub fn source_point(rig: &Rig, source_rest: &[V3], align: &Quat, ratio: f64, x: &V3) -> V3 {
     let (mut cs, mut ct, mut n) = (V3::zeros(), V3::zeros(), 0usize);
     for j in 0..rig.joints.len() {

@@ -188,13 +188,12 @@ pub fn model_size(rest: &[V3]) -> f64 {
 // ---------------------------------------------------------------------------------------------------------------
 // Tree helpers.
 
+/// A rooted tree: (parent per joint, edges as [parent, child]).
+pub type OrientedTree = (Vec<Option<u32>>, Vec<[u32; 2]>);
+
 /// Orient an undirected edge list as a tree rooted at `root`: (parents, edges as [parent, child] in the input
 /// order). `None` if the edges do not form a spanning tree of `n` joints.
-pub fn orient_tree(
-    n: usize,
-    edges: &[[u32; 2]],
-    root: usize,
-) -> Option<(Vec<Option<u32>>, Vec<[u32; 2]>)> {
+pub fn orient_tree(n: usize, edges: &[[u32; 2]], root: usize) -> Option<OrientedTree> {
     if root >= n || edges.len() + 1 != n {
         return None;
     }
@@ -229,6 +228,7 @@ pub fn orient_tree(
 
 /// Check the invariants of a [`MotionSkeleton`]: one root, parents acyclic, every joint reachable, one bone per
 /// non-root joint ([parent, child]), per-frame sizes, weights (≤ 4, ≥ 0, sum 1, valid bones).
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(x >= 0.0)` also rejects NaN weights
 pub fn validate_skeleton(s: &MotionSkeleton) -> Result<(), String> {
     let nj = s.joints.len();
     if nj == 0 {

@@ -151,6 +151,8 @@ pub fn decompose_curves(n_nodes: usize, edges: &[[u32; 2]]) -> Vec<Vec<u32>> {
         path
     };
     let mut raw = Vec::new();
+    #[allow(clippy::needless_range_loop)]
+    // k is the node id passed to key/ekey/walk, not only an index
     for k in 0..n_nodes {
         if key(k) {
             for &m in &adj[k] {
@@ -161,6 +163,7 @@ pub fn decompose_curves(n_nodes: usize, edges: &[[u32; 2]]) -> Vec<Vec<u32>> {
         }
     }
     // Pure cycles (every node of degree 2): start anywhere.
+    #[allow(clippy::needless_range_loop)] // k is the node id passed to ekey/walk, not only an index
     for k in 0..n_nodes {
         for &m in &adj[k].clone() {
             if !visited.contains(&ekey(k as u32, m)) {
@@ -518,14 +521,14 @@ pub fn split_bones(
     for (b, p) in bone_piece.iter().enumerate() {
         if let Some(e) = p {
             let pc = pieces[*e];
-            for i in pc.lo..=pc.hi {
-                for &v in &units[pc.curve][i] {
+            for unit in &units[pc.curve][pc.lo..=pc.hi] {
+                for &v in unit {
                     label[v as usize] = b as u32;
                 }
             }
         }
     }
-    if label.iter().any(|&l| l == u32::MAX) {
+    if label.contains(&u32::MAX) {
         let seg = |b: usize, u: &V3| {
             let (a, c) = (joints[bones[b][0] as usize], joints[bones[b][1] as usize]);
             let d = c - a;

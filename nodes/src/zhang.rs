@@ -338,6 +338,8 @@ pub fn skeleton_from_cluster_tree(
     }
     let mut bones = Vec::new();
     let mut bone_cluster = Vec::new();
+    #[allow(clippy::needless_range_loop)]
+    // j is the joint id stored in the bones, not only an index
     for j in 0..joints.len() {
         if let Some(p) = parents[j] {
             bones.push([p, j as u32]);

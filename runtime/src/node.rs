@@ -23,6 +23,9 @@ pub struct PortSpec {
 }
 
 /// Everything the runtime and the editor know about a node type.
+/// Port names and types in order, one side of [`NodeInfo::signature`].
+pub type PortSignature = Vec<(&'static str, PortType)>;
+
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct NodeInfo {
     /// Stable type name used in graph files (`NICP`, `SSDR`, ...).
@@ -94,8 +97,8 @@ impl NodeInfo {
     pub fn param_spec(&self, name: &str) -> Option<&ParamSpec> {
         self.params.iter().find(|p| p.name == name)
     }
-    /// Signature used to decide whether one node type can replace another.
-    pub fn signature(&self) -> (Vec<(&'static str, PortType)>, Vec<(&'static str, PortType)>) {
+    /// Signature used to decide whether one node type can replace another: (inputs, outputs).
+    pub fn signature(&self) -> (PortSignature, PortSignature) {
         (
             self.inputs.iter().map(|p| (p.name, p.ty)).collect(),
             self.outputs.iter().map(|p| (p.name, p.ty)).collect(),

@@ -1,5 +1,7 @@
 //! Issue 13: a cache hit is never stale. Scenario tests in the style of `scenarios.rs`: each edits one thing a
 //! node depends on and asserts, from the event log, exactly which nodes re-cooked.
+// Tests may panic on failure: unwrap/expect in the helpers outside #[test] too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

@@ -1,6 +1,8 @@
 //! Scenario tests of node groups (issue 18): a graph used as a node gives exactly what the same graph inlined by
 //! hand gives, an edit inside a group file re-cooks exactly the changed inner node and its downstream, and
 //! problems inside or across a group are located.
+// Tests may panic on failure: unwrap/expect in the helpers outside #[test] too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::Path;
 use std::sync::Arc;

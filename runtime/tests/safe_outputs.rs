@@ -1,4 +1,6 @@
 //! Issue 13: graphs that would destroy a file, or that say one thing twice, are rejected before anything runs.
+// Tests may panic on failure: unwrap/expect in the helpers outside #[test] too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

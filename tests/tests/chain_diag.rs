@@ -215,6 +215,8 @@ fn chain_decomposition() {
     let sub_rms = |pred: &dyn Fn(usize, usize) -> V3, keep: bool| -> f64 {
         let (mut e, mut n) = (0.0, 0usize);
         for t in 0..nf {
+            #[allow(clippy::needless_range_loop)]
+            // i indexes seen, the prediction and truth.frames together
             for i in 0..tgt0.len() {
                 if seen[i] == keep {
                     e += (s * (pred(t, i) - truth.frames[t][i])).norm_squared();
@@ -236,6 +238,8 @@ fn chain_decomposition() {
     };
     for t in (0..nf).step_by(5) {
         let (mut e, mut n, mut worst) = (0.0, 0usize, (0.0f64, 0usize));
+        #[allow(clippy::needless_range_loop)]
+        // i indexes seen, the prediction and truth.frames together
         for i in 0..tgt0.len() {
             if seen[i] {
                 let d = (s * (traj_pred(t, i) - truth.frames[t][i])).norm();
@@ -433,6 +437,7 @@ fn chain_decomposition() {
         println!("   {name:9}                 RE {re:.4}  ratio {rr:.3}");
     }
     // Per rig joint: FK head position vs the head moved by the joint's own source bone (stage 3).
+    #[allow(clippy::needless_range_loop)] // j indexes jb, rig.parents and rig.joints together
     for j in 0..rig.joints.len() {
         let Some(b) = jb[j] else { continue };
         let h = match rig.parents[j] {
@@ -587,6 +592,8 @@ fn chain_decomposition() {
         "   centroid-motion error RMS {:.4}",
         (dc / nf as f64).sqrt()
     );
+    #[allow(clippy::needless_range_loop)]
+    // j indexes rig.source_joint, rig.parents, jb and rig.joints together
     for j in 0..rig.joints.len() {
         let sj = rig.source_joint[j] as usize;
         println!(

@@ -330,12 +330,15 @@ fn fuzz_graph_parser() {
 // ---------------------------------------------------------------------------------------------------------
 // Target 2: the depth-folder loader.
 
+/// One frame's image file: (file number, width, height, pixel values or raw bytes).
+type ImageFile<T> = (u32, u32, u32, Result<Vec<T>, Vec<u8>>);
+
 #[derive(Debug, Clone)]
 struct Capture {
     /// Per frame: (file number, width, height, depth values or raw bytes).
-    depth: Vec<(u32, u32, u32, Result<Vec<u16>, Vec<u8>>)>,
+    depth: Vec<ImageFile<u16>>,
     /// Per frame: (file number, width, height, mask or raw bytes); None = no mask folder.
-    masks: Option<Vec<(u32, u32, u32, Result<Vec<u8>, Vec<u8>>)>>,
+    masks: Option<Vec<ImageFile<u8>>>,
     intrinsics: Option<String>,
     intrinsics_in_parent: bool,
     exr: bool,

@@ -107,7 +107,7 @@ fn nicp_diag() {
             .unwrap();
         let n = graph.nodes.len();
         let mut comp: Vec<usize> = (0..n).collect();
-        fn find(c: &mut Vec<usize>, i: usize) -> usize {
+        fn find(c: &mut [usize], i: usize) -> usize {
             let mut i = i;
             while c[i] != i {
                 c[i] = c[c[i]];
@@ -133,7 +133,7 @@ fn nicp_diag() {
     let (lo, hi) = t4d_nodes::geom::bbox(&mesh.positions).unwrap();
     eprintln!("bbox lo {lo:?} hi {hi:?}");
     // bands: height (y) quartiles x depth (x: near = larger x?) halves
-    let mut bins = vec![(0.0f64, 0usize); 12];
+    let mut bins = [(0.0f64, 0usize); 12];
     let mut errs = vec![f64::NAN; mesh.positions.len()];
     let mut truths = vec![V3::zeros(); mesh.positions.len()];
     for v in 0..mesh.positions.len() {
@@ -225,7 +225,7 @@ fn nicp_diag() {
         let np = NicpParams::from_map(&g.nodes["nicp"].params).unwrap();
         let c2w = video.camera.cam_to_world;
         let cc = V3::new(c2w[(0, 3)], c2w[(1, 3)], c2w[(2, 3)]);
-        let mut pr = Problem::new(&mesh, &graph, np.samples).unwrap();
+        let mut pr = Problem::new(mesh, graph, np.samples).unwrap();
         let t0 = Target::new(&clouds.frames[0], Some(cc), 0, 0.0).unwrap();
         pr.orient_normals(&t0, np.max_distance);
         let tg = Target::new(&clouds.frames[fr], Some(cc), fr, np.normal_search).unwrap();

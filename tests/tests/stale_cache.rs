@@ -142,7 +142,7 @@ fn the_extension_that_picks_the_parser_is_in_the_key() {
     let (r3, _) = run(
         &g("cube.off"),
         dir.path(),
-        &Path::new("/nonexistent-t4d-cache"),
+        Path::new("/nonexistent-t4d-cache"),
     );
     assert_eq!(r2.ok(), r3.ok());
 }

@@ -1,4 +1,6 @@
 //! What the command-line tests share: the binary, running it, and a small graph.
+// Tests may panic on failure: unwrap/expect in the helpers outside #[test] too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};

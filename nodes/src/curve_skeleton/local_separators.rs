@@ -529,6 +529,7 @@ pub fn skeleton_from_separators(g: &PosGraph, seps: &[Separator]) -> SetSkeleton
     let k = seps.len();
     let mut sum = vec![V3::zeros(); k];
     let mut cnt = vec![0.0f64; k];
+    #[allow(clippy::needless_range_loop)] // v indexes node_of and g.pos together
     for v in 0..n {
         let c = node_of[v];
         if c != u32::MAX {

@@ -106,6 +106,7 @@ impl Skel {
     fn compact(&self, labels: &mut [u32]) -> Skel {
         let mut map = vec![u32::MAX; self.pos.len()];
         let mut out = Skel::default();
+        #[allow(clippy::needless_range_loop)] // i indexes alive, pos and map together
         for i in 0..self.pos.len() {
             if self.alive[i] {
                 map[i] = out.add(self.pos[i]);
@@ -553,6 +554,7 @@ fn link_components(
             cnt[l as usize] += 1.0;
         }
     }
+    #[allow(clippy::needless_range_loop)] // t indexes disp and traj.positions together
     for t in 0..frames {
         for (v, &l) in labels.iter().enumerate() {
             if (l as usize) < k {
@@ -580,8 +582,8 @@ fn link_components(
     }
     let variation = |a: usize, b: usize| {
         let (mut mn, mut mx) = (f64::INFINITY, 0.0f64);
-        for t in 0..frames {
-            let d = ((s.pos[a] + disp[t][a]) - (s.pos[b] + disp[t][b])).norm();
+        for dt in &disp[..frames] {
+            let d = ((s.pos[a] + dt[a]) - (s.pos[b] + dt[b])).norm();
             mn = mn.min(d);
             mx = mx.max(d);
         }

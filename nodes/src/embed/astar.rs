@@ -130,6 +130,9 @@ impl CompressedSkeleton {
     pub fn len(&self) -> usize {
         self.full.len()
     }
+    pub fn is_empty(&self) -> bool {
+        self.full.is_empty()
+    }
 }
 
 /// Everything the penalty functions look at.

@@ -40,6 +40,7 @@ pub fn bone_rig_joints(
 /// The bone-heat prior of every target vertex near the captured surface (see the module doc): the SSDR weights
 /// of its nearest captured vertex, mapped to rig joints, trusted fully within gap/2 and not at all beyond gap.
 /// `targets` and `captured` are in one frame; `gap` in its units.
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(gap > 0.0)` also rejects NaN
 pub fn priors(
     targets: &[V3],
     captured: &[V3],

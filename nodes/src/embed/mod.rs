@@ -442,7 +442,7 @@ pub fn embed(
                     Err(e) => last_err = e,
                 }
             }
-            ok.sort_by(|a, b| b.1.first_depth.cmp(&a.1.first_depth));
+            ok.sort_by_key(|a| std::cmp::Reverse(a.1.first_depth));
             ok.truncate(p.keep_orientations.max(1));
             ok.into_par_iter()
                 .map(|(v, o)| {
@@ -521,6 +521,7 @@ pub fn embed(
     let medial_pts: Vec<V3> = samples.iter().map(|s| s.center).collect();
     let refiner = refine::Refiner::new(&df, medial_pts, bones, &o.given)?;
     let mut x = o.embedded.clone();
+    #[allow(clippy::needless_range_loop)] // j indexes o.active and x together
     for j in 0..nj {
         if !o.active[j] {
             x[j] = V3::zeros();

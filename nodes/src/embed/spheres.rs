@@ -159,7 +159,7 @@ pub fn bridge_components(spheres: &[Sphere], adj: &mut [Vec<u32>]) -> usize {
         return 0;
     }
     // Closest pair per pair of components.
-    let k = count as usize;
+    let k = count;
     let mut best: std::collections::HashMap<(usize, usize), (f64, u32, u32)> =
         std::collections::HashMap::new();
     for i in 0..n {

@@ -1,4 +1,6 @@
 //! Test node types and helpers shared by the scenario tests (`scenarios.rs`, `groups.rs`).
+// Tests may panic on failure: unwrap/expect in the helpers outside #[test] too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 #![allow(dead_code)]
 
 use std::path::Path;
