@@ -206,12 +206,8 @@ impl<'a> Problem<'a> {
         def.par_iter()
             .with_min_len(256)
             .map(|(v, n)| {
-                if let Some(view) = view {
-                    if view.classify(v, p.visibility_margin, f64::INFINITY)
-                        == visibility::Seen::Occluded
-                    {
-                        return None;
-                    }
+                if view.is_some_and(|view| view.hides(v, p.visibility_margin)) {
+                    return None;
                 }
                 let (i, d) = target.nearest_with_normal(v, sign.map(|s| s * n));
                 if d > p.max_distance {
@@ -287,10 +283,7 @@ impl<'a> Problem<'a> {
                 if !view.faces_camera(v, n) {
                     return None;
                 }
-                Some(
-                    view.classify(v, p.visibility_margin, f64::INFINITY)
-                        != visibility::Seen::Occluded,
-                )
+                Some(!view.hides(v, p.visibility_margin))
             })
             .collect();
         let (s, a) = self.node_support_by(|i| seen[i]);

@@ -103,6 +103,11 @@ impl DepthView {
         n.dot(&(self.c2w.1 - v)) > 0.0
     }
 
+    /// Whether the world point `v` lies behind the observed surface (by more than `margin`): hidden in this frame.
+    pub fn hides(&self, v: &V3, margin: f64) -> bool {
+        self.classify(v, margin, f64::INFINITY) == Seen::Occluded
+    }
+
     /// Classify the world point `v`: `margin` (world units) is the depth tolerance, `silhouette_px` how far
     /// (pixels) outside the silhouette a projection may fall before it counts as free space.
     pub fn classify(&self, v: &V3, margin: f64, silhouette_px: f64) -> Seen {
