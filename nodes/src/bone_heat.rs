@@ -20,6 +20,7 @@ use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
 use crate::embed::distance_field::{closest_point_segment, DistanceField};
+use crate::embed::EmbedError;
 use crate::types::{Mesh, Rig, SparseWeights, V3};
 
 /// Bone-heat weights of a mesh (as given, possibly unwelded) for joints/parents (bone convention of [`Rig`]):
@@ -29,7 +30,7 @@ pub fn bone_heat_weights(
     joints: &[V3],
     parents: &[Option<u32>],
     grid_res: usize,
-) -> Result<SparseWeights, String> {
+) -> Result<SparseWeights, EmbedError> {
     bone_heat_weights_with_prior(mesh, joints, parents, grid_res, None)
 }
 
@@ -46,20 +47,20 @@ pub fn bone_heat_weights_with_prior(
     parents: &[Option<u32>],
     grid_res: usize,
     prior: Option<&WeightPrior>,
-) -> Result<SparseWeights, String> {
+) -> Result<SparseWeights, EmbedError> {
     crate::embed::validate_mesh(mesh, "bone heat")?;
     let nj = joints.len();
     if nj == 0 || parents.len() != nj {
-        return Err(format!(
-            "bone heat: {nj} joints with {} parents",
-            parents.len()
-        ));
+        return Err(EmbedError::HeatJoints {
+            joints: nj,
+            parents: parents.len(),
+        });
     }
     if joints.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
-        return Err("bone heat: non-finite joint positions".into());
+        return Err(EmbedError::HeatNonFinite);
     }
     if parents.iter().any(|p| p.is_some_and(|p| p as usize >= nj)) {
-        return Err("bone heat: a parent index is out of range".into());
+        return Err(EmbedError::HeatParentOutOfRange);
     }
     let root = parents.iter().position(|p| p.is_none()).unwrap_or(0) as u32;
     // Bones: (rig joint j, head, tail).
@@ -72,10 +73,10 @@ pub fn bone_heat_weights_with_prior(
 
     let (welded, remap) = crate::geom::weld(mesh, 1e-7);
     let (pos, tris) = (&welded.positions, &welded.triangles);
-    let (lo, hi) = crate::geom::bbox(pos).ok_or("bone heat: no finite vertices")?;
+    let (lo, hi) = crate::geom::bbox(pos).ok_or(EmbedError::HeatNoFiniteVertices)?;
     let side = (hi - lo).max();
     if side <= 0.0 || tris.is_empty() {
-        return Err("bone heat: degenerate target".into());
+        return Err(EmbedError::HeatDegenerate);
     }
     let s = 0.9 / side;
     let npos: Vec<V3> = pos.iter().map(|v| (v - lo) * s).collect();
@@ -173,10 +174,10 @@ pub fn bone_heat_weights_with_prior(
         trip.push(Triplet::new(i, i, diag[i] + hval[i] + 1e-12));
     }
     let a = SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &trip)
-        .map_err(|e| format!("bone heat: sparse matrix: {e:?}"))?;
+        .map_err(|e| EmbedError::HeatSolve(format!("sparse matrix: {e:?}")))?;
     let llt = a
         .sp_cholesky(Side::Lower)
-        .map_err(|e| format!("bone heat: Cholesky failed: {e:?}"))?;
+        .map_err(|e| EmbedError::HeatSolve(format!("Cholesky failed: {e:?}")))?;
     // The prior per welded vertex (from its first given vertex), as (a, bone column, weight).
     type Prior = Option<(f64, Vec<(usize, f64)>)>;
     let mut welded_prior: Vec<Prior> = vec![None; n];

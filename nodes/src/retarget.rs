@@ -39,8 +39,9 @@
 //!   the embedded joints), so the rig root moves as the source body moves at that place even when the embedding
 //!   put it away from the source root. Measured on the quality suite's tuning half (issue 12) it is neutral
 //!   (oracle RE ratio 0.78 → 0.79, NICP 0.90 → 0.90), hence not the default.
-//! - Optional temporal smoothing (`smooth` = Gaussian σ in frames) of the local rotations and root translation;
-//!   frame 0 stays the rest pose.
+//! - Temporal smoothing (`smooth` = Gaussian σ in frames, 1 by default, 0 = off) of the local rotations and root
+//!   translation; frame 0 stays the rest pose. On the quality suite's tuning half σ = 1 lowers RE× 0.611 → 0.604
+//!   and strain 0.350 → 0.336 (σ = 2: 0.607, σ = 4: 0.635, the lag then costs more than the jitter).
 //!
 //! The posed joints and LBS vertices per frame come from [`geom::pose_rig`].
 
@@ -791,7 +792,7 @@ fn rigid_tracks(
 t4d_runtime::params! {
     /// Parameters of [`Retarget`].
     pub struct RetargetParams {
-        smooth: f64 = 0.0, "Gaussian σ (frames) of temporal smoothing of rotations and root translation; 0 = off", range(0.0, 30.0);
+        smooth: f64 = 1.0, "Gaussian σ (frames) of temporal smoothing of rotations and root translation (1 since Retarget v4: it takes the capture's frame-to-frame jitter out; docs/quality.md); 0 = off", range(0.0, 30.0);
         frame: String = "fit".to_string(), "source→target frame: Kabsch of the embedded joints, or identity (same frame)", choices(&["fit", "identity"]);
         bone_twist: bool = true, "use the per-bone rigid transforms for swing + twist (else swing only)";
         mode: String = "rigid".to_string(), "rotations: bone rotations down the joint tree (Eq. 5–6, bones keep their lengths); rigid: every bone moves by its source bone's rigid motion (joint translations animated too)", choices(&["rotations", "rigid"]);
@@ -808,7 +809,7 @@ impl Node for Retarget {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Retarget",
-            3,
+            4,
             "Retarget",
             "Source motion applied to the embedded rig: per-bone rotations down the joint tree (Eq. 5–6, swing + twist relative to the source rest pose), or (mode rigid, the default) every bone moved by its source bone's rigid motion.",
         )

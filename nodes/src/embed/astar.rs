@@ -12,6 +12,7 @@ use std::cell::RefCell;
 use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashMap};
 
+use super::error::SkeletonProblem;
 use super::spheres::{ShortestPaths, Sphere};
 use crate::types::V3;
 
@@ -63,7 +64,7 @@ impl CompressedSkeleton {
         parents: &[Option<u32>],
         active: &[bool],
         fat_root: bool,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, SkeletonProblem> {
         let n = pos.len();
         let mut children = vec![Vec::new(); n];
         let mut root = None;
@@ -74,10 +75,10 @@ impl CompressedSkeleton {
             match parents[j] {
                 None => root = Some(j),
                 Some(p) if active[p as usize] => children[p as usize].push(j),
-                Some(_) => return Err(format!("joint {j} is active but its parent is not")),
+                Some(_) => return Err(SkeletonProblem::OrphanJoint(j)),
             }
         }
-        let root = root.ok_or("skeleton has no root")?;
+        let root = root.ok_or(SkeletonProblem::NoRoot)?;
         let mut cs = CompressedSkeleton {
             full: vec![root],
             prev: vec![usize::MAX],

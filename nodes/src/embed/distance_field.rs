@@ -17,6 +17,7 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
+use super::error::{EmbedError, MeshProblem};
 use crate::types::V3;
 
 #[derive(PartialEq)]
@@ -102,18 +103,19 @@ pub fn closest_point_segment(p: &V3, a: &V3, b: &V3) -> (V3, f64) {
 
 impl DistanceField {
     /// Build the field of a mesh with `res` cells along its longest bounding-box side.
-    pub fn build(positions: &[V3], triangles: &[[u32; 3]], res: usize) -> Result<Self, String> {
-        let (lo, hi) = crate::geom::bbox(positions).ok_or("mesh has no finite vertices")?;
+    pub fn build(positions: &[V3], triangles: &[[u32; 3]], res: usize) -> Result<Self, EmbedError> {
+        let (lo, hi) =
+            crate::geom::bbox(positions).ok_or(EmbedError::Field(MeshProblem::NoFiniteVertices))?;
         if triangles.is_empty() {
-            return Err("mesh has no triangles".into());
+            return Err(EmbedError::Field(MeshProblem::NoTriangles));
         }
         let n = positions.len();
         if triangles.iter().any(|t| t.iter().any(|&i| i as usize >= n)) {
-            return Err("a triangle refers to a missing vertex".into());
+            return Err(EmbedError::Field(MeshProblem::MissingVertex));
         }
         let side = (hi - lo).max();
         if side <= 0.0 || !side.is_finite() {
-            return Err("mesh has zero extent".into());
+            return Err(EmbedError::Field(MeshProblem::ZeroExtent));
         }
         let res = res.max(8);
         let t0 = std::time::Instant::now();

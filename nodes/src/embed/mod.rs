@@ -18,12 +18,15 @@
 //! 5. Skinning weights by bone heat ([`crate::bone_heat`], §4).
 //!
 //! Penalty budget: Pinocchio keeps a branch while its total penalty is < 1, tuned for its ~13-joint
-//! compressed human skeleton. Transfer4D skeletons have up to ~30 bones, so by default (`budget` = 0) the budget
-//! is max(1, (compressed joints − 1) / 12); a single term above 1 still rejects a placement.
+//! compressed human skeleton, designed for the mesh it was drawn for. Transfer4D skeletons have up to ~30 bones
+//! and come from a partial view of another body, so by default (`budget` = 0) the budget is
+//! 2 · max(1, (compressed joints − 1) / 12) (Embed v13; 1 · before, which left 3 of the stork's 10 joints out,
+//! docs/quality.md); a single term above 1 still rejects a placement.
 
 pub mod astar;
 pub mod captured_weights;
 pub mod distance_field;
+pub mod error;
 pub mod refine;
 pub mod register;
 pub mod spheres;
@@ -35,7 +38,11 @@ use t4d_runtime::prelude::*;
 use crate::types::{Mesh, MotionSkeleton, Rig, M3, V3};
 use astar::{CompressedSkeleton, Problem};
 use distance_field::DistanceField;
+pub use error::{EmbedError, MeshProblem, SkeletonProblem};
 use spheres::{ShortestPaths, Sphere};
+
+/// The automatic penalty budget (`budget` = 0) is this × max(1, (compressed joints − 1) / 12).
+pub const AUTO_BUDGET_SCALE: f64 = 2.0;
 
 /// Below this fraction of captured points within the registration's cutoff of the target, `register` falls back
 /// to the yaw search (every registration in the quality suite has ≥ 0.99).
@@ -57,7 +64,7 @@ t4d_runtime::params! {
         max_expansions: usize = 2000, "A* expansions per search before giving up on a full match", range(10.0, 10000000.0);
         depth_bonus: f64 = 0.05, "A* priority bonus per matched joint (0 = plain A*; > 0 goes deeper first)", range(0.0, 1.0);
         keep_orientations: usize = 2, "orientations kept for partial matching after the full-skeleton search", range(1.0, 8.0);
-        budget: f64 = 0.0, "total penalty budget of a branch (0 = auto: max(1, (compressed joints − 1)/12))", range(0.0, 100.0);
+        budget: f64 = 0.0, "total penalty budget of a branch (0 = auto: 2 · max(1, (compressed joints − 1)/12))", range(0.0, 100.0);
         fat_root: bool = true, "restrict the root to the 50 largest spheres (Pinocchio's fat joints)";
         refine_iterations: usize = 10, "outer iterations of the continuous refinement", range(0.0, 100.0);
         offset_prior: f64 = astar::W_POS, "weight of the bone-offset prior (placed bone vs the oriented, scaled source bone, squared, per medial extent²; 0 = Pinocchio's terms only)", range(0.0, 20.0);
@@ -86,7 +93,7 @@ pub struct EmbedReport {
     pub expansions: usize,
 }
 
-fn parse_axis(s: &str) -> Result<V3, String> {
+fn parse_axis(s: &str) -> Result<V3, EmbedError> {
     Ok(match s {
         "+x" => V3::x(),
         "-x" => -V3::x(),
@@ -94,7 +101,7 @@ fn parse_axis(s: &str) -> Result<V3, String> {
         "-y" => -V3::y(),
         "+z" => V3::z(),
         "-z" => -V3::z(),
-        _ => return Err(format!("axis {s:?} is not one of {AXES:?}")),
+        _ => return Err(EmbedError::Axis(s.to_string())),
     })
 }
 
@@ -116,19 +123,19 @@ fn align(from: &V3, to: &V3) -> M3 {
 }
 
 /// Check a target mesh: non-empty, finite, valid indices.
-pub fn validate_mesh(m: &Mesh, what: &str) -> Result<(), String> {
+pub fn validate_mesh(m: &Mesh, what: &'static str) -> Result<(), EmbedError> {
     if m.positions.is_empty() || m.triangles.is_empty() {
-        return Err(format!("{what}: mesh is empty"));
+        return Err(EmbedError::mesh(what, MeshProblem::Empty));
     }
     if m.positions.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
-        return Err(format!("{what}: mesh has non-finite vertex positions"));
+        return Err(EmbedError::mesh(what, MeshProblem::NonFinite));
     }
     let n = m.positions.len();
     if m.triangles
         .iter()
         .any(|t| t.iter().any(|&i| i as usize >= n))
     {
-        return Err(format!("{what}: a triangle refers to a missing vertex"));
+        return Err(EmbedError::mesh(what, MeshProblem::MissingVertex));
     }
     Ok(())
 }
@@ -171,7 +178,7 @@ fn embed_oriented(
     start: Option<Oriented>,
     max_rounds: usize,
     anchor: f64,
-) -> Result<Oriented, String> {
+) -> Result<Oriented, EmbedError> {
     let n = given.len();
     let (mut active, mut expansions) = match start {
         Some(o) => (o.active, o.expansions),
@@ -201,7 +208,7 @@ fn embed_oriented(
         let budget = if p.budget > 0.0 {
             p.budget
         } else {
-            ((cs.len() - 1) as f64 / 12.0).max(1.0)
+            AUTO_BUDGET_SCALE * ((cs.len() - 1) as f64 / 12.0).max(1.0)
         };
         let res = prob.search(budget, p.max_queue, p.max_expansions, p.depth_bonus);
         expansions += res.expansions;
@@ -220,7 +227,7 @@ fn embed_oriented(
             });
         }
         if res.deepest == 0 || res.deepest >= cs.len() {
-            return Err("the root joint could not be placed".into());
+            return Err(EmbedError::RootNotPlaced);
         }
         let first = cs.chain[res.deepest][0];
         log::debug!(
@@ -257,24 +264,25 @@ pub fn embed(
     skel: &MotionSkeleton,
     target: &Mesh,
     p: &EmbedParams,
-) -> Result<(Rig, EmbedReport), String> {
+) -> Result<(Rig, EmbedReport), EmbedError> {
     let nj = skel.joints.len();
     if nj == 0 {
-        return Err("skeleton has no joints".into());
+        return Err(SkeletonProblem::NoJoints.into());
     }
     if skel.parents.len() != nj {
-        return Err(format!(
-            "skeleton has {nj} joints but {} parents",
-            skel.parents.len()
-        ));
+        return Err(SkeletonProblem::ParentCount {
+            joints: nj,
+            parents: skel.parents.len(),
+        }
+        .into());
     }
     if skel.joints.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
-        return Err("skeleton has non-finite joint positions".into());
+        return Err(SkeletonProblem::NonFinite.into());
     }
     if crate::geom::topological_joints(&skel.parents).is_none()
         || skel.parents.iter().filter(|p| p.is_none()).count() != 1
     {
-        return Err("skeleton parents do not form a single rooted tree".into());
+        return Err(SkeletonProblem::NotATree.into());
     }
     validate_mesh(target, "target")?;
     let src_up = parse_axis(&p.source_up)?;
@@ -286,10 +294,10 @@ pub fn embed(
     // is the union of their interiors.
     let (welded, _) = crate::geom::weld(target, 1e-7);
     let (pos, tris) = (&welded.positions, &welded.triangles);
-    let (lo, hi) = crate::geom::bbox(pos).ok_or("target has no finite vertices")?;
+    let (lo, hi) = crate::geom::bbox(pos).ok_or(EmbedError::NoFiniteVertices)?;
     let side = (hi - lo).max();
     if side <= 0.0 || tris.is_empty() {
-        return Err("target is degenerate (no extent or no triangles)".into());
+        return Err(EmbedError::Degenerate);
     }
     let s = 0.9 / side;
     let npos: Vec<V3> = pos.iter().map(|v| (v - lo) * s).collect();
@@ -299,7 +307,7 @@ pub fn embed(
     tick("distance field");
     let samples = spheres::medial_samples(&df, 0.75 * df.h);
     if samples.is_empty() {
-        return Err("no medial samples: the target is not closed or too thin for grid_res".into());
+        return Err(EmbedError::NoMedialSamples);
     }
     tick("medial samples");
     let sph = spheres::pack_spheres(&samples, p.max_spheres.clamp(1, 65000));
@@ -313,7 +321,7 @@ pub fn embed(
     let centers: Vec<V3> = sph.iter().map(|s| s.center).collect();
     let paths = ShortestPaths::new(&centers, &adj);
     tick("shortest paths");
-    let (clo, chi) = crate::geom::bbox(&centers).ok_or("no sphere centres")?;
+    let (clo, chi) = crate::geom::bbox(&centers).ok_or(EmbedError::NoSphereCentres)?;
     let cside = (chi - clo).max().max(1e-9);
     let cmid = (clo + chi) * 0.5;
 
@@ -363,7 +371,7 @@ pub fn embed(
     // penalty: (variant, embedding, expansions).
     let search = |variants: &[(usize, M3)],
                   placed: Option<&register::YawFit>|
-     -> Result<(usize, Oriented, usize), String> {
+     -> Result<(usize, Oriented, usize), EmbedError> {
         let centroid = skel.joints.iter().sum::<V3>() / nj as f64;
         let anchor = if placed.is_some() {
             p.anchor_prior
@@ -397,7 +405,7 @@ pub fn embed(
             .collect();
         // Stage 1: the full skeleton in every orientation, first with an eighth of the expansion cap (a good
         // orientation usually matches quickly), then with the whole cap if none matched.
-        let run = |cap: usize| -> Vec<(usize, Result<Oriented, String>)> {
+        let run = |cap: usize| -> Vec<(usize, Result<Oriented, EmbedError>)> {
             let q = EmbedParams {
                 max_expansions: cap,
                 ..p.clone()
@@ -422,7 +430,7 @@ pub fn embed(
                 })
                 .collect()
         };
-        let full_found = |r: &[(usize, Result<Oriented, String>)]| {
+        let full_found = |r: &[(usize, Result<Oriented, EmbedError>)]| {
             r.iter().any(|(_, r)| r.as_ref().is_ok_and(|o| o.finished))
         };
         let mut results = run((p.max_expansions / 8).max(100).min(p.max_expansions));
@@ -431,15 +439,15 @@ pub fn embed(
         }
         // Stage 2: when no orientation matched the whole skeleton, continue partial matching on the
         // `keep_orientations` that got furthest.
-        let mut last_err = String::new();
-        let results: Vec<(usize, Result<Oriented, String>)> = if full_found(&results) {
+        let mut last_err: Option<EmbedError> = None;
+        let results: Vec<(usize, Result<Oriented, EmbedError>)> = if full_found(&results) {
             results
         } else {
             let mut ok: Vec<(usize, Oriented)> = Vec::new();
             for (v, r) in results {
                 match r {
                     Ok(o) => ok.push((v, o)),
-                    Err(e) => last_err = e,
+                    Err(e) => last_err = Some(e),
                 }
             }
             ok.sort_by_key(|a| std::cmp::Reverse(a.1.first_depth));
@@ -481,10 +489,10 @@ pub fn embed(
                     }
                 }
                 Ok(_) => {}
-                Err(e) => last_err = e,
+                Err(e) => last_err = Some(e),
             }
         }
-        let (v, o) = best.ok_or_else(|| format!("no joint could be embedded: {last_err}"))?;
+        let (v, o) = best.ok_or_else(|| EmbedError::NothingEmbedded(last_err.map(Box::new)))?;
         Ok((v, o, expansions))
     };
     // The registered orientation; the yaw search when there is none or nothing embeds in it.
@@ -607,7 +615,7 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            12,
+            13,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )

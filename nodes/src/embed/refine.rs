@@ -6,6 +6,7 @@
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
 use super::distance_field::DistanceField;
+use super::error::EmbedError;
 use crate::types::V3;
 
 pub struct Refiner<'a> {
@@ -24,13 +25,13 @@ impl<'a> Refiner<'a> {
         medial_pts: Vec<V3>,
         bones: Vec<(usize, usize)>,
         given: &'a [V3],
-    ) -> Result<Self, String> {
+    ) -> Result<Self, EmbedError> {
         let pts: Vec<[f64; 3]> = medial_pts.iter().map(|p| [p.x, p.y, p.z]).collect();
         if pts.is_empty() {
-            return Err("no medial samples".into());
+            return Err(EmbedError::NoMedialSamples);
         }
-        let medial =
-            ImmutableKdTree::new_from_slice(&pts).map_err(|e| format!("kd-tree: {e:?}"))?;
+        let medial = ImmutableKdTree::new_from_slice(&pts)
+            .map_err(|e| EmbedError::KdTree(format!("{e:?}")))?;
         Ok(Refiner {
             df,
             medial,

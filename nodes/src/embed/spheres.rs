@@ -10,6 +10,7 @@ use std::collections::BinaryHeap;
 use std::num::NonZeroUsize;
 
 use super::distance_field::DistanceField;
+use super::error::EmbedError;
 use crate::types::V3;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -89,18 +90,21 @@ pub fn pack_spheres(samples: &[Sphere], max_spheres: usize) -> Vec<Sphere> {
 }
 
 /// Edges of the sphere graph (adjacency lists).
-pub fn connect_spheres(df: &DistanceField, spheres: &[Sphere]) -> Result<Vec<Vec<u32>>, String> {
+pub fn connect_spheres(
+    df: &DistanceField,
+    spheres: &[Sphere],
+) -> Result<Vec<Vec<u32>>, EmbedError> {
     let n = spheres.len();
     if n == 0 {
-        return Err("no medial spheres".into());
+        return Err(EmbedError::NoMedialSpheres);
     }
     let pts: Vec<[f64; 3]> = spheres
         .iter()
         .map(|s| [s.center.x, s.center.y, s.center.z])
         .collect();
     let tree: ImmutableKdTree<f64, 3> =
-        ImmutableKdTree::new_from_slice(&pts).map_err(|e| format!("kd-tree: {e:?}"))?;
-    let k3 = NonZeroUsize::new(3.min(n)).ok_or("k")?;
+        ImmutableKdTree::new_from_slice(&pts).map_err(|e| EmbedError::KdTree(format!("{e:?}")))?;
+    let k3 = NonZeroUsize::new(3.min(n)).ok_or(EmbedError::NoMedialSpheres)?;
     let pairs: Vec<(u32, u32)> = (1..n)
         .into_par_iter()
         .flat_map_iter(|i| {
