@@ -241,6 +241,10 @@ pub struct CookCtx {
     pub(crate) cancel: CancelToken,
     pub(crate) cache: Option<Arc<Cache>>,
     pub(crate) key: Digest,
+    /// The node's code identity (type, version, code fingerprint): it namespaces the node's sub-results
+    /// ([`CookCtx::sub_get`]), whose keys the node makes itself, so that a change to the node's code can never
+    /// serve a sub-result of the old code.
+    pub(crate) code: Digest,
     pub(crate) written: Mutex<Vec<PathBuf>>,
     /// Files the cook read (or looked for), beyond its `InputPath` params: checked on every cache hit.
     pub(crate) read: Mutex<Vec<PathBuf>>,
@@ -256,6 +260,7 @@ impl CookCtx {
             cancel: CancelToken::new(),
             cache: None,
             key: Digest([0; 32]),
+            code: Digest([0; 32]),
             written: Mutex::new(Vec::new()),
             read: Mutex::new(Vec::new()),
         }
@@ -298,15 +303,26 @@ impl CookCtx {
         self.key
     }
 
-    /// Look up a node-managed sub-result (e.g. one registered frame) in the memory/disk cache.
-    pub fn sub_get(&self, key: &Digest) -> Option<Vec<u8>> {
-        self.cache.as_ref().and_then(|c| c.get_blob(key))
+    /// A sub-result's key: the node's key for it within the node's code identity.
+    fn sub_key(&self, key: &Digest) -> Digest {
+        let mut h = crate::digest::KeyHasher::new();
+        h.str("t4d/sub-result").digest(&self.code).digest(key);
+        h.finish()
     }
 
-    /// Store a node-managed sub-result.
+    /// Look up a node-managed sub-result (e.g. one registered frame) in the memory/disk cache. `key` is the
+    /// node's own; the entry is stored under it combined with the node's code identity (type, version, code
+    /// fingerprint), so the node's key needs to cover only its inputs and params.
+    pub fn sub_get(&self, key: &Digest) -> Option<Vec<u8>> {
+        let key = self.sub_key(key);
+        self.cache.as_ref().and_then(|c| c.get_blob(&key))
+    }
+
+    /// Store a node-managed sub-result (see [`CookCtx::sub_get`]).
     pub fn sub_put(&self, key: &Digest, bytes: &[u8]) {
+        let key = self.sub_key(key);
         if let Some(c) = &self.cache {
-            if let Err(e) = c.put_blob(key, bytes) {
+            if let Err(e) = c.put_blob(&key, bytes) {
                 if c.first_write_failure() {
                     self.warn(format!(
                         "the disk cache is unusable ({e}); results are kept in memory only"

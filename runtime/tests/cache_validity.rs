@@ -87,8 +87,35 @@ impl Node for CountDir {
     }
 }
 
+params! {
+    struct ItemsP { n: u32 = 1, "items", range(0.0, 100.0); }
+}
+/// Memoises one sub-result per item `0..n` (the way NICP memoises frames, under keys it makes itself) and outputs
+/// how many it had to compute.
+struct PerItem;
+impl Node for PerItem {
+    fn info(&self) -> NodeInfo {
+        NodeInfo::new("PerItem", 1, "Test", "memoised items")
+            .output("out", PortType::Scalar, "")
+            .params::<ItemsP>()
+    }
+    fn cook(&self, ctx: &CookCtx, _: &Inputs) -> Result<Outputs, NodeError> {
+        let n = ctx.params::<ItemsP>()?.n;
+        let mut computed = 0;
+        for i in 0..n {
+            let key = Digest::of(format!("item {i}").as_bytes());
+            if ctx.sub_get(&key).is_none() {
+                computed += 1;
+                ctx.sub_put(&key, &[i as u8]);
+            }
+        }
+        Outputs::new().with("out", Scalar(computed as f64))
+    }
+}
+
 fn registry_with(code: Option<u8>) -> Arc<Registry> {
     let mut r = Registry::new();
+    r.register(PerItem);
     r.register(ReadWithSidecar);
     r.register(ByExtension);
     r.register(CountDir);
@@ -191,6 +218,30 @@ fn a_code_fingerprint_change_recooks() {
     assert_eq!(run(1), ["n"]);
     assert!(run(1).is_empty(), "same code: a disk hit");
     assert_eq!(run(2), ["n"], "other code: cooked again");
+}
+
+/// A node's sub-results (NICP's memoised frames) are namespaced by its code fingerprint: after a code change, not
+/// one of them is served, although the node's own keys for them are the same.
+#[test]
+fn a_code_fingerprint_change_invalidates_sub_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache_dir = dir.path().join(".t4d-cache");
+    let run = |code, n| {
+        let text = format!(
+            r#"( version: 1, nodes: {{ "n": (type: "PerItem", params: {{ "n": {n} }}) }}, wires: [] )"#
+        );
+        let g = Graph::parse(&text, Some(&dir.path().join("g.ron")), dir.path().to_path_buf())
+            .expect("graph parses");
+        let e = Evaluator::new(
+            registry_with(Some(code)),
+            Arc::new(Cache::with_disk(&cache_dir)),
+        );
+        out(&e.evaluate(&g, &[]).unwrap())
+    };
+    assert_eq!(run(1, 2), 2.0);
+    assert_eq!(run(1, 3), 1.0, "same code: the first two items are reused");
+    assert_eq!(run(2, 4), 4.0, "other code: every item is computed again");
+    assert_eq!(run(2, 5), 1.0);
 }
 
 /// The extension picks the parser, so it is in the key: a byte-identical copy under another extension does not
