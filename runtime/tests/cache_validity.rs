@@ -230,8 +230,12 @@ fn a_code_fingerprint_change_invalidates_sub_results() {
         let text = format!(
             r#"( version: 1, nodes: {{ "n": (type: "PerItem", params: {{ "n": {n} }}) }}, wires: [] )"#
         );
-        let g = Graph::parse(&text, Some(&dir.path().join("g.ron")), dir.path().to_path_buf())
-            .expect("graph parses");
+        let g = Graph::parse(
+            &text,
+            Some(&dir.path().join("g.ron")),
+            dir.path().to_path_buf(),
+        )
+        .expect("graph parses");
         let e = Evaluator::new(
             registry_with(Some(code)),
             Arc::new(Cache::with_disk(&cache_dir)),
