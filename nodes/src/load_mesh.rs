@@ -74,30 +74,66 @@ pub fn read_regular_file(path: &Path) -> Result<Vec<u8>, NodeError> {
     Ok(bytes)
 }
 
+/// What is wrong with an OFF file ([`parse_off`]); line numbers are 1-based.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum OffError {
+    #[error("empty file")]
+    Empty,
+    #[error("line {line}: expected an OFF header, found `{found}`")]
+    Header { line: usize, found: String },
+    #[error("missing vertex/face counts")]
+    MissingCounts,
+    #[error("missing {0} count")]
+    MissingCount(&'static str),
+    #[error("bad {0} count")]
+    BadCount(&'static str),
+    #[error("file ends after {read} of {total} vertices")]
+    EndsInVertices { read: usize, total: usize },
+    #[error("line {0}: bad vertex")]
+    BadVertex(usize),
+    #[error("line {0}: a vertex needs 3 finite coordinates within ±{MAX_COORDINATE:e}")]
+    VertexRange(usize),
+    #[error("file ends after {read} of {total} faces")]
+    EndsInFaces { read: usize, total: usize },
+    #[error("line {0}: bad face")]
+    BadFace(usize),
+    #[error("line {0}: a face needs at least 3 vertex indices")]
+    ShortFace(usize),
+    #[error("line {0}: bad vertex index")]
+    BadIndex(usize),
+    #[error("line {line}: vertex index {index} out of range ({vertices} vertices)")]
+    IndexRange {
+        line: usize,
+        index: u32,
+        vertices: usize,
+    },
+}
+
 /// Parse OFF text (`OFF`, `COFF`, `NOFF`, … header; counts on the header line or the next one).
-pub fn parse_off(text: &str) -> Result<Mesh, String> {
+pub fn parse_off(text: &str) -> Result<Mesh, OffError> {
     let mut lines = text
         .lines()
         .enumerate()
         .map(|(i, l)| (i + 1, l.split('#').next().unwrap_or("").trim()))
         .filter(|(_, l)| !l.is_empty());
-    let (hl, header) = lines.next().ok_or("empty file")?;
+    let (hl, header) = lines.next().ok_or(OffError::Empty)?;
     let mut toks = header.split_whitespace();
     let magic = toks.next().unwrap_or("");
     if !magic.ends_with("OFF") {
-        return Err(format!(
-            "line {hl}: expected an OFF header, found `{magic}`"
-        ));
+        return Err(OffError::Header {
+            line: hl,
+            found: magic.to_string(),
+        });
     }
     let mut counts: Vec<&str> = toks.collect();
     if counts.is_empty() {
-        let (_, l) = lines.next().ok_or("missing vertex/face counts")?;
+        let (_, l) = lines.next().ok_or(OffError::MissingCounts)?;
         counts = l.split_whitespace().collect();
     }
-    let parse_count = |s: Option<&&str>, what: &str| -> Result<usize, String> {
-        s.ok_or(format!("missing {what} count"))?
+    let parse_count = |s: Option<&&str>, what: &'static str| -> Result<usize, OffError> {
+        s.ok_or(OffError::MissingCount(what))?
             .parse::<usize>()
-            .map_err(|_| format!("bad {what} count"))
+            .map_err(|_| OffError::BadCount(what))
     };
     let nv = parse_count(counts.first(), "vertex")?;
     let nf = parse_count(counts.get(1), "face")?;
@@ -107,20 +143,18 @@ pub fn parse_off(text: &str) -> Result<Mesh, String> {
     for k in 0..nv {
         let (ln, l) = lines
             .next()
-            .ok_or(format!("file ends after {k} of {nv} vertices"))?;
+            .ok_or(OffError::EndsInVertices { read: k, total: nv })?;
         let c: Vec<f64> = l
             .split_whitespace()
             .take(3)
             .map(|t| t.parse::<f64>())
             .collect::<Result<_, _>>()
-            .map_err(|_| format!("line {ln}: bad vertex"))?;
+            .map_err(|_| OffError::BadVertex(ln))?;
         if c.len() < 3
             || c.iter()
                 .any(|x| !(x.is_finite() && x.abs() <= MAX_COORDINATE))
         {
-            return Err(format!(
-                "line {ln}: a vertex needs 3 finite coordinates within ±{MAX_COORDINATE:e}"
-            ));
+            return Err(OffError::VertexRange(ln));
         }
         positions.push(V3::new(c[0], c[1], c[2]));
     }
@@ -128,24 +162,26 @@ pub fn parse_off(text: &str) -> Result<Mesh, String> {
     for k in 0..nf {
         let (ln, l) = lines
             .next()
-            .ok_or(format!("file ends after {k} of {nf} faces"))?;
+            .ok_or(OffError::EndsInFaces { read: k, total: nf })?;
         let t: Vec<&str> = l.split_whitespace().collect();
         let n: usize = t
             .first()
             .and_then(|s| s.parse().ok())
-            .ok_or(format!("line {ln}: bad face"))?;
+            .ok_or(OffError::BadFace(ln))?;
         if n < 3 || t.len() < n + 1 {
-            return Err(format!("line {ln}: a face needs at least 3 vertex indices"));
+            return Err(OffError::ShortFace(ln));
         }
         let idx: Vec<u32> = t[1..=n]
             .iter()
             .map(|s| s.parse::<u32>())
             .collect::<Result<_, _>>()
-            .map_err(|_| format!("line {ln}: bad vertex index"))?;
+            .map_err(|_| OffError::BadIndex(ln))?;
         if let Some(bad) = idx.iter().find(|&&i| i as usize >= nv) {
-            return Err(format!(
-                "line {ln}: vertex index {bad} out of range ({nv} vertices)"
-            ));
+            return Err(OffError::IndexRange {
+                line: ln,
+                index: *bad,
+                vertices: nv,
+            });
         }
         for i in 2..n {
             triangles.push([idx[0], idx[i - 1], idx[i]]);
@@ -365,6 +401,7 @@ mod tests {
         assert_eq!(m.triangles, vec![[0, 1, 2]]);
         assert!(parse_off("OFF 3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n")
             .unwrap_err()
+            .to_string()
             .contains("out of range"));
         assert!(parse_off("PLY\n").is_err());
         assert!(parse_off("OFF\n3 1 0\n0 0 0\n1 0\n").is_err());
@@ -442,12 +479,20 @@ mod tests {
         // 26 bytes claiming 10¹¹ vertices: the old parser reserved 2.4 TB and aborted.
         let text = "OFF\n99999999999 1 0\n0 0 0\n";
         assert_eq!(text.len(), 26);
-        let e = parse_off(text).unwrap_err();
+        let e = parse_off(text).unwrap_err().to_string();
         assert!(
             e.contains("file ends after 1 of 99999999999 vertices"),
             "{e}"
         );
         let e = parse_off("OFF 3 99999999999 0\n0 0 0\n1 0 0\n0 1 0\n").unwrap_err();
+        assert_eq!(
+            e,
+            OffError::EndsInFaces {
+                read: 0,
+                total: 99999999999
+            }
+        );
+        let e = e.to_string();
         assert!(e.contains("file ends after 0 of 99999999999 faces"), "{e}");
     }
 
