@@ -160,7 +160,10 @@ pub fn extrapolate(t0: &NodeTransforms, t1: &NodeTransforms) -> Result<NodeTrans
 }
 
 /// Bump when the registration result for the same inputs changes (part of the per-frame keys).
-const NODE_VERSION: u32 = 5;
+/// 6: no change of the result. The bump makes every NICP entry recompute once. Until the runtime namespaced sub-results by
+/// code fingerprint, a frame memoised by older code could be served after a code change, and a node-level entry
+/// cooked from such frames still carries them.
+const NODE_VERSION: u32 = 6;
 
 fn err(msg: impl Into<String>) -> NodeError {
     NodeError::invalid(format!("NICP: {}", msg.into()))
