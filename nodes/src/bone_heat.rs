@@ -270,7 +270,7 @@ impl Node for BoneHeat {
         let p: BoneHeatParams = ctx.params()?;
         let rig = inputs.get::<Rig>("rig")?;
         let weights = bone_heat_weights(&rig.mesh, &rig.joints, &rig.parents, p.grid_res)
-            .map_err(|e| NodeError::invalid(format!("node `{}` (BoneHeat): {e}", ctx.node_id())))?;
+            .map_err(|e| NodeError::invalid(e.to_string()))?;
         let mut out = (*rig).clone();
         out.weights = weights;
         Outputs::new().with("rig", out)

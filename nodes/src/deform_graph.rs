@@ -476,13 +476,7 @@ impl Node for DeformGraphBuild {
     fn cook(&self, ctx: &CookCtx, inputs: &Inputs) -> Result<Outputs, NodeError> {
         let p: DeformGraphBuildParams = ctx.params()?;
         let mesh = inputs.get::<Mesh>("mesh")?;
-        let mut g = build_deform_graph(&mesh, p.node_coverage, p.neighbors, p.max_weights)
-            .map_err(|e| match e {
-                NodeError::Invalid(m) => {
-                    NodeError::Invalid(format!("node `{}`: {m}", ctx.node_id()))
-                }
-                e => e,
-            })?;
+        let mut g = build_deform_graph(&mesh, p.node_coverage, p.neighbors, p.max_weights)?;
         link_islands(&mut g, p.island_links)?;
         Outputs::new().with("graph", g)
     }

@@ -342,9 +342,8 @@ impl Node for Distortion {
     fn cook(&self, ctx: &CookCtx, inputs: &Inputs) -> Result<Outputs, NodeError> {
         let p: DistortionParams = ctx.params()?;
         let anim = inputs.get::<Animation>("animation")?;
-        let m = distortion_metrics(&anim, p.weld_tol).map_err(|e| {
-            NodeError::invalid(format!("node `{}`: input `animation`: {e}", ctx.node_id()))
-        })?;
+        let m = distortion_metrics(&anim, p.weld_tol)
+            .map_err(|e| NodeError::invalid(format!("input `animation`: {e}")))?;
         Outputs::new().with("metrics", m)
     }
 }
@@ -539,13 +538,13 @@ mod tests {
         };
         assert!(cook(anim).is_ok());
         assert_eq!(Distortion.info().type_name, "Distortion");
-        // No triangles: an error naming the node and its input.
+        // No triangles: an error naming the input (the caller names the node, once).
         let e = cook(animation(vec![p.clone(); 2], vec![]))
             .err()
             .unwrap()
             .to_string();
         assert!(
-            e.contains("dist") && e.contains("animation") && e.contains("no edges"),
+            !e.contains("node `") && e.contains("animation") && e.contains("no edges"),
             "{e}"
         );
         assert!(cook(animation(vec![], t)).is_err());

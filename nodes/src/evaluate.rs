@@ -624,8 +624,7 @@ impl Node for Evaluate {
         let anim = inputs.get::<Animation>("animation")?;
         let truth = inputs.get::<MeshSequence>("truth")?;
         let skel = inputs.get::<MotionSkeleton>("skeleton")?;
-        let report = evaluate(&anim, &truth, &skel, p.procrustes_scale)
-            .map_err(|e| NodeError::invalid(format!("node `{}`: {e}", ctx.node_id())))?;
+        let report = evaluate(&anim, &truth, &skel, p.procrustes_scale)?;
         let json = serde_json::to_vec_pretty(&report.to_json())
             .map_err(|e| NodeError::Other(format!("JSON encoding: {e}")))?;
         let png = plot_png(

@@ -837,8 +837,7 @@ impl Node for Retarget {
             rigid_blend: p.rigid_blend,
             rigid_tolerance: p.rigid_tolerance,
         };
-        let anim = retarget(&rig, &skel, &opts)
-            .map_err(|e| NodeError::invalid(format!("node `{}`: {e}", ctx.node_id())))?;
+        let anim = retarget(&rig, &skel, &opts)?;
         Outputs::new().with("animation", anim)
     }
 }

@@ -849,10 +849,7 @@ impl Node for CurveSkeletonNode {
             seed: p.seed as u64,
         };
         ctx.progress(0.0, "local separators");
-        let s = curve_skeleton(&mesh, &traj, cam.as_deref(), &o).map_err(|e| match e {
-            NodeError::Invalid(m) => NodeError::Invalid(format!("node `{}`: {m}", ctx.node_id())),
-            e => e,
-        })?;
+        let s = curve_skeleton(&mesh, &traj, cam.as_deref(), &o)?;
         Outputs::new().with("skeleton", s)
     }
 }

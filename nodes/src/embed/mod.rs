@@ -629,8 +629,8 @@ impl Node for Embed {
         let skel = inputs.get::<MotionSkeleton>("skeleton")?;
         let target = inputs.get::<Mesh>("target")?;
         ctx.progress(0.0, "embedding");
-        let (rig, rep) = embed(&skel, &target, &p)
-            .map_err(|e| NodeError::invalid(format!("node `{}` (Embed): {e}", ctx.node_id())))?;
+        let (rig, rep) =
+            embed(&skel, &target, &p).map_err(|e| NodeError::invalid(e.to_string()))?;
         ctx.progress(
             1.0,
             format!(

@@ -305,11 +305,7 @@ impl Node for Nicp {
                 ctx.progress(t as f64 / n as f64, format!("frame {t}/{n}"));
                 Ok(())
             },
-        )
-        .map_err(|e| match e {
-            NodeError::Invalid(m) => NodeError::Invalid(format!("node `{}`: {m}", ctx.node_id())),
-            e => e,
-        })?;
+        )?;
         ctx.progress(1.0, "done");
         Outputs::new().with("trajectory", traj)
     }
