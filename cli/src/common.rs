@@ -92,7 +92,7 @@ impl Outcome {
         for (id, n) in &res.nodes {
             match &n.status {
                 NodeStatus::Failed { error } => {
-                    failed.push(format!("node `{id}`: {error}"));
+                    failed.push(format!("node `{id}` ({}): {error}", n.type_name));
                     transient &= n.transient;
                 }
                 NodeStatus::Cancelled => cancelled = true,

@@ -270,10 +270,10 @@ impl CookCtx {
         &self.node_id
     }
 
-    /// The typed params (defaults filled in; paths already resolved against the graph file's folder).
+    /// The typed params (defaults filled in; paths already resolved against the graph file's folder). The error
+    /// names the param; the caller names the node.
     pub fn params<P: Params>(&self) -> Result<P, NodeError> {
-        P::from_map(&self.params)
-            .map_err(|e| NodeError::invalid(format!("node `{}`: {e}", self.node_id)))
+        P::from_map(&self.params).map_err(NodeError::invalid)
     }
 
     /// Report progress in [0, 1] with a short message.

@@ -58,6 +58,17 @@ impl Registry {
         unknown
     }
 
+    /// The code identity of a node type: hash(type name, version, code fingerprint). It namespaces the node's
+    /// sub-results ([`crate::CookCtx::sub_get`]) and a batch case's fingerprint; a change to the node's code or
+    /// version changes it.
+    pub fn code_identity(&self, type_name: &str) -> Digest {
+        let mut h = crate::digest::KeyHasher::new();
+        h.str(type_name)
+            .u64(self.info(type_name).map_or(0, |i| i.version as u64))
+            .digest(&self.code_fingerprint(type_name).unwrap_or(Digest([0; 32])));
+        h.finish()
+    }
+
     /// The code fingerprint of a node type, if one was set.
     pub fn code_fingerprint(&self, type_name: &str) -> Option<Digest> {
         self.codes.get(type_name).copied()

@@ -154,7 +154,8 @@ impl Manifest {
             g.validate(registry)
                 .map_err(|e| anyhow::anyhow!("{at}graph {}: {e}", graph_path.display()))?;
             check_inputs(&g, registry).map_err(|e| anyhow::anyhow!("{at}{e}"))?;
-            let fingerprint = case_fingerprint(&g, &graph_path, registry);
+            let fingerprint = case_fingerprint(&g, &graph_path, registry)
+                .map_err(|e| anyhow::anyhow!("{at}{e}"))?;
             cases.push(Case {
                 id: c.id.clone(),
                 line,
@@ -217,34 +218,29 @@ pub(crate) fn redirect_outputs(g: &mut Graph, registry: &Registry, dir: &Path) {
     }
 }
 
-/// Every input path param names a file or folder that exists.
 /// A case's fingerprint: the graph file's path, the case's graph after overrides with its groups inlined (so an
 /// edit to a group file counts), and the code of every node type it uses (type, version and code fingerprint), so
 /// that a case finished by an older build of a node it uses is out of date. Input data edits are not covered: a
 /// case whose capture changed is run again by a run without `--resume`.
-fn case_fingerprint(g: &Graph, graph_path: &Path, registry: &Registry) -> String {
+fn case_fingerprint(g: &Graph, graph_path: &Path, registry: &Registry) -> Result<String> {
     let mut h = KeyHasher::new();
     h.str(env!("CARGO_PKG_VERSION"))
         .str(&graph_path.to_string_lossy())
         .str(&g.to_ron(registry));
-    // Validation passed, so the groups flatten; without them the graph itself stands for its nodes.
     let flat = g
         .flatten(registry)
-        .map(|f| f.graph)
-        .unwrap_or_else(|_| g.clone());
+        .map_err(|e| anyhow::anyhow!("graph {}: {e}", graph_path.display()))?
+        .graph;
     h.str(&flat.to_ron(registry));
     let types: std::collections::BTreeSet<&str> =
         flat.nodes.values().map(|n| n.type_name.as_str()).collect();
     for t in types {
-        h.str(t);
-        if let Some(info) = registry.info(t) {
-            h.u64(info.version as u64);
-        }
-        h.digest(&registry.code_fingerprint(t).unwrap_or(Digest([0; 32])));
+        h.digest(&registry.code_identity(t));
     }
-    h.finish().hex()
+    Ok(h.finish().hex())
 }
 
+/// Every input path param names a file or folder that exists.
 fn check_inputs(g: &Graph, registry: &Registry) -> Result<()> {
     for (id, param, s) in path_params(g, registry, ParamKind::InputPath) {
         let p = g.resolve_path(&s);
@@ -325,7 +321,7 @@ mod tests {
         let with = |code: &dyn Fn(&str) -> Option<Digest>| {
             let mut r = t4d_nodes::registry();
             r.set_code_fingerprints(code);
-            case_fingerprint(&g, &path, &r)
+            case_fingerprint(&g, &path, &r).expect("eval.ron flattens")
         };
         let base = with(&|_| Some(Digest([1; 32])));
         assert_eq!(base, with(&|_| Some(Digest([1; 32]))));
@@ -333,5 +329,11 @@ mod tests {
         assert_ne!(base, nicp_changed, "NICP is in eval.ron");
         let zhang_changed = with(&|t| Some(Digest([if t.contains("zhang") { 2 } else { 1 }; 32])));
         assert_eq!(base, zhang_changed, "eval.ron uses ours, not Zhang");
+        // SSDR is inside the `skeleton` group (graphs/groups/skeleton/ours.ron): the group is inlined.
+        let ssdr_changed = with(&|t| Some(Digest([if t.contains("ssdr") { 2 } else { 1 }; 32])));
+        assert_ne!(
+            base, ssdr_changed,
+            "SSDR is a member of eval.ron's skeleton group"
+        );
     }
 }

@@ -65,7 +65,7 @@ pub enum EmbedError {
     #[error("the root joint could not be placed")]
     RootNotPlaced,
     /// No orientation embedded a joint; the last orientation's error, if any.
-    #[error("no joint could be embedded: {}", .0.as_ref().map_or(String::new(), |e| e.to_string()))]
+    #[error("no joint could be embedded{}", .0.as_ref().map_or(String::new(), |e| format!(": {e}")))]
     NothingEmbedded(Option<Box<EmbedError>>),
     /// A mesh problem found while building a distance field (no mesh name: the message is the problem's).
     #[error("{0}")]

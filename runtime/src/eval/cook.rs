@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use super::schedule::Pass;
 use super::{node_result, Evaluator, NodeResult, NodeStatus};
-use crate::digest::{Digest, KeyHasher};
+use crate::digest::Digest;
 use crate::events::Event;
 use crate::node::{CookCtx, Inputs, Node, NodeError, NodeInfo, Outputs};
 use crate::params::ParamMap;
@@ -30,16 +30,7 @@ impl Evaluator {
         self.events.emit(Event::WillCook {
             node: id.to_string(),
         });
-        let code = {
-            let mut h = KeyHasher::new();
-            h.str(info.type_name).u64(info.version as u64).digest(
-                &self
-                    .registry
-                    .code_fingerprint(info.type_name)
-                    .unwrap_or(Digest([0; 32])),
-            );
-            h.finish()
-        };
+        let code = self.registry.code_identity(info.type_name);
         let ctx = CookCtx {
             node_id: id.to_string(),
             params,
