@@ -14,7 +14,7 @@
 //! to the parent rig joint, and the root translation is `M_r(t)·b_r − b_r`. This is exact when the glTF joints keep
 //! their bind-pose offsets to their parents (only rotations animated below the root, no scale), as in Fox.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nalgebra::{Matrix3, Matrix4, Point3, UnitQuaternion, Vector3};
 use t4d_runtime::NodeError;
@@ -27,8 +27,6 @@ use crate::types::{Animation, Mesh, Quat, Rig, V3};
 pub struct GltfData {
     pub document: gltf::Document,
     pub buffers: Vec<gltf::buffer::Data>,
-    /// External files read (or looked for): the `.bin` buffers.
-    pub files: Vec<PathBuf>,
 }
 
 /// Parse glTF/glb bytes; external buffers are resolved inside `base` only (see
@@ -42,7 +40,6 @@ pub fn parse_gltf(bytes: &[u8], base: Option<&Path>, what: &str) -> Result<GltfD
     Ok(GltfData {
         document: g.document,
         buffers,
-        files,
     })
 }
 

@@ -5,13 +5,15 @@
 //! - an OBJ sequence of the deformed vertices ([`obj`]),
 //! - the Transfer4D/Pinocchio `.skel` + `attachment.out` text files ([`skel`]).
 //!
-//! Every file follows the bone convention documented on [`Rig`](crate::types::Rig). [`gltf_skin`] reads skinned
-//! glTF back: a glTF-way skinning evaluator (used to check exports) and [`rig_from_gltf_skin`], which converts a
-//! glTF skin and clip (e.g. Fox's "Walk") into our convention.
+//! Every file follows the bone convention documented on [`Rig`](crate::types::Rig). The tests read the exports
+//! back with a second, test-only glTF reader (`gltf_skin`, under `#[cfg(test)]`): a glTF-way skinning evaluator
+//! and a converter of a glTF skin and clip (e.g. Fox's "Walk") into our convention, an oracle independent of
+//! `load_animated_mesh`'s reader.
 
 pub mod bvh;
 pub mod glb;
-pub mod gltf_skin;
+#[cfg(test)]
+pub(crate) mod gltf_skin;
 pub mod obj;
 pub mod skel;
 
@@ -24,7 +26,6 @@ use crate::types::{Animation, MeshSequence, MotionSkeleton};
 
 pub use bvh::{bvh_from_animation, bvh_from_skeleton, EulerOrder};
 pub use glb::glb_bytes;
-pub use gltf_skin::{evaluate_gltf_skin, rig_from_gltf_skin};
 
 t4d_runtime::params! {
     /// Parameters of [`Export`].

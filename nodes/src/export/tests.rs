@@ -7,7 +7,7 @@ use std::path::Path;
 use nalgebra::Translation3;
 
 use super::bvh::{euler_angles, euler_matrix, skeleton_swing_rotations};
-use super::gltf_skin::{evaluate_gltf_skin, parse_gltf};
+use super::gltf_skin::{evaluate_gltf_skin, parse_gltf, rig_from_gltf_skin};
 use super::*;
 use crate::geom::pose_rig;
 use crate::types::{Iso3, Mesh, Quat, Rig, V3};
