@@ -225,8 +225,7 @@ pub(crate) fn redirect_outputs(g: &mut Graph, registry: &Registry, dir: &Path) {
 fn case_fingerprint(g: &Graph, graph_path: &Path, registry: &Registry) -> Result<String> {
     let mut h = KeyHasher::new();
     h.str(env!("CARGO_PKG_VERSION"))
-        .str(&graph_path.to_string_lossy())
-        .str(&g.to_ron(registry));
+        .str(&graph_path.to_string_lossy());
     let flat = g
         .flatten(registry)
         .map_err(|e| anyhow::anyhow!("graph {}: {e}", graph_path.display()))?

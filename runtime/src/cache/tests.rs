@@ -1,3 +1,4 @@
+// #[cfg(test)]: this whole file is test code (declared `#[cfg(test)] mod tests;` in its parent).
 use super::atomic::{temp_owner, temp_path, this_host};
 use super::entry::{write_entry, KIND_OUTPUTS, LEGACY_FORMAT};
 use super::*;

@@ -1,3 +1,4 @@
+// #[cfg(test)]: this whole file is test code (declared `#[cfg(test)] mod tests;` in its parent).
 use super::errors::locate;
 use super::*;
 
