@@ -398,13 +398,13 @@ fn nicp(frames: usize, reps: usize) -> Result<serde_json::Value> {
     use t4d_nodes::nicp::{synthetic::bench_sequence, track, NicpParams};
     let (mesh, clouds) = bench_sequence(frames + 1);
     let graph = t4d_nodes::deform_graph::build_deform_graph(&mesh, 0.05, 8, 4)
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(|e| anyhow!("DeformGraphBuild: {e}"))?;
     let p = NicpParams::default();
     let mut secs = Vec::new();
     let mut last = None;
     for _ in 0..reps.max(1) {
         let t0 = Instant::now();
-        let traj = track(&mesh, &graph, &clouds, &p).map_err(|e| anyhow!("{e}"))?;
+        let traj = track(&mesh, &graph, &clouds, &p).map_err(|e| anyhow!("NICP: {e}"))?;
         secs.push(t0.elapsed().as_secs_f64());
         last = traj.stats.last().cloned();
     }

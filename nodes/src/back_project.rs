@@ -242,29 +242,29 @@ pub fn depth_normals(points: &[V3], width: usize, height: usize, max_edge: f64) 
 fn world_maps(m: &M4) -> Result<(M3, V3, M3), NodeError> {
     if !m.iter().all(|v| v.is_finite()) {
         return Err(NodeError::invalid(
-            "BackProject: the camera's cam_to_world is not finite",
+            "the camera's cam_to_world is not finite",
         ));
     }
     let lin: M3 = m.fixed_view::<3, 3>(0, 0).into_owned();
     let t: V3 = m.fixed_view::<3, 1>(0, 3).into_owned();
     let normal = lin
         .try_inverse()
-        .ok_or_else(|| NodeError::invalid("BackProject: the camera's cam_to_world is singular"))?
+        .ok_or_else(|| NodeError::invalid("the camera's cam_to_world is singular"))?
         .transpose();
     Ok((lin, t, normal))
 }
 
 /// Validate a depth video against its camera.
 pub fn check_video(video: &DepthVideo) -> Result<(), NodeError> {
-    crate::render_depth::check_camera(&video.camera, "BackProject")?;
+    crate::render_depth::check_camera(&video.camera)?;
     if video.frames.is_empty() {
-        return Err(NodeError::invalid("BackProject: the video has no frames"));
+        return Err(NodeError::invalid("the video has no frames"));
     }
     let n = video.camera.pixels();
     for (f, fr) in video.frames.iter().enumerate() {
         if fr.depth.len() != n {
             return Err(NodeError::invalid(format!(
-                "BackProject: frame {f} has {} depth values for a {}×{} camera",
+                "frame {f} has {} depth values for a {}×{} camera",
                 fr.depth.len(),
                 video.camera.width,
                 video.camera.height
@@ -273,7 +273,7 @@ pub fn check_video(video: &DepthVideo) -> Result<(), NodeError> {
         if let Some(m) = &fr.mask {
             if m.len() != n {
                 return Err(NodeError::invalid(format!(
-                    "BackProject: the mask of frame {f} has {} values for a {}×{} camera",
+                    "the mask of frame {f} has {} values for a {}×{} camera",
                     m.len(),
                     video.camera.width,
                     video.camera.height
@@ -291,17 +291,17 @@ pub fn back_project(
 ) -> Result<(Mesh, PointClouds), NodeError> {
     check_video(video)?;
     if !(s.max_edge.is_finite() && s.max_edge > 0.0) {
-        return Err(NodeError::invalid("BackProject: max_edge must be positive"));
+        return Err(NodeError::invalid("max_edge must be positive"));
     }
     if !(s.near.is_finite() && s.far > s.near) {
         return Err(NodeError::invalid(format!(
-            "BackProject: depth range [{}, {}] is empty",
+            "depth range [{}, {}] is empty",
             s.near, s.far
         )));
     }
     if s.source_frame >= video.frames.len() {
         return Err(NodeError::invalid(format!(
-            "BackProject: source_frame {} is beyond the video's {} frames",
+            "source_frame {} is beyond the video's {} frames",
             s.source_frame,
             video.frames.len()
         )));
@@ -333,7 +333,7 @@ pub fn back_project(
                     let (pw, nw) = to_world(*p, normals[i]);
                     if !(crate::load_mesh::sane_position(p) && crate::load_mesh::sane_position(&pw)) {
                         return Err(NodeError::invalid(format!(
-                            "BackProject: frame {f}, pixel ({}, {}) at depth {} m back-projects to ({:e}, {:e}, \
+                            "frame {f}, pixel ({}, {}) at depth {} m back-projects to ({:e}, {:e}, \
                              {:e}): not finite or beyond ±{:e}; check the camera's intrinsics (fx {} fy {} cx {} \
                              cy {}) and cam_to_world",
                             i % w,
@@ -370,7 +370,7 @@ pub fn back_project(
     let grid = depth_to_mesh(&points, w, h, s.max_edge);
     if grid.triangles.is_empty() {
         return Err(NodeError::invalid(format!(
-            "BackProject: source frame {} has no triangles ({} object pixels; check the mask, near/far and \
+            "source frame {} has no triangles ({} object pixels; check the mask, near/far and \
              max_edge)",
             s.source_frame,
             frames[s.source_frame].points.len()
@@ -384,7 +384,7 @@ pub fn back_project(
     );
     if faces.is_empty() {
         return Err(NodeError::invalid(format!(
-            "BackProject: erosion ({} iterations, {} neighbours) removed all {} triangles of source frame {}",
+            "erosion ({} iterations, {} neighbours) removed all {} triangles of source frame {}",
             s.erosion_iterations,
             s.erosion_min_neighbors,
             grid.triangles.len(),
@@ -761,14 +761,11 @@ mod tests {
         };
         // `443 0 1e300` in intrinsics.txt: finite but absurd; the old code emitted infinite points, "extent inf".
         let e = err(&|c| c.cx = 1e300);
-        assert!(
-            e.contains("BackProject") && e.contains("principal point"),
-            "{e}"
-        );
+        assert!(e.starts_with("principal point (1e300, 2)"), "{e}");
         // A finite cam_to_world that throws the points beyond any real extent.
         let e = err(&|c| c.cam_to_world[(0, 3)] = 1e300);
         assert!(
-            e.contains("BackProject: frame 0, pixel (0, 0)") && e.contains("cam_to_world"),
+            e.starts_with("frame 0, pixel (0, 0)") && e.contains("cam_to_world"),
             "{e}"
         );
     }

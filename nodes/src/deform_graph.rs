@@ -41,18 +41,16 @@ pub fn build_deform_graph(
 ) -> Result<DeformGraph, NodeError> {
     let n = mesh.positions.len();
     if n == 0 {
-        return Err(NodeError::invalid(
-            "DeformGraphBuild: the mesh has no vertices",
-        ));
+        return Err(NodeError::invalid("the mesh has no vertices"));
     }
     if !(node_coverage.is_finite() && node_coverage > 0.0) {
         return Err(NodeError::invalid(format!(
-            "DeformGraphBuild: param `node_coverage` must be a positive number, got {node_coverage}"
+            "param `node_coverage` must be a positive number, got {node_coverage}"
         )));
     }
     if neighbors == 0 || max_weights == 0 {
         return Err(NodeError::invalid(
-            "DeformGraphBuild: params `neighbors` and `max_weights` must be at least 1",
+            "params `neighbors` and `max_weights` must be at least 1",
         ));
     }
     if let Some(i) = mesh
@@ -61,7 +59,7 @@ pub fn build_deform_graph(
         .position(|p| !p.iter().all(|c| c.is_finite()))
     {
         return Err(NodeError::invalid(format!(
-            "DeformGraphBuild: mesh vertex {i} is not finite ({:?})",
+            "mesh vertex {i} is not finite ({:?})",
             mesh.positions[i]
         )));
     }
@@ -71,7 +69,7 @@ pub fn build_deform_graph(
         .position(|t| t.iter().any(|&i| i as usize >= n))
     {
         return Err(NodeError::invalid(format!(
-            "DeformGraphBuild: triangle {t} refers to a vertex beyond the {n} vertices"
+            "triangle {t} refers to a vertex beyond the {n} vertices"
         )));
     }
     let sigma = node_coverage;
@@ -115,7 +113,7 @@ pub fn build_deform_graph(
     // Euclidean kd-tree over the nodes for the fallbacks.
     let node_pts: Vec<[f64; 3]> = nodes.iter().map(|p| [p.x, p.y, p.z]).collect();
     let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&node_pts)
-        .map_err(|e| NodeError::Other(format!("DeformGraphBuild: kd-tree over nodes: {e:?}")))?;
+        .map_err(|e| NodeError::Other(format!("kd-tree over nodes: {e:?}")))?;
     let knn = |p: &V3, k: usize| -> Vec<(u32, f64)> {
         let Some(k) = NonZeroUsize::new(k.min(n_nodes)) else {
             return vec![];

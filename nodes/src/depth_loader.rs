@@ -333,13 +333,13 @@ pub fn parse_intrinsics(path: &Path) -> Result<(f64, f64, f64, f64), NodeError> 
             return Err(NodeError::io(
                 path,
                 format!(
-                    "DepthLoader: intrinsics: expected a 3×3 or 4×4 matrix (or fx fy cx cy), found {n} numbers"
+                    "intrinsics: expected a 3×3 or 4×4 matrix (or fx fy cx cy), found {n} numbers"
                 ),
             ))
         }
     };
     crate::render_depth::check_intrinsics(fx, fy, cx, cy)
-        .map_err(|m| NodeError::io(path, format!("DepthLoader: intrinsics: {m}")))?;
+        .map_err(|m| NodeError::io(path, format!("intrinsics: {m}")))?;
     Ok((fx, fy, cx, cy))
 }
 
@@ -358,7 +358,7 @@ pub fn parse_extrinsics(path: &Path) -> Result<M4, NodeError> {
         n => {
             return Err(NodeError::io(
                 path,
-                format!("DepthLoader: extrinsics: expected a 4×4 matrix, found {n} numbers"),
+                format!("extrinsics: expected a 4×4 matrix, found {n} numbers"),
             ))
         }
     }
@@ -368,7 +368,7 @@ pub fn parse_extrinsics(path: &Path) -> Result<M4, NodeError> {
     {
         return Err(NodeError::io(
             path,
-            "DepthLoader: extrinsics: not a finite rigid transform (last row must be 0 0 0 1)",
+            "extrinsics: not a finite rigid transform (last row must be 0 0 0 1)",
         ));
     }
     let r = m.fixed_view::<3, 3>(0, 0).into_owned();
@@ -379,7 +379,7 @@ pub fn parse_extrinsics(path: &Path) -> Result<M4, NodeError> {
     {
         return Err(NodeError::io(
             path,
-            "DepthLoader: extrinsics: the rotation part is not orthonormal",
+            "extrinsics: the rotation part is not orthonormal",
         ));
     }
     Ok(m)
@@ -479,7 +479,7 @@ pub fn read_depth_exr(path: &Path) -> Result<(u32, u32, Vec<f32>), NodeError> {
             return Err(NodeError::io(
                 path,
                 format!(
-                    "DepthLoader: OpenEXR layer of {}×{} pixels is larger than {MAX_FRAME_PIXELS} pixels",
+                    "OpenEXR layer of {}×{} pixels is larger than {MAX_FRAME_PIXELS} pixels",
                     h.layer_size.width(),
                     h.layer_size.height()
                 ),
@@ -561,7 +561,7 @@ fn load_frame(
     if !any_raw {
         return Err(NodeError::io(
             depth,
-            "DepthLoader: frame has no valid depth pixel (all zero / NaN / inf)",
+            "frame has no valid depth pixel (all zero / NaN / inf)",
         ));
     }
     if !d.iter().any(|x| *x > 0.0) {
@@ -573,7 +573,7 @@ fn load_frame(
         };
         return Err(NodeError::io(
             depth,
-            format!("DepthLoader: frame has no depth within near {near} m .. far {far} m ({hint})"),
+            format!("frame has no depth within near {near} m .. far {far} m ({hint})"),
         ));
     }
     let mut mask: Option<Vec<u8>> = None;
@@ -636,7 +636,7 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
         return Err(NodeError::io(
             dir,
             format!(
-                "DepthLoader: no depth frames found (depth_pattern `{}`)",
+                "no depth frames found (depth_pattern `{}`)",
                 p.depth_pattern
             ),
         ));
@@ -645,7 +645,7 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
         return Err(NodeError::io(
             dir,
             format!(
-                "DepthLoader: depth files {} and {} have the same frame number; keep one, or select one kind \
+                "depth files {} and {} have the same frame number; keep one, or select one kind \
                  with `depth_pattern`",
                 a.display(),
                 b.display()
@@ -660,7 +660,7 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
     let first = p.first_frame as usize;
     if first > last {
         return Err(NodeError::invalid(format!(
-            "DepthLoader: param `first_frame` {first} is beyond the last frame {last} ({} depth files in {})",
+            "param `first_frame` {first} is beyond the last frame {last} ({} depth files in {})",
             all.len(),
             dir.display()
         )));
@@ -675,7 +675,7 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
         return Err(NodeError::io(
             dir,
             format!(
-                "DepthLoader: mask files {} and {} are for the same frame; keep one",
+                "mask files {} and {} are for the same frame; keep one",
                 a.display(),
                 b.display()
             ),
@@ -687,7 +687,7 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
             return Err(NodeError::io(
                 &depth[k],
                 format!(
-                    "DepthLoader: this depth frame has no mask, but {} mask files were found (e.g. {}); add its \
+                    "this depth frame has no mask, but {} mask files were found (e.g. {}); add its \
                      mask, set `mask_pattern` to `none`, or set `partial_masks` to keep every pixel of frames \
                      without one",
                     mask_files.len(),
@@ -706,7 +706,13 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
     let intrinsics = if p.intrinsics == "auto" {
         find_text_file(
             dir,
-            &["intrinsics.txt", "cam_intr.txt", "camera_intrinsics.txt", "intrinsic.txt", "K.txt"],
+            &[
+                "intrinsics.txt",
+                "cam_intr.txt",
+                "camera_intrinsics.txt",
+                "intrinsic.txt",
+                "K.txt",
+            ],
             "intr",
             &prefix,
             &mut read,
@@ -714,7 +720,7 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
         .ok_or_else(|| {
             NodeError::io(
                 dir,
-                "DepthLoader: no intrinsics file found (tried intrinsics.txt, cam_intr.txt, *intr*.txt here and \
+                "no intrinsics file found (tried intrinsics.txt, cam_intr.txt, *intr*.txt here and \
                  in the parent folder); set `intrinsics`",
             )
         })?
@@ -724,7 +730,7 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
         if !f.is_file() {
             return Err(NodeError::io(
                 &f,
-                "DepthLoader: intrinsics file not found (param `intrinsics`)",
+                "intrinsics file not found (param `intrinsics`)",
             ));
         }
         f
@@ -750,7 +756,7 @@ pub fn find_files(p: &DepthLoaderParams) -> Result<DepthFiles, NodeError> {
         if !f.is_file() {
             return Err(NodeError::io(
                 &f,
-                "DepthLoader: extrinsics file not found (param `extrinsics`)",
+                "extrinsics file not found (param `extrinsics`)",
             ));
         }
         Some(f)
@@ -807,7 +813,7 @@ pub fn load_depth_folder(
         files.depth.len() as u128 * u128::from(first.0) * u128::from(first.1) * (4 + has_mask),
         || {
             format!(
-                "DepthLoader: {} frames of {}×{} in {} (params `first_frame`, `last_frame`, `stride`)",
+                "{} frames of {}×{} in {} (params `first_frame`, `last_frame`, `stride`)",
                 files.depth.len(),
                 first.0,
                 first.1,
@@ -1179,9 +1185,7 @@ mod tests {
         std::fs::write(d.join("intrinsics.txt"), "443 0 1e300\n0 443 250\n0 0 1\n").unwrap();
         let e = load_err(&params(d));
         assert!(
-            e.contains("intrinsics.txt")
-                && e.contains("DepthLoader")
-                && e.contains("principal point"),
+            e.contains("intrinsics.txt") && e.contains("intrinsics: principal point"),
             "{e}"
         );
         std::fs::write(d.join("intrinsics.txt"), "1e300 0 4\n0 443 3\n0 0 1\n").unwrap();

@@ -122,7 +122,7 @@ pub fn load_gltf_variant(
     // Raw frames, then the welded copy (24 bytes a vertex each).
     geom::check_memory(n as u128 * scene.vertex_count() as u128 * 48, || {
         format!(
-                "LoadAnimatedMesh: {n} frames (params `frames` {frames}, `fps` {fps}, clip `{}` of {:.3} s) of {} vertices of {}",
+                "{n} frames (params `frames` {frames}, `fps` {fps}, clip `{}` of {:.3} s) of {} vertices of {}",
                 c.name,
                 c.duration(),
                 scene.vertex_count(),
@@ -386,7 +386,7 @@ pub fn load_animated_mesh_files(
         load_gltf_variant(path, clip, fps, frames, bone_scale)?
     };
     for (t, f) in raw.frames.iter().enumerate() {
-        crate::load_mesh::check_positions(f, &format!("LoadAnimatedMesh: frame {t}"))
+        crate::load_mesh::check_positions(f, &format!("frame {t}"))
             .map_err(|m| NodeError::io(path, m))?;
     }
     Ok((finish_sequence(&raw, fps, scale, weld), raw.files))
@@ -845,7 +845,7 @@ mod tests {
         let e = load_animated_mesh(&fox(), "Walk", 1000.0, 100_000, 1.0, true).unwrap_err();
         let e = e.to_string();
         assert!(
-            e.contains("LoadAnimatedMesh: 100000 frames") && e.contains("GB"),
+            e.starts_with("100000 frames (params `frames` 100000") && e.contains("GB"),
             "{e}"
         );
     }

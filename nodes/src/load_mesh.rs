@@ -25,7 +25,8 @@ pub fn sane_position(p: &V3) -> bool {
     p.iter().all(|c| c.is_finite() && c.abs() <= MAX_COORDINATE)
 }
 
-/// An error for the first vertex that is not [`sane_position`], if any (`what` names the node and file).
+/// An error for the first vertex that is not [`sane_position`], if any (`what`, unless empty, starts the message, e.g.
+/// `frame 3`; the evaluator names the node).
 pub fn check_positions(positions: &[V3], what: &str) -> Result<(), String> {
     match positions
         .iter()
@@ -41,8 +42,13 @@ pub fn check_positions(positions: &[V3], what: &str) -> Result<(), String> {
                     format!("{x:e}")
                 }
             };
+            let what = if what.is_empty() {
+                String::new()
+            } else {
+                format!("{what}: ")
+            };
             Err(format!(
-                "{what}: vertex {i} at ({}, {}, {}) is not finite or beyond ±{MAX_COORDINATE:e}",
+                "{what}vertex {i} at ({}, {}, {}) is not finite or beyond ±{MAX_COORDINATE:e}",
                 num(p.x),
                 num(p.y),
                 num(p.z)
@@ -246,8 +252,7 @@ pub fn read_mesh_file_recording(path: &Path, files: &mut Vec<PathBuf>) -> Result
         "off" => {
             let text = String::from_utf8(read_regular_file(path)?)
                 .map_err(|_| NodeError::io(path, "bad OFF file: not UTF-8 text"))?;
-            parse_off(&text)
-                .map_err(|m| NodeError::io(path, format!("LoadMesh: bad OFF file: {m}")))?
+            parse_off(&text).map_err(|m| NodeError::io(path, format!("bad OFF file: {m}")))?
         }
         "gltf" | "glb" => {
             let asset = gltf_scene::open(path)?;
@@ -261,9 +266,9 @@ pub fn read_mesh_file_recording(path: &Path, files: &mut Vec<PathBuf>) -> Result
             ))
         }
     };
-    check_positions(&mesh.positions, "LoadMesh").map_err(|m| NodeError::io(path, m))?;
+    check_positions(&mesh.positions, "").map_err(|m| NodeError::io(path, m))?;
     if mesh.positions.is_empty() || mesh.triangles.is_empty() {
-        return Err(NodeError::io(path, "LoadMesh: the mesh has no triangles"));
+        return Err(NodeError::io(path, "the mesh has no triangles"));
     }
     Ok(mesh)
 }
@@ -295,7 +300,7 @@ pub fn load_mesh_recording(
             return Err(NodeError::io(
                 path,
                 format!(
-                    "LoadMesh: no triangle is left after welding (extent {:e}: is a vertex far from the rest?)",
+                    "no triangle is left after welding (extent {:e}: is a vertex far from the rest?)",
                     geom::bbox_diagonal(&mesh.positions)
                 ),
             ));
@@ -506,7 +511,7 @@ mod tests {
                 "OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1e38\n3 0 1 2\n3 0 1 3\n".to_string(),
                 "line 6: a vertex needs 3 finite coordinates within ±1e15",
             ),
-            ("inf.obj", obj("inf"), "LoadMesh: vertex 3 at (0, 0, inf)"),
+            ("inf.obj", obj("inf"), "inf.obj: vertex 3 at (0, 0, inf)"),
             ("far.obj", obj("1e38"), "vertex 3 at (0, 0, 9.99"),
             // Far but allowed: welding collapses the mesh; an error naming the file, not an empty mesh later.
             ("weld.obj", obj("1e14"), "no triangle is left after welding"),

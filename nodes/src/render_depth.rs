@@ -129,7 +129,7 @@ pub fn motion_bounds(seq: &MeshSequence) -> Result<(V3, f64), NodeError> {
         for (v, p) in frame.iter().enumerate() {
             if !p.iter().all(|c| c.is_finite()) {
                 return Err(NodeError::invalid(format!(
-                    "RenderDepth: vertex {v} of frame {f} of the MeshSequence is not finite ({p:?})"
+                    "vertex {v} of frame {f} of the MeshSequence is not finite ({p:?})"
                 )));
             }
             lo = lo.inf(p);
@@ -137,14 +137,12 @@ pub fn motion_bounds(seq: &MeshSequence) -> Result<(V3, f64), NodeError> {
         }
     }
     if !lo.x.is_finite() {
-        return Err(NodeError::invalid(
-            "RenderDepth: the MeshSequence has no vertices",
-        ));
+        return Err(NodeError::invalid("the MeshSequence has no vertices"));
     }
     let diag = (hi - lo).norm();
     if diag <= 0.0 || !diag.is_finite() {
         return Err(NodeError::invalid(format!(
-            "RenderDepth: the MeshSequence's bounding box has diagonal {diag}: nothing to scale"
+            "the MeshSequence's bounding box has diagonal {diag}: nothing to scale"
         )));
     }
     Ok(((lo + hi) * 0.5, diag))
@@ -174,7 +172,7 @@ pub fn fit_distance(
     let (v_lo, v_hi) = (FIT_MARGIN * h, (h - 1.0) - FIT_MARGIN * h);
     if !(cam.cx > u_lo && cam.cx < u_hi && cam.cy > v_lo && cam.cy < v_hi) {
         return Err(NodeError::invalid(format!(
-            "RenderDepth: principal point ({}, {}) is outside the usable image, cannot fit the camera distance \
+            "principal point ({}, {}) is outside the usable image, cannot fit the camera distance \
              (set distance_m)",
             cam.cx, cam.cy
         )));
@@ -198,29 +196,26 @@ pub fn fit_distance(
         d = d.max(need_z - c);
     }
     if !d.is_finite() {
-        return Err(NodeError::invalid(
-            "RenderDepth: no points to fit the camera to",
-        ));
+        return Err(NodeError::invalid("no points to fit the camera to"));
     }
     Ok(d)
 }
 
 /// Check intrinsics: positive size and finite positive focal lengths.
-pub fn check_camera(cam: &Camera, node: &str) -> Result<(), NodeError> {
+pub fn check_camera(cam: &Camera) -> Result<(), NodeError> {
     if cam.width == 0 || cam.height == 0 {
         return Err(NodeError::invalid(format!(
-            "{node}: image size {}×{} is empty",
+            "image size {}×{} is empty",
             cam.width, cam.height
         )));
     }
     if cam.pixels() > (1 << 26) {
         return Err(NodeError::invalid(format!(
-            "{node}: image size {}×{} is too large",
+            "image size {}×{} is too large",
             cam.width, cam.height
         )));
     }
-    check_intrinsics(cam.fx, cam.fy, cam.cx, cam.cy)
-        .map_err(|m| NodeError::invalid(format!("{node}: {m}")))
+    check_intrinsics(cam.fx, cam.fy, cam.cx, cam.cy).map_err(NodeError::invalid)
 }
 
 /// Largest principal-point coordinate (px) of a plausible camera.
@@ -428,24 +423,18 @@ pub fn sensor_frame(
 /// Validate a MeshSequence for rendering.
 pub fn check_sequence(seq: &MeshSequence) -> Result<usize, NodeError> {
     if seq.frames.is_empty() {
-        return Err(NodeError::invalid(
-            "RenderDepth: the MeshSequence has no frames",
-        ));
+        return Err(NodeError::invalid("the MeshSequence has no frames"));
     }
     let n = seq.frames[0].len();
     if n == 0 {
-        return Err(NodeError::invalid(
-            "RenderDepth: the MeshSequence has no vertices",
-        ));
+        return Err(NodeError::invalid("the MeshSequence has no vertices"));
     }
     if seq.mesh.triangles.is_empty() {
-        return Err(NodeError::invalid(
-            "RenderDepth: the MeshSequence has no triangles",
-        ));
+        return Err(NodeError::invalid("the MeshSequence has no triangles"));
     }
     if let Some((f, fr)) = seq.frames.iter().enumerate().find(|(_, f)| f.len() != n) {
         return Err(NodeError::invalid(format!(
-            "RenderDepth: frame {f} has {} vertices, frame 0 has {n}",
+            "frame {f} has {} vertices, frame 0 has {n}",
             fr.len()
         )));
     }
@@ -457,7 +446,7 @@ pub fn check_sequence(seq: &MeshSequence) -> Result<usize, NodeError> {
         .find(|(_, t)| t.iter().any(|&v| v as usize >= n))
     {
         return Err(NodeError::invalid(format!(
-            "RenderDepth: triangle {i} {t:?} refers to a vertex beyond the {n} vertices"
+            "triangle {i} {t:?} refers to a vertex beyond the {n} vertices"
         )));
     }
     Ok(n)
@@ -466,7 +455,7 @@ pub fn check_sequence(seq: &MeshSequence) -> Result<usize, NodeError> {
 /// Render a MeshSequence to a depth video (see the module docs for frames, camera and sensor model).
 pub fn render_depth(seq: &MeshSequence, s: &RenderSettings) -> Result<Render, NodeError> {
     check_sequence(seq)?;
-    check_camera(&s.camera, "RenderDepth")?;
+    check_camera(&s.camera)?;
     let finite = [
         s.azimuth_deg,
         s.elevation_deg,
@@ -477,28 +466,26 @@ pub fn render_depth(seq: &MeshSequence, s: &RenderSettings) -> Result<Render, No
         s.dropout,
     ];
     if finite.iter().any(|x| !x.is_finite()) {
-        return Err(NodeError::invalid("RenderDepth: a parameter is not finite"));
+        return Err(NodeError::invalid("a parameter is not finite"));
     }
     if s.object_size_m <= 0.0 {
-        return Err(NodeError::invalid(
-            "RenderDepth: object_size_m must be positive",
-        ));
+        return Err(NodeError::invalid("object_size_m must be positive"));
     }
     if s.elevation_deg.abs() > 90.0 {
         return Err(NodeError::invalid(format!(
-            "RenderDepth: elevation_deg {} is outside [−90, 90]",
+            "elevation_deg {} is outside [−90, 90]",
             s.elevation_deg
         )));
     }
     if s.distance_m < 0.0 || s.noise_mm < 0.0 || !(0.0..=1.0).contains(&s.dropout) {
         return Err(NodeError::invalid(
-            "RenderDepth: distance_m and noise_mm must be ≥ 0 and dropout in [0, 1]",
+            "distance_m and noise_mm must be ≥ 0 and dropout in [0, 1]",
         ));
     }
     let fps = if s.fps > 0.0 { s.fps } else { seq.fps };
     if !(fps.is_finite() && fps > 0.0) {
         return Err(NodeError::invalid(format!(
-            "RenderDepth: the MeshSequence has no frame rate ({}); set `fps`",
+            "the MeshSequence has no frame rate ({}); set `fps`",
             seq.fps
         )));
     }
@@ -509,7 +496,7 @@ pub fn render_depth(seq: &MeshSequence, s: &RenderSettings) -> Result<Render, No
     let in_flight = nf.min(rayon::current_num_threads() as u128);
     crate::geom::check_memory(nf * px * 5 + in_flight * px * 20, || {
         format!(
-            "RenderDepth: {} frames at {}×{} (params `width`, `height`; the sequence's frame count)",
+            "{} frames at {}×{} (params `width`, `height`; the sequence's frame count)",
             nf, s.camera.width, s.camera.height
         )
     })?;
@@ -635,7 +622,7 @@ pub fn write_transfer4d_folder(
     video: &DepthVideo,
 ) -> Result<Vec<(PathBuf, String)>, NodeError> {
     let cam = &video.camera;
-    check_camera(cam, "RenderDepth")?;
+    check_camera(cam)?;
     let (w, h) = (cam.width, cam.height);
     let per_frame: Vec<Vec<(PathBuf, String)>> = video
         .frames
@@ -645,7 +632,7 @@ pub fn write_transfer4d_folder(
             let mut out = Vec::new();
             if fr.depth.len() != cam.pixels() {
                 return Err(NodeError::invalid(format!(
-                    "RenderDepth: frame {f} has {} depth values for a {w}×{h} image",
+                    "frame {f} has {} depth values for a {w}×{h} image",
                     fr.depth.len()
                 )));
             }
@@ -655,14 +642,14 @@ pub fn write_transfer4d_folder(
                 .flat_map(|d| quantize_mm(*d as f64).to_be_bytes())
                 .collect();
             let png = encode_png(w, h, true, &bytes)
-                .map_err(|e| NodeError::Other(format!("RenderDepth: PNG encoding: {e}")))?;
+                .map_err(|e| NodeError::Other(format!("PNG encoding: {e}")))?;
             let path = dir.join("depth").join(format!("{f:06}.png"));
             write_atomic(&path, &png).map_err(|e| NodeError::io(&path, e))?;
             out.push((path, t4d_runtime::Digest::of(&png).hex()));
             if let Some(m) = &fr.mask {
                 let bytes: Vec<u8> = m.iter().map(|&v| if v != 0 { 255 } else { 0 }).collect();
                 let png = encode_png(w, h, false, &bytes)
-                    .map_err(|e| NodeError::Other(format!("RenderDepth: PNG encoding: {e}")))?;
+                    .map_err(|e| NodeError::Other(format!("PNG encoding: {e}")))?;
                 let path = dir.join("mask").join(format!("{f:06}.png"));
                 write_atomic(&path, &png).map_err(|e| NodeError::io(&path, e))?;
                 out.push((path, t4d_runtime::Digest::of(&png).hex()));
@@ -975,7 +962,7 @@ pub(crate) mod tests {
         s.camera.cy = 4096.0;
         let e = render_depth(&seq, &s).unwrap_err().to_string();
         assert!(
-            e.contains("RenderDepth: 60 frames at 8192×8192") && e.contains("GB"),
+            e.starts_with("60 frames at 8192×8192") && e.contains("GB"),
             "{e}"
         );
     }

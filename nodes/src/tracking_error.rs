@@ -284,7 +284,7 @@ pub fn true_trajectory(
             })
             .collect();
         let tree: kiddo::ImmutableKdTree<f64, 3> = kiddo::ImmutableKdTree::new_from_slice(&pts)
-            .map_err(|e| NodeError::Other(format!("TrueTrajectory: kd-tree: {e:?}")))?;
+            .map_err(|e| NodeError::Other(format!("kd-tree: {e:?}")))?;
         (0..has.len())
             .map(|v| {
                 if has[v] {

@@ -222,14 +222,10 @@ fn finite(p: &V3) -> bool {
 pub fn validate(mesh: &Mesh, traj: &Trajectory) -> Result<(), NodeError> {
     let n = mesh.positions.len();
     if n == 0 {
-        return Err(NodeError::invalid(
-            "CurveSkeleton: input `mesh` has no vertices",
-        ));
+        return Err(NodeError::invalid("input `mesh` has no vertices"));
     }
     if mesh.triangles.is_empty() {
-        return Err(NodeError::invalid(
-            "CurveSkeleton: input `mesh` has no triangles",
-        ));
+        return Err(NodeError::invalid("input `mesh` has no triangles"));
     }
     if let Some(t) = mesh
         .triangles
@@ -237,29 +233,25 @@ pub fn validate(mesh: &Mesh, traj: &Trajectory) -> Result<(), NodeError> {
         .find(|t| t.iter().any(|&i| i as usize >= n))
     {
         return Err(NodeError::invalid(format!(
-            "CurveSkeleton: triangle {t:?} of `mesh` refers to a vertex ≥ {n}"
+            "triangle {t:?} of `mesh` refers to a vertex ≥ {n}"
         )));
     }
     if mesh.positions.iter().any(|p| !finite(p)) {
-        return Err(NodeError::invalid(
-            "CurveSkeleton: `mesh` has non-finite vertex positions",
-        ));
+        return Err(NodeError::invalid("`mesh` has non-finite vertex positions"));
     }
     if traj.positions.is_empty() {
-        return Err(NodeError::invalid(
-            "CurveSkeleton: input `trajectory` has no frames",
-        ));
+        return Err(NodeError::invalid("input `trajectory` has no frames"));
     }
     for (t, f) in traj.positions.iter().enumerate() {
         if f.len() != n {
             return Err(NodeError::invalid(format!(
-                "CurveSkeleton: trajectory frame {t} has {} positions but the mesh has {n} vertices",
+                "trajectory frame {t} has {} positions but the mesh has {n} vertices",
                 f.len()
             )));
         }
         if f.iter().any(|p| !finite(p)) {
             return Err(NodeError::invalid(format!(
-                "CurveSkeleton: trajectory frame {t} has non-finite positions"
+                "trajectory frame {t} has non-finite positions"
             )));
         }
     }
@@ -729,7 +721,7 @@ pub fn curve_skeleton(
     let (skel, mut labels) = component_skeletons(mesh, o);
     if skel.pos.is_empty() {
         return Err(NodeError::invalid(
-            "CurveSkeleton: no local separator found in any component of `mesh` (closed blob-like surface?)",
+            "no local separator found in any component of `mesh` (closed blob-like surface?)",
         ));
     }
     fill_labels(&mesh.positions, &mut labels);
@@ -780,7 +772,7 @@ pub fn curve_skeleton(
     let s = s.compact(&mut labels);
     if labels.iter().any(|&l| l as usize >= s.pos.len()) {
         return Err(NodeError::Other(
-            "CurveSkeleton: internal error, a vertex lost its skeleton node".into(),
+            "internal error, a vertex lost its skeleton node".into(),
         ));
     }
     Ok(CurveSkeleton {

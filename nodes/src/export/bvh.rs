@@ -108,7 +108,7 @@ pub fn bvh_text(m: &BvhMotion, order: EulerOrder) -> Result<String, NodeError> {
     let n = m.joints.len();
     if n == 0 || m.parents.len() != n {
         return Err(NodeError::invalid(format!(
-            "Export: BVH needs a joint tree ({} joints, {} parents)",
+            "BVH needs a joint tree ({} joints, {} parents)",
             n,
             m.parents.len()
         )));
@@ -116,30 +116,30 @@ pub fn bvh_text(m: &BvhMotion, order: EulerOrder) -> Result<String, NodeError> {
     let roots: Vec<usize> = (0..n).filter(|&j| m.parents[j].is_none()).collect();
     if roots.len() != 1 || topological_joints(m.parents).is_none() {
         return Err(NodeError::invalid(format!(
-            "Export: BVH needs a single-rooted joint tree (found {} roots)",
+            "BVH needs a single-rooted joint tree (found {} roots)",
             roots.len()
         )));
     }
     let frames = m.rotations.len();
     if frames == 0 {
-        return Err(NodeError::invalid("Export: BVH needs at least one frame"));
+        return Err(NodeError::invalid("BVH needs at least one frame"));
     }
     if !(m.fps.is_finite() && m.fps > 0.0) {
         return Err(NodeError::invalid(format!(
-            "Export: invalid frame rate {} for BVH",
+            "invalid frame rate {} for BVH",
             m.fps
         )));
     }
     if m.rotations.iter().any(|r| r.len() != n) || m.root_position.len() != frames {
         return Err(NodeError::invalid(
-            "Export: BVH rotations/positions do not match the joints and frames",
+            "BVH rotations/positions do not match the joints and frames",
         ));
     }
     if !m.offsets.is_empty()
         && (m.offsets.len() != frames || m.offsets.iter().any(|o| o.len() != n))
     {
         return Err(NodeError::invalid(
-            "Export: BVH joint offsets do not match the joints and frames",
+            "BVH joint offsets do not match the joints and frames",
         ));
     }
     let moved: Vec<bool> = (0..n)
@@ -257,12 +257,12 @@ pub fn skeleton_swing_rotations(sk: &MotionSkeleton) -> Result<Vec<Vec<Quat>>, N
     let n = sk.joints.len();
     if sk.parents.len() != n {
         return Err(NodeError::invalid(format!(
-            "Export: skeleton has {} parents for {n} joints",
+            "skeleton has {} parents for {n} joints",
             sk.parents.len()
         )));
     }
     let order = topological_joints(&sk.parents).ok_or_else(|| {
-        NodeError::invalid("Export: skeleton parents do not form a tree (cycle or bad index)")
+        NodeError::invalid("skeleton parents do not form a tree (cycle or bad index)")
     })?;
     sk.joint_positions
         .iter()
@@ -270,13 +270,13 @@ pub fn skeleton_swing_rotations(sk: &MotionSkeleton) -> Result<Vec<Vec<Quat>>, N
         .map(|(t, jp)| {
             if jp.len() != n {
                 return Err(NodeError::invalid(format!(
-                    "Export: skeleton frame {t} has {} joint positions for {n} joints",
+                    "skeleton frame {t} has {} joint positions for {n} joints",
                     jp.len()
                 )));
             }
             if jp.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
                 return Err(NodeError::invalid(format!(
-                    "Export: skeleton frame {t} has non-finite joint positions"
+                    "skeleton frame {t} has non-finite joint positions"
                 )));
             }
             let mut world = vec![Quat::identity(); n];
@@ -318,7 +318,7 @@ pub fn bvh_from_skeleton(sk: &MotionSkeleton, order: EulerOrder) -> Result<Strin
     let rotations = skeleton_swing_rotations(sk)?;
     let root = sk
         .root()
-        .ok_or_else(|| NodeError::invalid("Export: skeleton has no root joint"))?;
+        .ok_or_else(|| NodeError::invalid("skeleton has no root joint"))?;
     let root_position = sk.joint_positions.iter().map(|jp| jp[root]).collect();
     bvh_text(
         &BvhMotion {

@@ -113,7 +113,7 @@ pub fn validate_animation(anim: &Animation) -> Result<(), NodeError> {
     let rig = &anim.rig;
     let n = rig.joints.len();
     let nv = rig.mesh.positions.len();
-    let bad = |m: String| Err(NodeError::invalid(format!("Export: animation {m}")));
+    let bad = |m: String| Err(NodeError::invalid(format!("animation {m}")));
     if n == 0 {
         return bad("has a rig with no joints".into());
     }
@@ -329,7 +329,7 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
             )
         } else {
             return Err(NodeError::invalid(format!(
-                "Export: {skin_joints} joints exceed glTF's 65536-joint limit"
+                "{skin_joints} joints exceed glTF's 65536-joint limit"
             )));
         };
         let a = bin.accessor(
@@ -457,7 +457,7 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
         let times: Vec<f32> = (0..frames).map(|t| (t as f64 / anim.fps) as f32).collect();
         if times.windows(2).any(|w| w[1] <= w[0]) {
             return Err(NodeError::invalid(format!(
-                "Export: frame rate {} gives key times that are not increasing in f32",
+                "frame rate {} gives key times that are not increasing in f32",
                 anim.fps
             )));
         }
@@ -626,7 +626,7 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
         ..Default::default()
     };
     let json_bytes = json::serialize::to_vec(&root)
-        .map_err(|e| NodeError::Other(format!("Export: glTF JSON serialisation failed: {e}")))?;
+        .map_err(|e| NodeError::Other(format!("glTF JSON serialisation failed: {e}")))?;
     Ok(glb_container(&json_bytes, &bin.data))
 }
 

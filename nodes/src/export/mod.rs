@@ -40,7 +40,7 @@ t4d_runtime::params! {
 
 fn missing(param: &str, input: &str) -> NodeError {
     NodeError::invalid(format!(
-        "Export: param `{param}` is set but input `{input}` is not connected (connect it or set `{param}` to \"\")"
+        "param `{param}` is set but input `{input}` is not connected (connect it or set `{param}` to \"\")"
     ))
 }
 
@@ -59,7 +59,7 @@ pub fn export_files(
     if !p.bvh_path.as_os_str().is_empty() {
         let order = EulerOrder::parse(&p.bvh_order).ok_or_else(|| {
             NodeError::invalid(format!(
-                "Export: param `bvh_order` must be ZXY or XYZ, got {:?}",
+                "param `bvh_order` must be ZXY or XYZ, got {:?}",
                 p.bvh_order
             ))
         })?;
@@ -78,7 +78,7 @@ pub fn export_files(
         };
         if frames.is_empty() {
             return Err(NodeError::invalid(
-                "Export: param `obj_dir` is set but the input has no frames",
+                "param `obj_dir` is set but the input has no frames",
             ));
         }
         for (t, f) in frames.iter().enumerate() {
@@ -105,7 +105,7 @@ pub fn export_files(
                             .map(|&(b, w)| {
                                 s.bones.get(b as usize).map(|bn| (bn[1], w)).ok_or_else(|| {
                                     NodeError::invalid(format!(
-                                        "Export: skeleton weight names bone {b} of {}",
+                                        "skeleton weight names bone {b} of {}",
                                         s.bones.len()
                                     ))
                                 })
@@ -118,9 +118,7 @@ pub fn export_files(
             (None, None) => return Err(missing("skel_path", "animation` or `skeleton")),
         };
         if parents.len() != joints.len() {
-            return Err(NodeError::invalid(
-                "Export: joints and parents differ in length",
-            ));
+            return Err(NodeError::invalid("joints and parents differ in length"));
         }
         let order = skel::file_order(parents)?;
         out.push((
@@ -185,7 +183,7 @@ impl Node for Export {
             .collect();
         write_atomic_all(&staged).map_err(|e| {
             let names: Vec<String> = todo.iter().map(|(p, _)| p.display().to_string()).collect();
-            NodeError::invalid(format!("Export: writing {}: {e}", names.join(", ")))
+            NodeError::invalid(format!("writing {}: {e}", names.join(", ")))
         })?;
         let mut files = Files::default();
         for (path, bytes) in &todo {

@@ -20,13 +20,11 @@ pub fn obj_text(positions: &[V3], triangles: &[[u32; 3]]) -> Result<String, Node
         .find(|t| t.iter().any(|&i| i as usize >= n))
     {
         return Err(NodeError::invalid(format!(
-            "Export: OBJ triangle {t:?} indexes past {n} vertices"
+            "OBJ triangle {t:?} indexes past {n} vertices"
         )));
     }
     if positions.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
-        return Err(NodeError::invalid(
-            "Export: OBJ frame has non-finite positions",
-        ));
+        return Err(NodeError::invalid("OBJ frame has non-finite positions"));
     }
     let mut s = String::with_capacity(n * 32 + triangles.len() * 24);
     for p in positions {

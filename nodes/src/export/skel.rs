@@ -23,11 +23,11 @@ pub fn file_order(parents: &[Option<u32>]) -> Result<Vec<usize>, NodeError> {
     let roots = parents.iter().filter(|p| p.is_none()).count();
     if roots != 1 {
         return Err(NodeError::invalid(format!(
-            "Export: a .skel needs exactly one root joint, found {roots}"
+            "a .skel needs exactly one root joint, found {roots}"
         )));
     }
     topological_joints(parents)
-        .ok_or_else(|| NodeError::invalid("Export: joint parents do not form a tree"))
+        .ok_or_else(|| NodeError::invalid("joint parents do not form a tree"))
 }
 
 /// `.skel` text for joints in file order.
@@ -54,7 +54,7 @@ pub fn attachment_text(
     let n = parents.len();
     if n < 2 {
         return Err(NodeError::invalid(
-            "Export: an attachment file needs at least one bone (two joints)",
+            "an attachment file needs at least one bone (two joints)",
         ));
     }
     let mut pos = vec![0usize; n];
@@ -77,7 +77,7 @@ pub fn attachment_text(
             let j = j as usize;
             if j >= n || !w.is_finite() {
                 return Err(NodeError::invalid(format!(
-                    "Export: weight ({j}, {w}) of vertex {v} is invalid"
+                    "weight ({j}, {w}) of vertex {v} is invalid"
                 )));
             }
             let j = if j == root { root_child } else { j };

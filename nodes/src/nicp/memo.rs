@@ -23,7 +23,7 @@ struct FrameRecord {
 fn digest_of<T: Serialize>(v: &T) -> Result<Digest, NodeError> {
     bincode::serialize(v)
         .map(|b| Digest::of(&b))
-        .map_err(|e| NodeError::Other(format!("NICP: encoding for the cache key: {e}")))
+        .map_err(|e| NodeError::Other(format!("encoding for the cache key: {e}")))
 }
 
 /// What [`track_memo`] did.
@@ -136,7 +136,7 @@ pub fn track_memo(
                 }
                 let pr = problem
                     .as_ref()
-                    .ok_or_else(|| NodeError::Other("NICP: setup failed".into()))?;
+                    .ok_or_else(|| NodeError::Other("setup failed".into()))?;
                 let mut target = Target::new(cloud, camera_center, t, p.normal_search)?;
                 if p.w_free_space > 0.0
                     || p.occlusion_gate

@@ -142,7 +142,7 @@ pub fn extrapolate(t0: &NodeTransforms, t1: &NodeTransforms) -> Result<NodeTrans
                 .map(|r| r.into_inner())
                 .ok_or_else(|| {
                     NodeError::Other(format!(
-                        "NICP: the predicted rotation of graph node {k} is not finite"
+                        "the predicted rotation of graph node {k} is not finite"
                     ))
                 })
         })
@@ -166,7 +166,7 @@ pub fn extrapolate(t0: &NodeTransforms, t1: &NodeTransforms) -> Result<NodeTrans
 const NODE_VERSION: u32 = 6;
 
 fn err(msg: impl Into<String>) -> NodeError {
-    NodeError::invalid(format!("NICP: {}", msg.into()))
+    NodeError::invalid(msg.into())
 }
 
 fn finite(p: &V3) -> bool {

@@ -236,7 +236,7 @@ impl<'a> Problem<'a> {
             Default::default(),
             Default::default(),
         )
-        .map_err(|e| NodeError::Other(format!("NICP: symbolic Cholesky: {e:?}")))?;
+        .map_err(|e| NodeError::Other(format!("symbolic Cholesky: {e:?}")))?;
         let spacing = median_spacing(&samples);
         Ok(Problem {
             graph,
