@@ -386,8 +386,8 @@ pub fn load_animated_mesh_files(
         load_gltf_variant(path, clip, fps, frames, bone_scale)?
     };
     for (t, f) in raw.frames.iter().enumerate() {
-        crate::load_mesh::check_positions(f, &format!("frame {t}"))
-            .map_err(|m| NodeError::io(path, m))?;
+        crate::load_mesh::check_positions(f)
+            .map_err(|m| NodeError::io(path, format!("frame {t}: {m}")))?;
     }
     Ok((finish_sequence(&raw, fps, scale, weld), raw.files))
 }

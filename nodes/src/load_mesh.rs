@@ -25,9 +25,8 @@ pub fn sane_position(p: &V3) -> bool {
     p.iter().all(|c| c.is_finite() && c.abs() <= MAX_COORDINATE)
 }
 
-/// An error for the first vertex that is not [`sane_position`], if any (`what`, unless empty, starts the message, e.g.
-/// `frame 3`; the evaluator names the node).
-pub fn check_positions(positions: &[V3], what: &str) -> Result<(), String> {
+/// An error for the first vertex that is not [`sane_position`], if any (the caller adds which file or frame).
+pub fn check_positions(positions: &[V3]) -> Result<(), String> {
     match positions
         .iter()
         .enumerate()
@@ -42,13 +41,8 @@ pub fn check_positions(positions: &[V3], what: &str) -> Result<(), String> {
                     format!("{x:e}")
                 }
             };
-            let what = if what.is_empty() {
-                String::new()
-            } else {
-                format!("{what}: ")
-            };
             Err(format!(
-                "{what}vertex {i} at ({}, {}, {}) is not finite or beyond ±{MAX_COORDINATE:e}",
+                "vertex {i} at ({}, {}, {}) is not finite or beyond ±{MAX_COORDINATE:e}",
                 num(p.x),
                 num(p.y),
                 num(p.z)
@@ -266,7 +260,7 @@ pub fn read_mesh_file_recording(path: &Path, files: &mut Vec<PathBuf>) -> Result
             ))
         }
     };
-    check_positions(&mesh.positions, "").map_err(|m| NodeError::io(path, m))?;
+    check_positions(&mesh.positions).map_err(|m| NodeError::io(path, m))?;
     if mesh.positions.is_empty() || mesh.triangles.is_empty() {
         return Err(NodeError::io(path, "the mesh has no triangles"));
     }

@@ -8,7 +8,7 @@ use nalgebra::SymmetricEigen;
 use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
-use super::{err, validate_cloud, visibility, NicpParams, NodeTransforms, Problem};
+use super::{validate_cloud, visibility, NicpParams, NodeTransforms, Problem};
 use crate::types::{Camera, PointCloud, M3, V3};
 
 /// A frame's point cloud prepared for closest-point queries.
@@ -34,7 +34,7 @@ impl<'a> Target<'a> {
         validate_cloud(frame, cloud)?;
         let pts: Vec<[f64; 3]> = cloud.points.iter().map(|p| [p.x, p.y, p.z]).collect();
         let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&pts)
-            .map_err(|e| err(format!("kd-tree of frame {frame}: {e:?}")))?;
+            .map_err(|e| NodeError::invalid(format!("kd-tree of frame {frame}: {e:?}")))?;
         let (normals, oriented) = if cloud.normals.len() == cloud.points.len() {
             (cloud.normals.clone(), true)
         } else {
@@ -52,7 +52,7 @@ impl<'a> Target<'a> {
                 })
                 .collect();
             let t6 = ImmutableKdTree::new_from_slice(&pts6)
-                .map_err(|e| err(format!("6-D kd-tree of frame {frame}: {e:?}")))?;
+                .map_err(|e| NodeError::invalid(format!("6-D kd-tree of frame {frame}: {e:?}")))?;
             Some((t6, normal_search))
         } else {
             None

@@ -8,7 +8,7 @@ use t4d_runtime::{Digest, KeyHasher};
 
 use super::correspond::Corr;
 use super::{
-    err, extrapolate, validate_cloud, validate_inputs, NicpParams, NodeTransforms, Problem, Target,
+    extrapolate, validate_cloud, validate_inputs, NicpParams, NodeTransforms, Problem, Target,
     NODE_VERSION,
 };
 use crate::types::{DeformGraph, FrameStats, Mesh, PointClouds, Trajectory, V3};
@@ -68,7 +68,7 @@ pub fn track_memo(
 ) -> Result<(Trajectory, MemoReport), NodeError> {
     validate_inputs(mesh, graph)?;
     if clouds.frames.is_empty() {
-        return Err(err("no point-cloud frames"));
+        return Err(NodeError::invalid("no point-cloud frames"));
     }
     for (t, c) in clouds.frames.iter().enumerate() {
         validate_cloud(t, c)?;
@@ -77,7 +77,7 @@ pub fn track_memo(
         if v.is_finite() {
             Ok(())
         } else {
-            Err(err(format!("param `{name}` is not finite")))
+            Err(NodeError::invalid(format!("param `{name}` is not finite")))
         }
     };
     check("w_point", p.w_point)?;

@@ -165,10 +165,6 @@ pub fn extrapolate(t0: &NodeTransforms, t1: &NodeTransforms) -> Result<NodeTrans
 /// cooked from such frames still carries them.
 const NODE_VERSION: u32 = 6;
 
-fn err(msg: impl Into<String>) -> NodeError {
-    NodeError::invalid(msg.into())
-}
-
 fn finite(p: &V3) -> bool {
     p.iter().all(|c| c.is_finite())
 }
@@ -177,50 +173,52 @@ fn finite(p: &V3) -> bool {
 pub fn validate_inputs(mesh: &Mesh, graph: &DeformGraph) -> Result<(), NodeError> {
     let n = mesh.positions.len();
     if n == 0 {
-        return Err(err("the mesh has no vertices"));
+        return Err(NodeError::invalid("the mesh has no vertices"));
     }
     if let Some(i) = mesh.positions.iter().position(|p| !finite(p)) {
-        return Err(err(format!("mesh vertex {i} is not finite")));
+        return Err(NodeError::invalid(format!("mesh vertex {i} is not finite")));
     }
     let nn = graph.nodes.len();
     if nn == 0 {
-        return Err(err("the deformation graph has no nodes"));
+        return Err(NodeError::invalid("the deformation graph has no nodes"));
     }
     if !(graph.sigma.is_finite() && graph.sigma > 0.0) {
-        return Err(err(format!(
+        return Err(NodeError::invalid(format!(
             "the graph's node coverage σ = {} is not positive",
             graph.sigma
         )));
     }
     if let Some(i) = graph.nodes.iter().position(|p| !finite(p)) {
-        return Err(err(format!("graph node {i} is not finite")));
+        return Err(NodeError::invalid(format!("graph node {i} is not finite")));
     }
     if graph.vertex_weights.len() != n {
-        return Err(err(format!(
+        return Err(NodeError::invalid(format!(
             "graph/mesh size mismatch: the graph weights {} vertices, the mesh has {n}",
             graph.vertex_weights.len()
         )));
     }
     if graph.edges.len() != nn {
-        return Err(err(format!(
+        return Err(NodeError::invalid(format!(
             "the graph has {} edge lists for {nn} nodes",
             graph.edges.len()
         )));
     }
     for (v, w) in graph.vertex_weights.iter().enumerate() {
         if w.is_empty() {
-            return Err(err(format!("mesh vertex {v} has no node weights")));
+            return Err(NodeError::invalid(format!(
+                "mesh vertex {v} has no node weights"
+            )));
         }
         if w.iter()
             .any(|&(k, x)| k as usize >= nn || !x.is_finite() || x < 0.0)
         {
-            return Err(err(format!(
+            return Err(NodeError::invalid(format!(
                 "mesh vertex {v} has an invalid node weight (node ≥ {nn}, or a weight that is negative/NaN)"
             )));
         }
     }
     if !graph.links.is_empty() && graph.links.len() != nn {
-        return Err(err(format!(
+        return Err(NodeError::invalid(format!(
             "the graph has {} island link lists for {nn} nodes",
             graph.links.len()
         )));
@@ -230,7 +228,9 @@ pub fn validate_inputs(mesh: &Mesh, graph: &DeformGraph) -> Result<(), NodeError
             if e.iter()
                 .any(|&(o, x)| o as usize >= nn || o as usize == k || !x.is_finite() || x < 0.0)
             {
-                return Err(err(format!("graph node {k} has an invalid {what}")));
+                return Err(NodeError::invalid(format!(
+                    "graph node {k} has an invalid {what}"
+                )));
             }
         }
     }
@@ -239,23 +239,27 @@ pub fn validate_inputs(mesh: &Mesh, graph: &DeformGraph) -> Result<(), NodeError
 
 fn validate_cloud(t: usize, c: &PointCloud) -> Result<(), NodeError> {
     if c.points.is_empty() {
-        return Err(err(format!("point cloud of frame {t} is empty")));
+        return Err(NodeError::invalid(format!(
+            "point cloud of frame {t} is empty"
+        )));
     }
     if let Some(i) = c.points.iter().position(|p| !finite(p)) {
-        return Err(err(format!(
+        return Err(NodeError::invalid(format!(
             "point {i} of frame {t} is not finite ({:?})",
             c.points[i]
         )));
     }
     if !c.normals.is_empty() && c.normals.len() != c.points.len() {
-        return Err(err(format!(
+        return Err(NodeError::invalid(format!(
             "frame {t} has {} normals for {} points",
             c.normals.len(),
             c.points.len()
         )));
     }
     if let Some(i) = c.normals.iter().position(|p| !finite(p)) {
-        return Err(err(format!("normal {i} of frame {t} is not finite")));
+        return Err(NodeError::invalid(format!(
+            "normal {i} of frame {t} is not finite"
+        )));
     }
     Ok(())
 }
