@@ -13,12 +13,16 @@
 //! - **Transforms** ([`update_transforms`]): for every frame (in parallel) and bone in turn (Gauss–Seidel), the
 //!   weighted Kabsch solution for the residual q_i = v_i − Σ_{k≠j} w_ik M_k u_i, i.e. minimising
 //!   Σ_i ‖q_i − w_ij M_j u_i‖², plus Dem Bones' translation-affinity soft constraint (`trans_affine` 10, p-norm
-//!   `trans_affine_norm` 4: the bone also fits its core vertices, weighted by w^p).
+//!   `trans_affine_norm` 4: the bone also fits its core vertices, weighted by w^p). The weighted second moments
+//!   of the rest vertices per pair of bones do not depend on the frame, so they are summed once and every sweep
+//!   costs O(bone pairs) per frame instead of O(vertices).
 //! - **Weights** ([`update_weights`]): per vertex (in parallel) a small convex QP min ‖A x − b‖²/s + λ‖x − x̃‖²,
 //!   x ≥ 0, Σ x = 1 ([`simplex_qp`], an exact primal active-set method), where A's columns are the vertex moved
 //!   by each candidate bone over all frames, s = model size² · T, λ = `weights_smooth` (1e-4) and x̃ are the
 //!   weights after implicit Laplacian smoothing (I + L)⁻¹ w with Dem Bones' motion-aware edge weights
-//!   1 / RMS_t(‖v_i − v_j‖ − ‖u_i − u_j‖). Candidates: the vertex's dominant bone, its skeleton neighbours (bones
+//!   1 / RMS_t(‖v_i − v_j‖ − ‖u_i − u_j‖) (Chebyshev-accelerated Jacobi, [`smooth_dense`]). AᵀA comes from
+//!   per-bone-pair frame sums of the transforms (`weights::BoneGram`), Aᵀb is computed once per weights block.
+//!   Candidates: the vertex's dominant bone, its skeleton neighbours (bones
 //!   sharing a joint) and bones it already uses, ranked by x̃, at most `nnz`; if more than `max_influences`
 //!   come out non-zero, the largest are kept and the QP is solved again on them.
 //! - Stop after `iterations` (paper code: 5) or when the relative RMSE change stays below `tolerance` (1e-2) for
@@ -35,6 +39,7 @@
 //! nearest the vertex centroid ([`choose_root`]); the skeleton topology and bone indices are those of the input.
 //!
 //! [`simplex_qp`]: weights::simplex_qp
+//! [`smooth_dense`]: weights::smooth_dense
 
 pub mod motion;
 pub mod transforms;
@@ -47,7 +52,7 @@ use crate::skeleton::{
 };
 use crate::types::{CurveSkeleton, MotionSkeleton, SparseWeights, Trajectory, V3};
 use motion::{choose_root, joint_motion, joint_vertex_sets_from_curve};
-use transforms::{cluster_transforms, reconstruct, sequence_rmse, update_transforms, Rt};
+use transforms::{cluster_transforms, reconstruct, reconstruction_rmse, update_transforms, Rt};
 use weights::{bone_neighbours, normalise, smoothness_weights, update_weights};
 
 // ---------------------------------------------------------------------------------------------------------------
@@ -131,10 +136,7 @@ pub fn ssdr_with_laplacian(
     opt: &SsdrOptions,
     cancel: &dyn Fn() -> Result<(), NodeError>,
 ) -> Result<SsdrResult, NodeError> {
-    let mut hist = vec![sequence_rmse(
-        &reconstruct(rest, &weights, &transforms),
-        frames,
-    )];
+    let mut hist = vec![reconstruction_rmse(rest, &weights, &transforms, frames)];
     let mut patience = opt.patience.max(1);
     for _ in 0..opt.iterations {
         cancel()?;
@@ -149,7 +151,7 @@ pub fn ssdr_with_laplacian(
             n_bones,
             opt,
         );
-        let e = sequence_rmse(&reconstruct(rest, &weights, &transforms), frames);
+        let e = reconstruction_rmse(rest, &weights, &transforms, frames);
         let prev = *hist.last().unwrap_or(&e);
         hist.push(e);
         if prev <= 1e-300 || (prev - e).abs() / prev < opt.tolerance {
@@ -345,7 +347,7 @@ impl Node for Ssdr {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "SSDR",
-            1,
+            2,
             "Skeleton",
             "Skinning weights and bone transforms by SSDR (Dem Bones), then the skeleton motion (Eq. 10–14).",
         )

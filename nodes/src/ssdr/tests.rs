@@ -5,11 +5,13 @@
 use nalgebra::{DMatrix, DVector, Rotation3};
 use t4d_runtime::prelude::*;
 
-use super::transforms::{cluster_transforms, reconstruct, sequence_rmse, Rt};
-use super::weights::{bone_neighbours, simplex_qp};
+use super::transforms::{
+    cluster_transforms, reconstruct, reconstruction_rmse, sequence_rmse, update_transforms, Rt,
+};
+use super::weights::{bone_neighbours, simplex_qp, smooth_dense, BoneGram};
 use super::{refine_skeleton, ssdr, Ssdr, SsdrOptions};
 use crate::skeleton::{graph_components, knn_graph, validate_skeleton};
-use crate::types::{CurveSkeleton, MotionSkeleton, SparseWeights, Trajectory, V3};
+use crate::types::{CurveSkeleton, MotionSkeleton, SparseWeights, Trajectory, M3, V3};
 use synth::*;
 
 pub(crate) mod synth {
@@ -204,6 +206,201 @@ fn simplex_qp_matches_known_solutions() {
     );
 }
 
+/// The transforms block written the direct way (Dem Bones' sweep): every bone's Kabsch sums are taken over its
+/// member vertices in every sweep, against the residual left by the other bones. The reference for
+/// [`update_transforms`], which takes the same sums from frame-independent moments.
+fn update_transforms_by_vertices(
+    rest: &[V3],
+    frames: &[Vec<V3>],
+    weights: &SparseWeights,
+    transforms: &mut [Vec<Rt>],
+    n_bones: usize,
+    opt: &SsdrOptions,
+) {
+    let mut members: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n_bones];
+    for (i, w) in weights.iter().enumerate() {
+        for &(j, x) in w {
+            members[j as usize].push((i, x));
+        }
+    }
+    let p = opt.trans_affine_norm;
+    let affine: Vec<f64> = members
+        .iter()
+        .map(|m| {
+            let s1: f64 = m.iter().map(|x| x.1).sum();
+            let sp: f64 = m.iter().map(|x| x.1.powf(p)).sum();
+            if sp > 0.0 {
+                opt.trans_affine * s1 / sp
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    for (m, f) in transforms.iter_mut().zip(frames) {
+        let mut r: Vec<V3> = rest
+            .iter()
+            .zip(weights)
+            .map(|(u, w)| w.iter().map(|&(j, x)| x * m[j as usize].apply(u)).sum())
+            .collect();
+        for _ in 0..opt.trans_iters {
+            for j in 0..n_bones {
+                let old = m[j];
+                let (mut tl, mut tr, mut bl, mut br) = (M3::zeros(), V3::zeros(), V3::zeros(), 0.0);
+                for &(i, w) in &members[j] {
+                    let (u, c) = (&rest[i], affine[j] * w.powf(p));
+                    let q = f[i] - r[i] + w * old.apply(u);
+                    tl += w * q * u.transpose() + c * f[i] * u.transpose();
+                    tr += w * q + c * f[i];
+                    bl += (w * w + c) * u;
+                    br += w * w + c;
+                }
+                if br <= 1e-300 {
+                    continue;
+                }
+                let (a, b, c) = (tl / br, tr / br, bl / br);
+                let rot =
+                    crate::geom::rotation_from_covariance(&(a - b * c.transpose()).transpose());
+                m[j] = Rt {
+                    r: rot,
+                    t: b - rot * c,
+                };
+                for &(i, w) in &members[j] {
+                    r[i] += w * (m[j].apply(&rest[i]) - old.apply(&rest[i]));
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn moment_sweeps_match_vertex_sweeps() {
+    // Soft weights over three bones, noisy frames away from the origin (as a depth capture is), transforms
+    // started from the identity: both forms must give the same iterates.
+    let mut c = chain(3, 120, 6, 0.9);
+    let truth = chain_weights(&c, 0.3);
+    let shift = V3::new(0.4, -0.2, 2.5);
+    c.rest.iter_mut().for_each(|u| *u += shift);
+    let mut frames = skin(&c.rest, &truth, &c.transforms);
+    for (t, f) in frames.iter_mut().enumerate() {
+        for (i, v) in f.iter_mut().enumerate() {
+            let h = ((i * 7919 + t * 104_729) % 1000) as f64 / 1000.0 - 0.5;
+            *v += V3::new(h, -h * 0.7, h * 0.3) * 0.02;
+        }
+    }
+    for opt in [
+        SsdrOptions::default(),
+        SsdrOptions {
+            trans_affine: 0.0,
+            trans_iters: 3,
+            ..Default::default()
+        },
+    ] {
+        let mut fast = vec![vec![Rt::identity(); 3]; frames.len()];
+        let mut direct = fast.clone();
+        update_transforms(&c.rest, &frames, &truth, &mut fast, 3, &opt);
+        update_transforms_by_vertices(&c.rest, &frames, &truth, &mut direct, 3, &opt);
+        let mut worst: f64 = 0.0;
+        for (a, b) in fast.iter().flatten().zip(direct.iter().flatten()) {
+            worst = worst.max((a.r - b.r).amax()).max((a.t - b.t).amax());
+        }
+        assert!(worst < 1e-9, "moment and vertex sweeps differ by {worst:e}");
+        // And the sweep did something: the first frames bend, so the identity was not kept.
+        let moved = fast
+            .iter()
+            .flatten()
+            .any(|m| (m.r - M3::identity()).amax() > 1e-3);
+        assert!(moved);
+    }
+}
+
+#[test]
+fn bone_gram_gives_the_frame_sums_of_two_bones() {
+    // Four bones with different rotations and translations over five frames.
+    let frames: Vec<Vec<Rt>> = (0..5)
+        .map(|t| {
+            (0..4)
+                .map(|b| Rt {
+                    r: *Rotation3::from_euler_angles(
+                        0.3 * t as f64,
+                        0.2 * b as f64,
+                        -0.1 * (t + b) as f64,
+                    )
+                    .matrix(),
+                    t: V3::new(b as f64, 0.5 * t as f64, 2.0 - b as f64),
+                })
+                .collect()
+        })
+        .collect();
+    let g = BoneGram::new(&frames, 4);
+    let u = V3::new(0.3, -1.2, 2.5);
+    for a in 0..4 {
+        for b in 0..4 {
+            let direct: f64 = frames
+                .iter()
+                .map(|f| f[a].apply(&u).dot(&f[b].apply(&u)))
+                .sum();
+            let fast = g.get(a, b).quadratic(&u);
+            assert!(
+                (direct - fast).abs() < 1e-12 * direct.abs().max(1.0),
+                "({a}, {b}): {direct} vs {fast}"
+            );
+        }
+    }
+}
+
+#[test]
+fn chebyshev_smoothing_matches_the_direct_solve() {
+    // A ring of 24 vertices with chords, symmetric edge weights, row-normalised: P = D⁻¹W.
+    let n = 24;
+    let mut w_sym = DMatrix::<f64>::zeros(n, n);
+    for i in 0..n {
+        for d in [1, 5] {
+            let j = (i + d) % n;
+            let x = 0.5 + ((i * 7 + d * 3) % 5) as f64;
+            w_sym[(i, j)] = x;
+            w_sym[(j, i)] = x;
+        }
+    }
+    let lap: Vec<Vec<(u32, f64)>> = w_sym
+        .row_iter()
+        .map(|row| {
+            let s: f64 = row.sum();
+            (0..n)
+                .filter(|&j| row[j] > 0.0)
+                .map(|j| (j as u32, row[j] / s))
+                .collect()
+        })
+        .collect();
+    // Three bones; each vertex starts on one bone, so the smoothed weights spread along the ring.
+    let weights: Vec<Vec<f64>> = (0..n)
+        .map(|i| {
+            let mut r = vec![0.0; 3];
+            r[i * 3 / n] = 1.0;
+            r
+        })
+        .collect();
+    for step in [1.0, 4.0] {
+        let mut a = DMatrix::<f64>::identity(n, n) * (1.0 + step);
+        for (i, row) in lap.iter().enumerate() {
+            for &(j, p) in row {
+                a[(i, j as usize)] -= step * p;
+            }
+        }
+        let rhs = DMatrix::from_fn(n, 3, |i, b| weights[i][b]);
+        let exact = a.lu().solve(&rhs).unwrap();
+        let got = smooth_dense(&weights, &lap, step);
+        let mut worst: f64 = 0.0;
+        for i in 0..n {
+            for b in 0..3 {
+                worst = worst.max((got[i][b] - exact[(i, b)]).abs());
+            }
+        }
+        assert!(worst < 1e-4, "step {step}: worst error {worst}");
+        // The smoothing did something: a vertex next to a boundary between bones is mixed.
+        assert!(got[0][2] > 0.01, "step {step}: {:?}", got[0]);
+    }
+}
+
 #[test]
 fn ssdr_recovers_known_lbs_weights() {
     let mut c = chain(3, 150, 10, 0.8);
@@ -213,6 +410,11 @@ fn ssdr_recovers_known_lbs_weights() {
     let hard: SparseWeights = c.segment.iter().map(|&g| vec![(g, 1.0)]).collect();
     let m0 = cluster_transforms(&c.rest, &c.frames, &c.segment, 3, "test").unwrap();
     let e0 = sequence_rmse(&reconstruct(&c.rest, &hard, &m0), &c.frames);
+    let fused = reconstruction_rmse(&c.rest, &hard, &m0, &c.frames);
+    assert!(
+        e0 > 1e-3 && (fused - e0).abs() < 1e-12 * e0,
+        "{fused} vs {e0}"
+    );
     let bones = [[0u32, 1], [1, 2], [2, 3]];
     let nb = bone_neighbours(&bones);
     let run = |opt: &SsdrOptions| {

@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use super::transforms::Rt;
 use super::SsdrOptions;
 use crate::skeleton::model_size;
-use crate::types::{SparseWeights, V3};
+use crate::types::{SparseWeights, M3, V3};
 
 /// Row-normalised motion-aware smoothness weights over a graph (Dem Bones `computeSmoothSolver`):
 /// edge (i, j) weighs 1 / (RMS_t(‖v_i^t − v_j^t‖ − ‖u_i − u_j‖) + ε).
@@ -51,33 +51,50 @@ pub fn smoothness_weights(
         .collect()
 }
 
-/// Implicit Laplacian smoothing (I + step·(I − P))⁻¹ of dense per-vertex weights (`w[i][j]`), by Jacobi iterations
-/// (contraction factor step/(1+step), run to 1e-4), then clipped and renormalised per vertex.
+/// Implicit Laplacian smoothing (I + step·(I − P))⁻¹ of dense per-vertex weights (`w[i][j]`), then clipped and
+/// renormalised per vertex.
+///
+/// P is row-normalised from symmetric edge weights, so it is similar to a symmetric matrix with spectrum in
+/// [−1, 1] and the Jacobi map x ↦ (w + step·P x)/(1 + step) has real spectrum in [−ρ, ρ], ρ = step/(1 + step).
+/// Chebyshev semi-iteration on it (Golub & Varga 1961) shrinks the error by 1/T_k(1/ρ) after k sweeps, against
+/// ρ^k for plain Jacobi: 8 sweeps instead of 14 for the default step 1, both run to 1e-4.
 pub fn smooth_dense(w: &[Vec<f64>], lap: &[Vec<(u32, f64)>], step: f64) -> Vec<Vec<f64>> {
     let nb = w.first().map_or(0, Vec::len);
     let n = w.len();
     let flat: Vec<f64> = w.iter().flat_map(|r| r.iter().copied()).collect();
-    let mut x = flat.clone();
-    let mut next = vec![0.0; n * nb];
-    let rate = step / (1.0 + step);
-    let iters = if rate <= 0.0 || nb == 0 {
+    let rho = step / (1.0 + step);
+    let iters = if rho <= 0.0 || nb == 0 || !rho.is_finite() {
         0
     } else {
-        ((1e-4f64).ln() / rate.ln()).ceil().clamp(1.0, 100.0) as usize
+        // Smallest k with T_k(1/ρ) = cosh(k·acosh(1/ρ)) ≥ 1e4.
+        ((2e4f64).ln() / (1.0 / rho).acosh())
+            .ceil()
+            .clamp(1.0, 100.0) as usize
     };
-    for _ in 0..iters {
+    let mut prev = flat.clone();
+    let mut x = flat.clone();
+    let mut next = vec![0.0; n * nb];
+    let mut omega = 1.0;
+    for k in 0..iters {
+        omega = match k {
+            0 => 1.0,
+            1 => 1.0 / (1.0 - rho * rho / 2.0),
+            _ => 1.0 / (1.0 - rho * rho * omega / 4.0),
+        };
         next.par_chunks_mut(nb).enumerate().for_each(|(i, acc)| {
-            acc.copy_from_slice(&flat[i * nb..(i + 1) * nb]);
+            let row = i * nb..(i + 1) * nb;
+            acc.copy_from_slice(&flat[row.clone()]);
             for &(j, p) in &lap[i] {
                 let xj = &x[j as usize * nb..(j as usize + 1) * nb];
                 for (a, v) in acc.iter_mut().zip(xj) {
                     *a += step * p * v;
                 }
             }
-            for a in acc.iter_mut() {
-                *a /= 1.0 + step;
+            for (a, q) in acc.iter_mut().zip(&prev[row]) {
+                *a = q + omega * (*a / (1.0 + step) - q);
             }
         });
+        std::mem::swap(&mut prev, &mut x);
         std::mem::swap(&mut x, &mut next);
     }
     x.chunks(nb.max(1))
@@ -191,6 +208,59 @@ pub fn simplex_qp(q: &DMatrix<f64>, c: &DVector<f64>, x0: &DVector<f64>) -> DVec
     x
 }
 
+/// Σ_t over the frames of the products of two bones' transforms, so that Σ_t (M_a^t u)·(M_b^t u) =
+/// uᵀ G u + u·(h_ab + h_ba) + s costs O(1) per vertex instead of O(frames).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct PairGram {
+    /// Σ_t R_aᵀ R_b.
+    rr: M3,
+    /// Σ_t R_aᵀ t_b + R_bᵀ t_a.
+    rt: V3,
+    /// Σ_t t_a · t_b.
+    tt: f64,
+}
+
+impl PairGram {
+    pub(super) fn quadratic(&self, u: &V3) -> f64 {
+        u.dot(&(self.rr * u)) + u.dot(&self.rt) + self.tt
+    }
+}
+
+/// [`PairGram`] of every pair of bones a ≤ b (upper triangle, row-major).
+pub(super) struct BoneGram {
+    n: usize,
+    pairs: Vec<PairGram>,
+}
+
+impl BoneGram {
+    pub(super) fn new(transforms: &[Vec<Rt>], n: usize) -> Self {
+        let pairs = (0..n)
+            .into_par_iter()
+            .flat_map_iter(|a| (a..n).map(move |b| (a, b)))
+            .map(|(a, b)| {
+                let mut g = PairGram {
+                    rr: M3::zeros(),
+                    rt: V3::zeros(),
+                    tt: 0.0,
+                };
+                for f in transforms {
+                    let (ma, mb) = (&f[a], &f[b]);
+                    g.rr += ma.r.transpose() * mb.r;
+                    g.rt += ma.r.transpose() * mb.t + mb.r.transpose() * ma.t;
+                    g.tt += ma.t.dot(&mb.t);
+                }
+                g
+            })
+            .collect();
+        BoneGram { n, pairs }
+    }
+    pub(super) fn get(&self, a: usize, b: usize) -> &PairGram {
+        let (a, b) = if a <= b { (a, b) } else { (b, a) };
+        // Row r holds the n − r pairs (r, r..n).
+        &self.pairs[a * self.n - a * a.saturating_sub(1) / 2 + (b - a)]
+    }
+}
+
 /// Bones sharing a joint with each bone.
 pub fn bone_neighbours(bones: &[[u32; 2]]) -> Vec<Vec<u32>> {
     let mut out = vec![Vec::new(); bones.len()];
@@ -220,6 +290,10 @@ pub fn update_weights(
     let ms = model_size(rest).max(1e-12);
     let reg_scale = ms * ms * nf as f64;
     let lambda = opt.weights_smooth;
+    let gram = BoneGram::new(transforms, n_bones);
+    // c_a(i) = Σ_t (M_a^t u_i)·v_i^t costs O(frames) and does not change across the weights rounds: computed once
+    // per (vertex, candidate bone) and kept.
+    let mut c_cache: Vec<Vec<(usize, f64)>> = vec![Vec::new(); rest.len()];
     let mut w = weights.clone();
     for _ in 0..opt.weights_iters.max(1) {
         let dense: Vec<Vec<f64>> = w
@@ -235,9 +309,10 @@ pub fn update_weights(
             })
             .collect();
         let ws = smooth_dense(&dense, lap, opt.weights_smooth_step);
-        w = (0..rest.len())
-            .into_par_iter()
-            .map(|i| {
+        w = c_cache
+            .par_iter_mut()
+            .enumerate()
+            .map(|(i, c_known)| {
                 // Candidate bones.
                 let dom = w[i]
                     .first()
@@ -264,24 +339,31 @@ pub fn update_weights(
                     cand.insert(0, dom);
                 }
                 cand.truncate(opt.nnz.max(1));
+                let u = rest[i];
+                for &a in &cand {
+                    if !c_known.iter().any(|x| x.0 == a) {
+                        let v: f64 = transforms
+                            .iter()
+                            .zip(frames)
+                            .map(|(f, v)| f[a].apply(&u).dot(&v[i]))
+                            .sum();
+                        c_known.push((a, v));
+                    }
+                }
+                let c_of = |a: usize| c_known.iter().find(|x| x.0 == a).map_or(0.0, |x| x.1);
                 let solve = |cand: &[usize]| -> DVector<f64> {
                     let m = cand.len();
-                    // y[j][t] = M_j^t u_i.
-                    let y: Vec<Vec<V3>> = cand
-                        .iter()
-                        .map(|&j| transforms.iter().map(|f| f[j].apply(&rest[i])).collect())
-                        .collect();
+                    // Q_ab = Σ_t (M_a^t u)·(M_b^t u) from the bone-pair moments; c_a = Σ_t (M_a^t u)·v^t.
                     let mut q = DMatrix::zeros(m, m);
                     let mut c = DVector::zeros(m);
                     for a in 0..m {
                         for b in a..m {
-                            let v: f64 = (0..nf).map(|t| y[a][t].dot(&y[b][t])).sum();
+                            let v = gram.get(cand[a], cand[b]).quadratic(&u);
                             q[(a, b)] = v / reg_scale;
                             q[(b, a)] = v / reg_scale;
                         }
                         q[(a, a)] += lambda;
-                        let v: f64 = (0..nf).map(|t| y[a][t].dot(&frames[t][i])).sum();
-                        c[a] = v / reg_scale + lambda * ws[i][cand[a]];
+                        c[a] = c_of(cand[a]) / reg_scale + lambda * ws[i][cand[a]];
                     }
                     let x0 = DVector::from_iterator(
                         m,
