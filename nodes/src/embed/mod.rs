@@ -73,6 +73,7 @@ t4d_runtime::params! {
         placement: String = "registered".to_string(), "where the skeleton is put before the search: `bbox` = scaled to the medial structure's extent and centred on it; `registered` = where the registration put its rest vertices (scale and shift too; `bbox` when there is no registration)", choices(PLACEMENTS);
         captured_weights: f64 = 0.16, "target vertices within this fraction of the target's largest side of the registered captured surface take its SSDR weights (blended into bone heat's from half this distance to this distance; 0 = bone heat only; needs `register`)", range(0.0, 1.0);
         anchor_prior: f64 = 0.0, "weight of the anchor prior: squared distance of each placed joint from its registered position, per medial extent² (outside the budget; only with placement `registered`)", range(0.0, 100.0);
+        fill_dropped: bool = false, "joints the partial match left out are put back, each at its parent's position plus its oriented, scaled source bone (pulled to the nearest medial sample when that is outside the target), then refined with the others; false: they and their subtrees are left out of the rig";
     }
 }
 
@@ -165,6 +166,53 @@ fn mark_subtree(parents: &[Option<u32>], active: &mut [bool], root: usize) {
         active[j] = false;
         stack.extend(children[j].iter().copied());
     }
+}
+
+/// Puts back the joints a partial match left out (`fill_dropped`): parents first, each at its parent's placed
+/// position plus the bone of the given (oriented, scaled) skeleton; a joint that lands outside the target (or within
+/// a tenth of a cell of its surface) moves to the nearest medial sample. The continuous refinement then treats them
+/// like the others.
+fn fill_dropped(
+    o: &mut Oriented,
+    parents: &[Option<u32>],
+    df: &DistanceField,
+    medial: &[Sphere],
+) {
+    let n = parents.len();
+    if o.embedded.len() != n || medial.is_empty() {
+        return;
+    }
+    loop {
+        let mut changed = false;
+        for j in 0..n {
+            if o.active[j] {
+                continue;
+            }
+            let Some(pp) = parents[j].map(|q| q as usize) else {
+                continue;
+            };
+            if !o.active[pp] {
+                continue;
+            }
+            let mut x = o.embedded[pp] + (o.given[j] - o.given[pp]);
+            if df.eval(&x) < 0.1 * df.h {
+                let near = medial
+                    .iter()
+                    .map(|m| m.center)
+                    .min_by(|a, b| (a - x).norm_squared().total_cmp(&(b - x).norm_squared()));
+                if let Some(c) = near {
+                    x = c;
+                }
+            }
+            o.embedded[j] = x;
+            o.active[j] = true;
+            changed = true;
+        }
+        if !changed {
+            break;
+        }
+    }
+    o.count = o.active.iter().filter(|a| **a).count();
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -520,6 +568,9 @@ pub fn embed(
     );
 
     tick("discrete embedding");
+    if p.fill_dropped {
+        fill_dropped(&mut o, &skel.parents, &df, &samples);
+    }
     // 4. Refinement over the embedded joints.
     let act: Vec<usize> = (0..nj).filter(|&j| o.active[j]).collect();
     let bones: Vec<(usize, usize)> = act
@@ -919,6 +970,54 @@ mod tests {
         assert!(rig.embedded[..15].iter().all(|e| *e), "{:?}", rig.embedded);
         assert_eq!(rep.joints_embedded, 15);
         assert_eq!(rig.joints.len(), 15);
+        check_weights(&rig);
+    }
+
+    /// With `fill_dropped`, the limb the search leaves out is put back: every joint is in the rig, the dropped
+    /// ones inside the target (nothing is outside it there, so they go to the medial samples) and no further from
+    /// their parent than the source bone allows after refinement; the rest is placed as without it.
+    #[test]
+    fn fill_dropped_puts_the_extra_limb_back_inside() {
+        let mesh = quadruped(false);
+        let mut sk = quadruped_skeleton(false);
+        sk.joints.push(V3::new(-0.4, 0.9, 0.0));
+        sk.joints.push(V3::new(-0.4, 1.3, 0.0));
+        sk.parents.extend([Some(2), Some(15)]);
+        let base = EmbedParams {
+            yaw_search: false,
+            max_expansions: 20000,
+            budget: 0.35,
+            ..Default::default()
+        };
+        let (dropped, _) = embed(&sk, &mesh, &base).unwrap();
+        let p = EmbedParams {
+            fill_dropped: true,
+            ..base
+        };
+        let (rig, rep) = embed(&sk, &mesh, &p).unwrap();
+        assert!(rig.embedded.iter().all(|e| *e), "{:?}", rig.embedded);
+        assert_eq!(rep.joints_embedded, 17);
+        assert_eq!(rig.joints.len(), 17);
+        assert_eq!(rig.parents[15], Some(2));
+        assert_eq!(rig.parents[16], Some(15));
+        // Inside the quadruped's body or one of its legs (`quadruped`'s boxes, one voxel of slack).
+        let inside = |p: &V3| {
+            in_box(p, [-0.52, 0.38, -0.17], [0.52, 0.62, 0.17])
+                || [(-0.4, -0.1), (-0.4, 0.1), (0.4, -0.1), (0.4, 0.1)]
+                    .iter()
+                    .any(|&(x, z)| in_box(p, [x - 0.07, -0.02, z - 0.07], [x + 0.07, 0.47, z + 0.07]))
+        };
+        for j in [15, 16] {
+            let x = rig.joints[j];
+            assert!(inside(&x), "joint {j} at {x:?} is outside the target");
+            let b = (x - rig.joints[rig.parents[j].unwrap() as usize]).norm();
+            assert!(b < 0.6, "joint {j}: bone {b}");
+        }
+        // The joints the search placed move by the refinement only (all bones take part in it).
+        for j in 0..15 {
+            let d = (rig.joints[j] - dropped.joints[j]).norm();
+            assert!(d < 0.1, "joint {j} moved by {d}");
+        }
         check_weights(&rig);
     }
 
