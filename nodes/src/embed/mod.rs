@@ -172,12 +172,7 @@ fn mark_subtree(parents: &[Option<u32>], active: &mut [bool], root: usize) {
 /// position plus the bone of the given (oriented, scaled) skeleton; a joint that lands outside the target (or within
 /// a tenth of a cell of its surface) moves to the nearest medial sample. The continuous refinement then treats them
 /// like the others.
-fn fill_dropped(
-    o: &mut Oriented,
-    parents: &[Option<u32>],
-    df: &DistanceField,
-    medial: &[Sphere],
-) {
+fn fill_dropped(o: &mut Oriented, parents: &[Option<u32>], df: &DistanceField, medial: &[Sphere]) {
     let n = parents.len();
     if o.embedded.len() != n || medial.is_empty() {
         return;
@@ -1005,7 +1000,9 @@ mod tests {
             in_box(p, [-0.52, 0.38, -0.17], [0.52, 0.62, 0.17])
                 || [(-0.4, -0.1), (-0.4, 0.1), (0.4, -0.1), (0.4, 0.1)]
                     .iter()
-                    .any(|&(x, z)| in_box(p, [x - 0.07, -0.02, z - 0.07], [x + 0.07, 0.47, z + 0.07]))
+                    .any(|&(x, z)| {
+                        in_box(p, [x - 0.07, -0.02, z - 0.07], [x + 0.07, 0.47, z + 0.07])
+                    })
         };
         for j in [15, 16] {
             let x = rig.joints[j];
