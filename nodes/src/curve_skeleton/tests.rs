@@ -1,7 +1,10 @@
 // #[cfg(test)]: this whole file is test code (declared `#[cfg(test)] mod tests;` in its parent).
 //! Tests on synthetic articulated shapes (voxelised unions of capsules / tori, with known joints).
 
+use std::collections::HashMap;
+
 use super::local_separators::*;
+use super::skel::Skel;
 use super::*;
 
 /// Boundary surface of the voxels (size h) inside an implicit shape `inside`, within the box [lo, hi].

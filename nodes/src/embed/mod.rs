@@ -13,7 +13,11 @@
 //!    budget ([`astar`], §3.2). Partial
 //!    embedding (Transfer4D's fix): when no full match exists, the first compressed joint never matched is
 //!    dropped with its subtree and the search repeats until it succeeds. The variant with the most embedded
-//!    joints, then the lowest penalty, wins.
+//!    joints, then the lowest penalty, wins. With `fill_dropped` (default, Embed v14) the dropped joints are then
+//!    put back, parents first, at their parent's placed position plus their oriented, scaled source bone (moved to
+//!    the nearest medial sample when that lands outside the target), so the rig keeps every source joint; the
+//!    search drops joints mostly because it runs out of expansions, not because the limb has no place
+//!    (docs/quality.md, "Embed v14").
 //! 4. Degree-2 joints are reinserted by arc length and the joints refined continuously ([`refine`], §3.3).
 //! 5. Skinning weights by bone heat ([`crate::bone_heat`], §4).
 //!
@@ -73,7 +77,7 @@ t4d_runtime::params! {
         placement: String = "registered".to_string(), "where the skeleton is put before the search: `bbox` = scaled to the medial structure's extent and centred on it; `registered` = where the registration put its rest vertices (scale and shift too; `bbox` when there is no registration)", choices(PLACEMENTS);
         captured_weights: f64 = 0.16, "target vertices within this fraction of the target's largest side of the registered captured surface take its SSDR weights (blended into bone heat's from half this distance to this distance; 0 = bone heat only; needs `register`)", range(0.0, 1.0);
         anchor_prior: f64 = 0.0, "weight of the anchor prior: squared distance of each placed joint from its registered position, per medial extent² (outside the budget; only with placement `registered`)", range(0.0, 100.0);
-        fill_dropped: bool = false, "joints the partial match left out are put back, each at its parent's position plus its oriented, scaled source bone (pulled to the nearest medial sample when that is outside the target), then refined with the others; false: they and their subtrees are left out of the rig";
+        fill_dropped: bool = true, "joints the partial match left out are put back, each at its parent's position plus its oriented, scaled source bone (pulled to the nearest medial sample when that is outside the target), then refined with the others; false: they and their subtrees are left out of the rig";
     }
 }
 
@@ -661,7 +665,7 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            13,
+            14,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )
@@ -955,6 +959,7 @@ mod tests {
         let p = EmbedParams {
             yaw_search: false,
             max_expansions: 20000,
+            fill_dropped: false,
             // The vertical limb can only lie along the body (GlobalDot and Dot penalties ≈ 0.4): with a tighter
             // budget than the rest needs (≈ 0.13) it does not fit anywhere.
             budget: 0.35,
@@ -982,6 +987,7 @@ mod tests {
             yaw_search: false,
             max_expansions: 20000,
             budget: 0.35,
+            fill_dropped: false,
             ..Default::default()
         };
         let (dropped, _) = embed(&sk, &mesh, &base).unwrap();
