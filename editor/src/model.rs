@@ -1323,7 +1323,9 @@ impl EditorModel {
             .map(|n| n.type_name.clone())
             .ok_or_else(|| format!("no node `{id}`"))?;
         self.record(&format!("swap:{id}"));
-        self.graph.set_type(&self.registry, id, type_name)?;
+        self.graph
+            .set_type(&self.registry, id, type_name)
+            .map_err(|e| e.to_string())?;
         self.edited(true);
         self.message = Some((format!("`{id}`: {old} → {type_name}"), false));
         Ok(())

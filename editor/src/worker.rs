@@ -170,7 +170,10 @@ fn load_outputs(ev: &Evaluator, mut res: EvalResult) -> EvalResult {
                     n.outputs.insert(port, v);
                 }
             }
-            Err(message) => ev.events().emit(Event::Warning { node: id, message }),
+            Err(e) => ev.events().emit(Event::Warning {
+                node: id,
+                message: e.to_string(),
+            }),
         }
     }
     res

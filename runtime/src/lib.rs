@@ -17,14 +17,16 @@ pub mod port;
 pub mod registry;
 pub mod watch;
 
-pub use cache::{sweep_temps, write_atomic, write_atomic_all, Cache};
+pub use cache::{sweep_temps, write_atomic, write_atomic_all, Cache, CacheError};
 pub use digest::{Digest, KeyHasher};
 pub use eval::{file_state, EvalResult, Evaluator, NodeResult, NodeStatus, MAX_FOLDER_FILES};
 pub use events::{CacheLevel, Event, EventLog, EventSink};
-pub use graph::{Graph, GraphError, GraphErrors, NodeDecl, PortRef, Wire};
+pub use graph::{EditError, Graph, GraphError, GraphErrors, NodeDecl, PortRef, Wire};
 pub use group::{is_group_type, Flat, FlatGroup, GroupDef, Interface, GROUP_PREFIX};
 pub use node::{CancelToken, CookCtx, Inputs, Node, NodeError, NodeInfo, Outputs, PortSpec};
-pub use params::{NoParams, ParamKind, ParamMap, ParamSpec, ParamType, ParamValue, Params};
+pub use params::{
+    NoParams, ParamError, ParamKind, ParamMap, ParamSpec, ParamType, ParamValue, Params,
+};
 pub use port::{Files, OutputMeta, PortType, PortValue, Scalar, Value};
 pub use registry::Registry;
 

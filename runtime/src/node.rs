@@ -273,7 +273,7 @@ impl CookCtx {
     /// The typed params (defaults filled in; paths already resolved against the graph file's folder). The error
     /// names the param; the caller names the node.
     pub fn params<P: Params>(&self) -> Result<P, NodeError> {
-        P::from_map(&self.params).map_err(NodeError::invalid)
+        P::from_map(&self.params).map_err(|e| NodeError::invalid(e.to_string()))
     }
 
     /// Report progress in [0, 1] with a short message.

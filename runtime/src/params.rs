@@ -5,6 +5,42 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::path::PathBuf;
 
+/// Why a param value was refused: by its spec ([`ParamSpec::check`]), as a command-line string
+/// ([`ParamSpec::parse_cli`]), or by a params struct's field ([`Params::from_map`]).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    #[error("{value:?} is not one of {choices:?}")]
+    NotAChoice {
+        value: String,
+        choices: &'static [&'static str],
+    },
+    #[error("expected {expected}, got {got}")]
+    WrongKind {
+        expected: ParamKind,
+        got: ParamValue,
+    },
+    #[error("NaN is not allowed")]
+    NaN,
+    #[error("{0} is not a finite number (a literal beyond ±1.8e308 reads as infinite)")]
+    Infinite(f64),
+    #[error("{value} is below the minimum {min}")]
+    BelowMin { value: f64, min: f64 },
+    #[error("{value} is above the maximum {max}")]
+    AboveMax { value: f64, max: f64 },
+    #[error("expected true or false, got {0:?}")]
+    NotABool(String),
+    #[error("expected an integer, got {0:?}")]
+    NotAnInteger(String),
+    #[error("expected a number, got {0:?}")]
+    NotANumber(String),
+    /// A value of the param's kind that its field's type cannot hold (a negative count).
+    #[error("param `{param}`: cannot use {value} here")]
+    Unusable {
+        param: &'static str,
+        value: ParamValue,
+    },
+}
+
 /// The type of a parameter.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub enum ParamKind {
@@ -133,7 +169,7 @@ impl ParamSpec {
     }
 
     /// Check a value against this spec, converting ints to floats where a float is expected.
-    pub fn check(&self, v: ParamValue) -> Result<ParamValue, String> {
+    pub fn check(&self, v: ParamValue) -> Result<ParamValue, ParamError> {
         let v = match (self.kind, v) {
             (ParamKind::Bool, v @ ParamValue::Bool(_)) => v,
             (ParamKind::Int, v @ ParamValue::Int(_)) => v,
@@ -147,28 +183,29 @@ impl ParamSpec {
                 if self.choices.contains(&s.as_str()) {
                     ParamValue::Str(s)
                 } else {
-                    return Err(format!("{s:?} is not one of {:?}", self.choices));
+                    return Err(ParamError::NotAChoice {
+                        value: s,
+                        choices: self.choices,
+                    });
                 }
             }
-            (k, v) => return Err(format!("expected {k}, got {v}")),
+            (expected, got) => return Err(ParamError::WrongKind { expected, got }),
         };
         if let Some(x) = v.as_f64() {
             if x.is_nan() {
-                return Err("NaN is not allowed".into());
+                return Err(ParamError::NaN);
             }
             if x.is_infinite() {
-                return Err(format!(
-                    "{x} is not a finite number (a literal beyond ±1.8e308 reads as infinite)"
-                ));
+                return Err(ParamError::Infinite(x));
             }
             if let Some(min) = self.min {
                 if x < min {
-                    return Err(format!("{x} is below the minimum {min}"));
+                    return Err(ParamError::BelowMin { value: x, min });
                 }
             }
             if let Some(max) = self.max {
                 if x > max {
-                    return Err(format!("{x} is above the maximum {max}"));
+                    return Err(ParamError::AboveMax { value: x, max });
                 }
             }
         }
@@ -176,22 +213,22 @@ impl ParamSpec {
     }
 
     /// Parse a command-line string (`--set id.param=VALUE`) by this parameter's type. Strings need no quotes.
-    pub fn parse_cli(&self, s: &str) -> Result<ParamValue, String> {
+    pub fn parse_cli(&self, s: &str) -> Result<ParamValue, ParamError> {
         let v = match self.kind {
             ParamKind::Bool => match s {
                 "true" | "1" | "yes" | "on" => ParamValue::Bool(true),
                 "false" | "0" | "no" | "off" => ParamValue::Bool(false),
-                _ => return Err(format!("expected true or false, got {s:?}")),
+                _ => return Err(ParamError::NotABool(s.to_string())),
             },
             ParamKind::Int => ParamValue::Int(
                 s.trim()
                     .parse()
-                    .map_err(|_| format!("expected an integer, got {s:?}"))?,
+                    .map_err(|_| ParamError::NotAnInteger(s.to_string()))?,
             ),
             ParamKind::Float => ParamValue::Float(
                 s.trim()
                     .parse()
-                    .map_err(|_| format!("expected a number, got {s:?}"))?,
+                    .map_err(|_| ParamError::NotANumber(s.to_string()))?,
             ),
             _ => {
                 let t = s.trim();
@@ -285,7 +322,7 @@ impl ParamType for PathBuf {
 /// A params struct: defaults, metadata, and conversion from a resolved [`ParamMap`].
 pub trait Params: Default + Sized {
     fn specs() -> Vec<ParamSpec>;
-    fn from_map(map: &ParamMap) -> Result<Self, String>;
+    fn from_map(map: &ParamMap) -> Result<Self, ParamError>;
     /// Every param's value by name (the inverse of [`Params::from_map`]; hash it to key on all params).
     fn to_map(&self) -> ParamMap;
 }
@@ -298,7 +335,7 @@ impl Params for NoParams {
     fn specs() -> Vec<ParamSpec> {
         Vec::new()
     }
-    fn from_map(_: &ParamMap) -> Result<Self, String> {
+    fn from_map(_: &ParamMap) -> Result<Self, ParamError> {
         Ok(NoParams)
     }
     fn to_map(&self) -> ParamMap {
@@ -358,13 +395,18 @@ macro_rules! params {
                     ) $( .$key($($arg),*) )*
                 ),*]
             }
-            fn from_map(map: &$crate::params::ParamMap) -> Result<Self, String> {
+            fn from_map(
+                map: &$crate::params::ParamMap,
+            ) -> Result<Self, $crate::params::ParamError> {
                 #[allow(unused_mut)]
                 let mut p = Self::default();
                 $(
                     if let Some(v) = map.get(stringify!($field)) {
                         p.$field = <$ty as $crate::params::ParamType>::from_param(v)
-                            .ok_or_else(|| format!("param `{}`: cannot use {} here", stringify!($field), v))?;
+                            .ok_or_else(|| $crate::params::ParamError::Unusable {
+                                param: stringify!($field),
+                                value: v.clone(),
+                            })?;
                     }
                 )*
                 Ok(p)

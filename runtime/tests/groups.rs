@@ -297,7 +297,10 @@ fn the_command_line_swaps_a_group_and_sets_inner_params() {
     assert_eq!(v(&e.evaluate(&g, &[]).unwrap(), "d"), 0.25 + 3.0 + 10.0);
     g.set_param_cli(&reg, "g/b.max=0.5", cwd).unwrap();
     assert_eq!(v(&e.evaluate(&g, &[]).unwrap(), "d"), 0.5 + 3.0 + 10.0);
-    let err = g.set_param_cli(&reg, "g.b.maxx=1", cwd).unwrap_err();
+    let err = g
+        .set_param_cli(&reg, "g.b.maxx=1", cwd)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("has no param `b.maxx`"), "{err}");
     // The swap candidates of `g` include the other group; its short name resolves to it.
     assert!(g
@@ -310,7 +313,8 @@ fn the_command_line_swaps_a_group_and_sets_inner_params() {
     assert_eq!(v(&e.evaluate(&g, &[]).unwrap(), "d"), 1.0 + 100.0 + 10.0);
     let err = g
         .set_param_cli(&reg, "g.type=group:missing.ron", cwd)
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("not found"), "{err}");
     assert_eq!(g.nodes["g"].type_name, "group:plus.ron");
     // Saving keeps the group node (and the interface of a group file round-trips).

@@ -3,7 +3,7 @@
 use std::sync::Arc;
 
 use super::entry::{read_entry, write_entry, KIND_BLOB};
-use super::{Cache, DiskMiss};
+use super::{Cache, CacheError, DiskMiss};
 use crate::digest::Digest;
 
 impl Cache {
@@ -29,13 +29,13 @@ impl Cache {
     }
 
     /// Store a node-managed blob in memory and on disk; a disk error is returned (the memory copy stays).
-    pub fn put_blob(&self, key: &Digest, bytes: &[u8]) -> Result<(), String> {
+    pub fn put_blob(&self, key: &Digest, bytes: &[u8]) -> Result<(), CacheError> {
         if let Ok(mut m) = self.blobs.lock() {
             m.insert(*key, Arc::new(bytes.to_vec()));
         }
         match self.entry_path(key) {
             Some(path) => write_entry(&path, KIND_BLOB, key, "blob", 0, bytes, &[])
-                .map_err(|e| format!("{}: {e}", path.display())),
+                .map_err(|error| CacheError::Write { path, error }),
             None => Ok(()),
         }
     }

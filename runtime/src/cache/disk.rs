@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use super::entry::{open_entry, write_entry, KIND_OUTPUTS, LEGACY_FORMAT};
-use super::{Cache, DiskMiss, Entry, Manifest};
+use super::{Cache, CacheError, DiskMiss, Entry, Manifest};
 use crate::digest::Digest;
 use crate::port::{OutputMeta, PortType, Value};
 use crate::registry::Registry;
@@ -55,7 +55,7 @@ impl Cache {
     }
 
     /// Whether a folder can hold the disk cache: created if absent, and a probe file written and removed.
-    pub fn check_disk(&self) -> Result<(), String> {
+    pub fn check_disk(&self) -> Result<(), CacheError> {
         let Some(dir) = &self.disk else {
             return Ok(());
         };
@@ -63,7 +63,10 @@ impl Cache {
         fs::create_dir_all(dir)
             .and_then(|_| fs::write(&probe, b"t4d"))
             .and_then(|_| fs::remove_file(&probe))
-            .map_err(|e| format!("cache folder {}: {e}", dir.display()))
+            .map_err(|error| CacheError::Folder {
+                dir: dir.clone(),
+                error,
+            })
     }
 
     /// Counts a failed disk write; true for the first one (so that it is reported once, not per node).
@@ -84,7 +87,7 @@ impl Cache {
         outputs: &[(String, OutputMeta, &[u8])],
         written: &[(PathBuf, Digest)],
         read: &[(PathBuf, Digest)],
-    ) -> Result<(), String> {
+    ) -> Result<(), CacheError> {
         let Some(path) = self.entry_path(key) else {
             return Ok(());
         };
@@ -97,7 +100,10 @@ impl Cache {
                 digest: meta.digest,
                 summary: meta.summary.to_string(),
                 details: match &meta.details {
-                    Some(d) => Some(serde_json::to_string(d.as_ref()).map_err(|e| e.to_string())?),
+                    Some(d) => Some(
+                        serde_json::to_string(d.as_ref())
+                            .map_err(|e| CacheError::Encode(e.to_string()))?,
+                    ),
                     None => None,
                 },
                 offset,
@@ -115,7 +121,8 @@ impl Cache {
             written: paths(written),
             read: paths(read),
         };
-        let section = bincode::serialize(&manifest).map_err(|e| e.to_string())?;
+        let section =
+            bincode::serialize(&manifest).map_err(|e| CacheError::Encode(e.to_string()))?;
         let data: Vec<&[u8]> = outputs.iter().map(|(_, _, b)| *b).collect();
         write_entry(
             &path,
@@ -126,7 +133,7 @@ impl Cache {
             &section,
             &data,
         )
-        .map_err(|e| format!("{}: {e}", path.display()))
+        .map_err(|error| CacheError::Write { path, error })
     }
 
     /// Read a node entry's manifest (not its data): enough for a cache hit. An entry of the older format is

@@ -87,6 +87,23 @@ pub enum DiskMiss {
     Legacy(Vec<u8>),
 }
 
+/// Why the disk cache could not be written (the memory cache still holds the result).
+#[derive(Debug, thiserror::Error)]
+pub enum CacheError {
+    /// The cache folder cannot be created or written ([`Cache::check_disk`]).
+    #[error("cache folder {}: {error}", dir.display())]
+    Folder { dir: PathBuf, error: std::io::Error },
+    /// An entry could not be written.
+    #[error("{}: {error}", path.display())]
+    Write {
+        path: PathBuf,
+        error: std::io::Error,
+    },
+    /// A manifest could not be encoded.
+    #[error("{0}")]
+    Encode(String),
+}
+
 /// The cache shared by evaluations (and by the editor's re-evaluations).
 pub struct Cache {
     memory: Mutex<HashMap<Digest, Entry>>,

@@ -12,7 +12,20 @@ use crate::digest::Digest;
 use crate::events::Event;
 use crate::node::{CookCtx, Inputs, Node, NodeError, NodeInfo, Outputs};
 use crate::params::ParamMap;
-use crate::port::Value;
+use crate::port::{PortType, Value};
+
+/// A cook's outputs that are not what its node declared (a bug in the node).
+#[derive(Debug, thiserror::Error)]
+enum OutputError {
+    #[error("internal: node did not produce output `{0}`")]
+    Missing(&'static str),
+    #[error("internal: output `{port}` is {got} but declared {declared}")]
+    WrongType {
+        port: &'static str,
+        got: PortType,
+        declared: PortType,
+    },
+}
 
 impl Evaluator {
     /// Run a node's cook, check its outputs against its declaration, and store them in both caches.
@@ -81,29 +94,23 @@ impl Evaluator {
             }
         };
         if let Err(error) = check_outputs(info, &outs) {
-            return fail(error);
+            return fail(error.to_string());
         }
         self.store(pass, info, &ctx, &outs, ms)
     }
 }
 
 /// Whether a cook produced every declared output, each of its declared type.
-fn check_outputs(info: &NodeInfo, outs: &Outputs) -> Result<(), String> {
+fn check_outputs(info: &NodeInfo, outs: &Outputs) -> Result<(), OutputError> {
     for o in &info.outputs {
         match outs.values.get(o.name) {
-            None => {
-                return Err(format!(
-                    "internal: node did not produce output `{}`",
-                    o.name
-                ))
-            }
+            None => return Err(OutputError::Missing(o.name)),
             Some((v, _)) if v.port_type() != o.ty => {
-                return Err(format!(
-                    "internal: output `{}` is {} but declared {}",
-                    o.name,
-                    v.port_type(),
-                    o.ty
-                ))
+                return Err(OutputError::WrongType {
+                    port: o.name,
+                    got: v.port_type(),
+                    declared: o.ty,
+                })
             }
             _ => {}
         }

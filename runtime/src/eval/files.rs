@@ -11,6 +11,14 @@ use crate::events::Event;
 use crate::graph::Graph;
 use crate::params::{ParamKind, ParamValue};
 
+/// A folder param that holds more than [`MAX_FOLDER_FILES`] files, so its digest is refused (`dir` is the
+/// folder where the count went over).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("folder {} holds more than {MAX_FOLDER_FILES} files; point the param at the capture itself", dir.display())]
+pub struct TooManyFiles {
+    pub dir: PathBuf,
+}
+
 impl Evaluator {
     /// Remove the temporaries that killed runs left in the cache folder and in the graph's output folders (only
     /// our own `.<name>.tmp<pid>-<n>@<host>` pattern, only of dead writers), once per folder and evaluator.
@@ -69,7 +77,7 @@ impl Evaluator {
     /// Content digest of a file, or of a folder (relative names and contents of every file, recursively;
     /// symbolic links to folders already visited are not followed again; at most [`MAX_FOLDER_FILES`] files).
     /// Memoised by (mtime, size) per file.
-    pub fn path_digest(&self, path: &Path) -> Result<Digest, String> {
+    pub fn path_digest(&self, path: &Path) -> Result<Digest, TooManyFiles> {
         let mut h = KeyHasher::new();
         if path.is_dir() {
             let mut files = Vec::new();
@@ -139,7 +147,7 @@ fn collect_files(
     dir: &Path,
     out: &mut Vec<PathBuf>,
     visited: &mut BTreeSet<PathBuf>,
-) -> Result<(), String> {
+) -> Result<(), TooManyFiles> {
     let real = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
     if !visited.insert(real) {
         return Ok(());
@@ -160,10 +168,9 @@ fn collect_files(
         } else {
             out.push(p);
             if out.len() > MAX_FOLDER_FILES {
-                return Err(format!(
-                    "folder {} holds more than {MAX_FOLDER_FILES} files; point the param at the capture itself",
-                    dir.display()
-                ));
+                return Err(TooManyFiles {
+                    dir: dir.to_path_buf(),
+                });
             }
         }
     }

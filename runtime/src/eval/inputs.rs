@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
 
 use super::schedule::Pass;
-use super::{Evaluator, NodeStatus};
+use super::{Evaluator, LoadError, NodeStatus};
 use crate::digest::Digest;
 use crate::events::Event;
 use crate::port::{OutputMeta, Value};
@@ -116,10 +116,8 @@ impl Evaluator {
 
     /// The data of an upstream output that a disk hit left on disk: from the memory cache, else decoded from its
     /// entry (checked against its digest). Err when it cannot be read.
-    fn load_upstream(&self, i: &InputRef) -> Result<Value, String> {
-        let key = i
-            .from_key
-            .ok_or_else(|| format!("`{}` has no cache key", i.from))?;
+    fn load_upstream(&self, i: &InputRef) -> Result<Value, LoadError> {
+        let key = i.from_key.ok_or_else(|| LoadError::NoKey(i.from.clone()))?;
         self.load_by_key(&i.from, &i.from_type, key, &i.from_port)
     }
 }

@@ -4,6 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use super::files::TooManyFiles;
 use super::inputs::InputRef;
 use super::schedule::Pass;
 use super::Evaluator;
@@ -11,6 +12,14 @@ use crate::digest::{Digest, KeyHasher};
 use crate::graph::NodeDecl;
 use crate::node::NodeInfo;
 use crate::params::{ParamKind, ParamMap, ParamValue};
+
+/// Why a node's key could not be made: an input path param whose content cannot be hashed.
+#[derive(Debug, thiserror::Error)]
+#[error("param `{param}`: {error}")]
+pub(super) struct KeyError {
+    param: &'static str,
+    error: TooManyFiles,
+}
 
 impl Evaluator {
     /// Resolve params (defaults + overrides; paths against the graph folder) and hash the cache key: type,
@@ -21,7 +30,7 @@ impl Evaluator {
         decl: &NodeDecl,
         info: &NodeInfo,
         ins: &BTreeMap<String, InputRef>,
-    ) -> Result<(Digest, ParamMap), String> {
+    ) -> Result<(Digest, ParamMap), KeyError> {
         let mut params = ParamMap::new();
         let mut h = KeyHasher::new();
         h.str(info.type_name)
@@ -33,7 +42,7 @@ impl Evaluator {
                     .unwrap_or(Digest([0; 32])),
             )
             .u64(decl.bypass as u64);
-        let mut key_error: Option<String> = None;
+        let mut key_error: Option<KeyError> = None;
         for spec in &info.params {
             let mut v = decl
                 .params
@@ -55,8 +64,11 @@ impl Evaluator {
                         Ok(d) => {
                             h.str("content").digest(&d);
                         }
-                        Err(e) => {
-                            key_error.get_or_insert(format!("param `{}`: {e}", spec.name));
+                        Err(error) => {
+                            key_error.get_or_insert(KeyError {
+                                param: spec.name,
+                                error,
+                            });
                         }
                     }
                     h.str(path_kind(&p)).str(&extension_of(&p));

@@ -11,6 +11,39 @@ use crate::events::{CacheLevel, Event};
 use crate::node::NodeInfo;
 use crate::port::{OutputMeta, Value};
 
+/// Why the data of an output could not be had: one a disk hit left on disk ([`Evaluator::value`], and the
+/// input of a node that must cook).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum LoadError {
+    #[error("unknown node type `{0}`")]
+    UnknownType(String),
+    #[error("the entry is gone")]
+    Gone,
+    /// The entry is corrupt (why).
+    #[error("{0}")]
+    Corrupt(String),
+    /// The upstream node (id) of an input has no key.
+    #[error("`{0}` has no cache key")]
+    NoKey(String),
+    #[error("node `{0}` was not evaluated")]
+    NotEvaluated(String),
+    #[error("node `{0}` did not succeed")]
+    Failed(String),
+    #[error("node `{node}` has no output `{port}`")]
+    NoOutput { node: String, port: String },
+    #[error("node `{0}` has no cache key")]
+    NodeNoKey(String),
+    /// The output's entry could not be read.
+    #[error("node `{node}`, output `{port}`: {error}; evaluate again")]
+    Unreadable {
+        node: String,
+        port: String,
+        error: Box<LoadError>,
+    },
+    #[error("output `{port}` of `{node}`: group outputs nest too deeply")]
+    TooDeep { node: String, port: String },
+}
+
 impl Evaluator {
     /// A hit, reported: `outputs` are those loaded.
     pub(super) fn cache_hit(
@@ -138,20 +171,20 @@ impl Evaluator {
         type_name: &str,
         key: Digest,
         port: &str,
-    ) -> Result<Value, String> {
+    ) -> Result<Value, LoadError> {
         if let Some(v) = self.cache.get_memory_output(&key, port) {
             return Ok(v);
         }
         let info = self
             .registry
             .info(type_name)
-            .ok_or_else(|| format!("unknown node type `{type_name}`"))?;
+            .ok_or_else(|| LoadError::UnknownType(type_name.to_string()))?;
         let v = self
             .cache
             .load_output(&key, info.type_name, info.version, port, &self.registry)
             .map_err(|e| match e {
-                DiskMiss::Absent | DiskMiss::Legacy(_) => "the entry is gone".to_string(),
-                DiskMiss::Corrupt(why) => why,
+                DiskMiss::Absent | DiskMiss::Legacy(_) => LoadError::Gone,
+                DiskMiss::Corrupt(why) => LoadError::Corrupt(why),
             })?;
         self.events.emit(Event::Loaded {
             node: node.to_string(),

@@ -46,7 +46,8 @@ use crate::node::CancelToken;
 use crate::port::{OutputMeta, Value};
 use crate::registry::Registry;
 
-pub use files::{file_state, MAX_FOLDER_FILES};
+pub use files::{file_state, TooManyFiles, MAX_FOLDER_FILES};
+pub use lookup::LoadError;
 
 use groups::group_result;
 
@@ -316,13 +317,13 @@ impl Evaluator {
 
     /// The data of one output of an evaluated node: the loaded value, else read from the cache (a disk hit keeps
     /// its outputs on disk until they are needed). Follows a group's outputs to its members.
-    pub fn value(&self, res: &EvalResult, node: &str, port: &str) -> Result<Value, String> {
+    pub fn value(&self, res: &EvalResult, node: &str, port: &str) -> Result<Value, LoadError> {
         let (mut node, mut port) = (node.to_string(), port.to_string());
         for _ in 0..64 {
             let r = res
                 .nodes
                 .get(&node)
-                .ok_or_else(|| format!("node `{node}` was not evaluated"))?;
+                .ok_or_else(|| LoadError::NotEvaluated(node.clone()))?;
             if let Some(v) = r.outputs.get(&port) {
                 return Ok(v.clone());
             }
@@ -331,21 +332,21 @@ impl Evaluator {
                 continue;
             }
             if !r.status.ok() {
-                return Err(format!("node `{node}` did not succeed"));
+                return Err(LoadError::Failed(node));
             }
             if !r.meta.contains_key(&port) {
-                return Err(format!("node `{node}` has no output `{port}`"));
+                return Err(LoadError::NoOutput { node, port });
             }
-            let key = r
-                .key
-                .ok_or_else(|| format!("node `{node}` has no cache key"))?;
+            let key = r.key.ok_or_else(|| LoadError::NodeNoKey(node.clone()))?;
             return self
                 .load_by_key(&node, &r.type_name, key, &port)
-                .map_err(|e| format!("node `{node}`, output `{port}`: {e}; evaluate again"));
+                .map_err(|e| LoadError::Unreadable {
+                    node: node.clone(),
+                    port: port.clone(),
+                    error: Box::new(e),
+                });
         }
-        Err(format!(
-            "output `{port}` of `{node}`: group outputs nest too deeply"
-        ))
+        Err(LoadError::TooDeep { node, port })
     }
 }
 

@@ -51,7 +51,7 @@ impl Evaluator {
         let (key, params) = match keyed {
             Ok(k) => k,
             Err(error) => {
-                let mut r = self.failed(id, type_name, None, error);
+                let mut r = self.failed(id, type_name, None, error.to_string());
                 r.timing.hash_ms = hash_ms;
                 return r;
             }

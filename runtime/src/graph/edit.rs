@@ -4,10 +4,51 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use super::{suggest, Graph};
+use super::{suggest, Graph, GraphErrors};
 use crate::group::is_group_type;
-use crate::params::{ParamKind, ParamValue};
+use crate::params::{ParamError, ParamKind, ParamValue};
 use crate::registry::Registry;
+
+/// Why an edit of a graph was refused: a `--set` ([`Graph::set_param_cli`]), a type swap ([`Graph::set_type`],
+/// [`Graph::resolve_swap`]).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum EditError {
+    /// A `--set` that is not `ID.PARAM=VALUE`.
+    #[error("--set {0:?}: expected ID.PARAM=VALUE")]
+    Syntax(String),
+    /// A `--set ID.PARAM` (`lhs`) that failed.
+    #[error("--set {lhs}: {error}")]
+    Set { lhs: String, error: Box<EditError> },
+    /// `hint` is a "did you mean" ([`suggest`]), or empty.
+    #[error("no node `{id}`{hint}")]
+    NoNode { id: String, hint: String },
+    #[error("unknown or invalid node type `{0}`")]
+    InvalidType(String),
+    #[error("unknown node type{hint}")]
+    UnknownType { hint: String },
+    #[error("node `{id}` ({type_name}) has no param `{param}`{hint}")]
+    NoParam {
+        id: String,
+        type_name: String,
+        param: String,
+        hint: String,
+    },
+    #[error("{0}")]
+    Param(ParamError),
+    /// The group a node was swapped to does not load.
+    #[error("{0}")]
+    Group(GraphErrors),
+    #[error("not loaded")]
+    NotLoaded,
+    /// A swap by name that names no type and no group with the node's ports.
+    #[error("`{name}` is no node type and no group with the ports of `{id}` ({type_name}); candidates: {}", candidates.join(", "))]
+    NoSwap {
+        name: String,
+        id: String,
+        type_name: String,
+        candidates: Vec<String>,
+    },
+}
 
 impl Graph {
     /// Set a param from a command-line string, parsed by the param's type. Relative paths resolve against
@@ -18,49 +59,60 @@ impl Graph {
         registry: &Registry,
         assignment: &str,
         cwd: &Path,
-    ) -> Result<(), String> {
+    ) -> Result<(), EditError> {
         let (lhs, value) = assignment
             .split_once('=')
-            .ok_or_else(|| format!("--set {assignment:?}: expected ID.PARAM=VALUE"))?;
+            .ok_or_else(|| EditError::Syntax(assignment.to_string()))?;
         let (id, param) = match lhs.split_once('/') {
             // `group/node.param` is the group node's param `node.param`.
             Some((g, rest)) if rest.contains('.') => (g.to_string(), rest.replace('/', ".")),
             _ => {
                 let (id, param) = lhs
                     .split_once('.')
-                    .ok_or_else(|| format!("--set {assignment:?}: expected ID.PARAM=VALUE"))?;
+                    .ok_or_else(|| EditError::Syntax(assignment.to_string()))?;
                 (id.to_string(), param.to_string())
             }
         };
         let id = id.as_str();
         let param = param.as_str();
+        let at = |lhs: String, error: EditError| EditError::Set {
+            lhs,
+            error: Box::new(error),
+        };
         let Some(node) = self.nodes.get(id) else {
-            return Err(format!(
-                "--set {lhs}: no node `{id}`{}",
-                suggest(id, self.nodes.keys().map(String::as_str))
+            return Err(at(
+                lhs.to_string(),
+                EditError::NoNode {
+                    id: id.to_string(),
+                    hint: suggest(id, self.nodes.keys().map(String::as_str)),
+                },
             ));
         };
         let type_name = node.type_name.clone();
         let info = self
             .node_info(registry, &type_name)
-            .ok_or_else(|| format!("--set {lhs}: unknown or invalid node type `{type_name}`"))?;
+            .ok_or_else(|| at(lhs.to_string(), EditError::InvalidType(type_name.clone())))?;
         if param == "type" && info.param_spec("type").is_none() {
             return self
                 .set_type(registry, id, value)
-                .map_err(|e| format!("--set {lhs}={value}: {e}"));
+                .map_err(|e| at(format!("{lhs}={value}"), e));
         }
         let spec = self
             .param_spec_of(registry, &type_name, param)
             .ok_or_else(|| {
-                format!(
-                    "--set {lhs}: node `{id}` ({}) has no param `{param}`{}",
-                    info.type_name,
-                    suggest(param, info.params.iter().map(|p| p.name))
+                at(
+                    lhs.to_string(),
+                    EditError::NoParam {
+                        id: id.to_string(),
+                        type_name: info.type_name.to_string(),
+                        param: param.to_string(),
+                        hint: suggest(param, info.params.iter().map(|p| p.name)),
+                    },
                 )
             })?;
         let mut v = spec
             .parse_cli(value)
-            .map_err(|e| format!("--set {lhs}: {e}"))?;
+            .map_err(|e| at(lhs.to_string(), EditError::Param(e)))?;
         if matches!(spec.kind, ParamKind::InputPath | ParamKind::OutputPath) {
             if let ParamValue::Str(s) = &v {
                 let p = Path::new(s);
@@ -82,25 +134,30 @@ impl Graph {
         registry: &Registry,
         id: &str,
         type_name: &str,
-    ) -> Result<(), String> {
+    ) -> Result<(), EditError> {
         let Some(node) = self.nodes.get_mut(id) else {
-            return Err(format!("no node `{id}`"));
+            return Err(EditError::NoNode {
+                id: id.to_string(),
+                hint: String::new(),
+            });
         };
         let old = std::mem::replace(&mut node.type_name, type_name.to_string());
         self.refresh_groups();
         let known = if is_group_type(type_name) {
             match self.groups.get(type_name) {
-                Some(Ok(def)) => def.info(registry).map(|_| ()).map_err(|e| e.to_string()),
-                Some(Err(e)) => Err(e.to_string()),
-                None => Err("not loaded".into()),
+                Some(Ok(def)) => def
+                    .info(registry)
+                    .map(|_| ())
+                    .map_err(|e| EditError::Group(e.clone())),
+                Some(Err(e)) => Err(EditError::Group(e.clone())),
+                None => Err(EditError::NotLoaded),
             }
         } else if registry.info(type_name).is_some() {
             Ok(())
         } else {
-            Err(format!(
-                "unknown node type{}",
-                suggest(type_name, registry.type_names().into_iter())
-            ))
+            Err(EditError::UnknownType {
+                hint: suggest(type_name, registry.type_names().into_iter()),
+            })
         };
         if let Err(e) = known {
             if let Some(node) = self.nodes.get_mut(id) {

@@ -38,6 +38,7 @@ use std::path::{Path, PathBuf};
 use crate::group::{Groups, Interface};
 use crate::params::ParamValue;
 
+pub use edit::EditError;
 pub use errors::{suggest, GraphError, GraphErrors};
 
 /// The graph-file format version this runtime reads and writes.

@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use super::{discover_near, is_group_type, load_info, GROUP_PREFIX};
-use crate::graph::Graph;
+use crate::graph::{EditError, Graph};
 use crate::node::NodeInfo;
 use crate::registry::Registry;
 
@@ -61,12 +61,12 @@ impl Graph {
         registry: &Registry,
         id: &str,
         name: &str,
-    ) -> Result<String, String> {
+    ) -> Result<String, EditError> {
         let Some(n) = self.nodes.get(id) else {
-            return Err(format!(
-                "no node `{id}`{}",
-                crate::graph::suggest(id, self.nodes.keys().map(String::as_str))
-            ));
+            return Err(EditError::NoNode {
+                id: id.to_string(),
+                hint: crate::graph::suggest(id, self.nodes.keys().map(String::as_str)),
+            });
         };
         if registry.info(name).is_some() || is_group_type(name) {
             return Ok(name.to_string());
@@ -86,11 +86,12 @@ impl Graph {
         hits.sort_by_key(|t| folder(t) != folder(&n.type_name));
         match hits.first() {
             Some(t) => Ok((*t).clone()),
-            None => Err(format!(
-                "`{name}` is no node type and no group with the ports of `{id}` ({}); candidates: {}",
-                n.type_name,
-                cands.join(", ")
-            )),
+            None => Err(EditError::NoSwap {
+                name: name.to_string(),
+                id: id.to_string(),
+                type_name: n.type_name.clone(),
+                candidates: cands,
+            }),
         }
     }
 }
