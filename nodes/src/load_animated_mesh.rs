@@ -164,34 +164,61 @@ pub struct Anime {
     pub frames: Vec<Vec<V3>>,
 }
 
+/// Why bytes are not a valid `.anime` file.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum AnimeError {
+    #[error("truncated")]
+    Truncated,
+    #[error("bad header nf {nf}, nv {nv}, nt {nt}")]
+    BadHeader { nf: i32, nv: i32, nt: i32 },
+    #[error("header nf {nf}, nv {nv}, nt {nt} needs {needs} bytes, the file has {has}")]
+    Size {
+        nf: usize,
+        nv: usize,
+        nt: usize,
+        needs: u128,
+        has: usize,
+    },
+    #[error("triangle {triangle} has vertex index {index} (nv {nv})")]
+    Index {
+        triangle: usize,
+        index: i32,
+        nv: usize,
+    },
+    #[error("non-finite vertex positions")]
+    NonFinite,
+}
+
 /// Read a DeformingThings4D `.anime` file.
 pub fn read_anime(path: &Path) -> Result<Anime, NodeError> {
     let bytes = crate::load_mesh::read_regular_file(path)?;
     parse_anime(&bytes).map_err(|m| NodeError::io(path, format!("not a valid .anime file: {m}")))
 }
 
-fn parse_anime(b: &[u8]) -> Result<Anime, String> {
-    let word = |i: usize| -> Result<[u8; 4], String> {
+fn parse_anime(b: &[u8]) -> Result<Anime, AnimeError> {
+    let word = |i: usize| -> Result<[u8; 4], AnimeError> {
         b.get(4 * i..4 * i + 4)
             .and_then(|s| s.try_into().ok())
-            .ok_or_else(|| "truncated".to_string())
+            .ok_or(AnimeError::Truncated)
     };
     let nf = i32::from_le_bytes(word(0)?);
     let nv = i32::from_le_bytes(word(1)?);
     let nt = i32::from_le_bytes(word(2)?);
     if nf < 1 || nv < 1 || nt < 0 {
-        return Err(format!("bad header nf {nf}, nv {nv}, nt {nt}"));
+        return Err(AnimeError::BadHeader { nf, nv, nt });
     }
     let (nf, nv, nt) = (nf as usize, nv as usize, nt as usize);
     let words = 3u128 + 3 * nv as u128 + 3 * nt as u128 + 3 * (nf as u128 - 1) * nv as u128;
     if words * 4 != b.len() as u128 {
-        return Err(format!(
-            "header nf {nf}, nv {nv}, nt {nt} needs {} bytes, the file has {}",
-            words * 4,
-            b.len()
-        ));
+        return Err(AnimeError::Size {
+            nf,
+            nv,
+            nt,
+            needs: words * 4,
+            has: b.len(),
+        });
     }
-    let f = |i: usize| -> Result<f64, String> { Ok(f32::from_le_bytes(word(i)?) as f64) };
+    let f = |i: usize| -> Result<f64, AnimeError> { Ok(f32::from_le_bytes(word(i)?) as f64) };
     let mut frame0 = Vec::with_capacity(nv);
     for v in 0..nv {
         let o = 3 + 3 * v;
@@ -204,7 +231,11 @@ fn parse_anime(b: &[u8]) -> Result<Anime, String> {
         for (k, slot) in tri.iter_mut().enumerate() {
             let i = i32::from_le_bytes(word(toff + 3 * t + k)?);
             if i < 0 || i as usize >= nv {
-                return Err(format!("triangle {t} has vertex index {i} (nv {nv})"));
+                return Err(AnimeError::Index {
+                    triangle: t,
+                    index: i,
+                    nv,
+                });
             }
             *slot = i as u32;
         }
@@ -225,7 +256,7 @@ fn parse_anime(b: &[u8]) -> Result<Anime, String> {
         .flatten()
         .any(|p| !p.iter().all(|c| c.is_finite()))
     {
-        return Err("non-finite vertex positions".into());
+        return Err(AnimeError::NonFinite);
     }
     Ok(Anime { triangles, frames })
 }

@@ -25,29 +25,40 @@ pub fn sane_position(p: &V3) -> bool {
     p.iter().all(|c| c.is_finite() && c.abs() <= MAX_COORDINATE)
 }
 
+/// A vertex that is not [`sane_position`] ([`check_positions`]; the caller adds which file or frame).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error(
+    "vertex {vertex} at ({}, {}, {}) is not finite or beyond ±{MAX_COORDINATE:e}",
+    coordinate(position.x),
+    coordinate(position.y),
+    coordinate(position.z)
+)]
+pub struct PositionError {
+    pub vertex: usize,
+    pub position: V3,
+}
+
+/// A coordinate for a message: huge values in scientific notation.
+fn coordinate(x: f64) -> String {
+    if x.abs() < 1e6 {
+        x.to_string()
+    } else {
+        format!("{x:e}")
+    }
+}
+
 /// An error for the first vertex that is not [`sane_position`], if any (the caller adds which file or frame).
-pub fn check_positions(positions: &[V3]) -> Result<(), String> {
+pub fn check_positions(positions: &[V3]) -> Result<(), PositionError> {
     match positions
         .iter()
         .enumerate()
         .find(|(_, p)| !sane_position(p))
     {
         None => Ok(()),
-        Some((i, p)) => {
-            let num = |x: f64| {
-                if x.abs() < 1e6 {
-                    x.to_string()
-                } else {
-                    format!("{x:e}")
-                }
-            };
-            Err(format!(
-                "vertex {i} at ({}, {}, {}) is not finite or beyond ±{MAX_COORDINATE:e}",
-                num(p.x),
-                num(p.y),
-                num(p.z)
-            ))
-        }
+        Some((i, p)) => Err(PositionError {
+            vertex: i,
+            position: *p,
+        }),
     }
 }
 

@@ -215,7 +215,7 @@ pub fn check_camera(cam: &Camera) -> Result<(), NodeError> {
             cam.width, cam.height
         )));
     }
-    check_intrinsics(cam.fx, cam.fy, cam.cx, cam.cy).map_err(NodeError::invalid)
+    check_intrinsics(cam.fx, cam.fy, cam.cx, cam.cy).map_err(|e| NodeError::invalid(e.to_string()))
 }
 
 /// Largest principal-point coordinate (px) of a plausible camera.
@@ -223,32 +223,44 @@ pub const MAX_PRINCIPAL_POINT: f64 = 1e7;
 /// Range of plausible focal lengths (px).
 pub const FOCAL_RANGE: (f64, f64) = (1e-6, 1e9);
 
+/// Implausible pinhole intrinsics ([`check_intrinsics`]).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum IntrinsicsError {
+    #[error(
+        "focal lengths fx {} fy {} must be finite and in [{:e}, {:e}] px",
+        intrinsic(*fx),
+        intrinsic(*fy),
+        FOCAL_RANGE.0,
+        FOCAL_RANGE.1
+    )]
+    Focal { fx: f64, fy: f64 },
+    #[error(
+        "principal point ({}, {}) must be finite and within ±{MAX_PRINCIPAL_POINT:e} px",
+        intrinsic(*cx),
+        intrinsic(*cy)
+    )]
+    PrincipalPoint { cx: f64, cy: f64 },
+}
+
+/// An intrinsic for a message: huge values in scientific notation (1e300 would print 301 digits).
+fn intrinsic(x: f64) -> String {
+    if x.abs() < 1e7 {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
 /// Whether pinhole intrinsics are finite and plausible: focal lengths in [`FOCAL_RANGE`], principal point within
 /// ±[`MAX_PRINCIPAL_POINT`]. Absurd but finite values (a principal point of 1e300) would back-project to infinite
 /// points.
-pub fn check_intrinsics(fx: f64, fy: f64, cx: f64, cy: f64) -> Result<(), String> {
+pub fn check_intrinsics(fx: f64, fy: f64, cx: f64, cy: f64) -> Result<(), IntrinsicsError> {
     let (lo, hi) = FOCAL_RANGE;
-    // Huge values in scientific notation (1e300 would print 301 digits).
-    let num = |x: f64| {
-        if x.abs() < 1e7 {
-            format!("{x}")
-        } else {
-            format!("{x:e}")
-        }
-    };
     if !(fx >= lo && fx <= hi && fy >= lo && fy <= hi) {
-        return Err(format!(
-            "focal lengths fx {} fy {} must be finite and in [{lo:e}, {hi:e}] px",
-            num(fx),
-            num(fy)
-        ));
+        return Err(IntrinsicsError::Focal { fx, fy });
     }
     if !(cx.abs() <= MAX_PRINCIPAL_POINT && cy.abs() <= MAX_PRINCIPAL_POINT) {
-        return Err(format!(
-            "principal point ({}, {}) must be finite and within ±{MAX_PRINCIPAL_POINT:e} px",
-            num(cx),
-            num(cy)
-        ));
+        return Err(IntrinsicsError::PrincipalPoint { cx, cy });
     }
     Ok(())
 }

@@ -226,42 +226,76 @@ pub fn orient_tree(n: usize, edges: &[[u32; 2]], root: usize) -> Option<Oriented
     seen.iter().all(|s| *s).then_some((parents, out))
 }
 
+/// A broken invariant of a [`MotionSkeleton`] ([`validate_skeleton`]).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SkeletonError {
+    #[error("no joints")]
+    NoJoints,
+    #[error("parents size")]
+    ParentsSize,
+    #[error("not exactly one root")]
+    Roots,
+    #[error("parents are not a tree")]
+    NotATree,
+    #[error("{bones} bones for {joints} joints")]
+    BoneCount { bones: usize, joints: usize },
+    #[error("bone [{parent}, {child}] is not parent→child")]
+    NotParentChild { parent: u32, child: u32 },
+    #[error("frame counts")]
+    FrameCounts,
+    #[error("per-frame sizes")]
+    PerFrameSizes,
+    #[error("weights size")]
+    WeightsSize,
+    #[error("bad weights at vertex {vertex}: {weights:?}")]
+    BadWeights {
+        vertex: usize,
+        weights: Vec<(u32, f64)>,
+    },
+}
+
 /// Check the invariants of a [`MotionSkeleton`]: one root, parents acyclic, every joint reachable, one bone per
 /// non-root joint ([parent, child]), per-frame sizes, weights (≤ 4, ≥ 0, sum 1, valid bones).
 #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(x >= 0.0)` also rejects NaN weights
-pub fn validate_skeleton(s: &MotionSkeleton) -> Result<(), String> {
+pub fn validate_skeleton(s: &MotionSkeleton) -> Result<(), SkeletonError> {
     let nj = s.joints.len();
     if nj == 0 {
-        return Err("no joints".into());
+        return Err(SkeletonError::NoJoints);
     }
     if s.parents.len() != nj {
-        return Err("parents size".into());
+        return Err(SkeletonError::ParentsSize);
     }
     if s.parents.iter().filter(|p| p.is_none()).count() != 1 {
-        return Err("not exactly one root".into());
+        return Err(SkeletonError::Roots);
     }
     if crate::geom::topological_joints(&s.parents).is_none() {
-        return Err("parents are not a tree".into());
+        return Err(SkeletonError::NotATree);
     }
     if s.bones.len() != nj - 1 {
-        return Err(format!("{} bones for {nj} joints", s.bones.len()));
+        return Err(SkeletonError::BoneCount {
+            bones: s.bones.len(),
+            joints: nj,
+        });
     }
     for &[p, c] in &s.bones {
         if s.parents.get(c as usize).copied().flatten() != Some(p) {
-            return Err(format!("bone [{p}, {c}] is not parent→child"));
+            return Err(SkeletonError::NotParentChild {
+                parent: p,
+                child: c,
+            });
         }
     }
     let t = s.joint_positions.len();
     if s.bone_transforms.len() != t || t == 0 {
-        return Err("frame counts".into());
+        return Err(SkeletonError::FrameCounts);
     }
     if s.joint_positions.iter().any(|f| f.len() != nj)
         || s.bone_transforms.iter().any(|f| f.len() != s.bones.len())
     {
-        return Err("per-frame sizes".into());
+        return Err(SkeletonError::PerFrameSizes);
     }
     if s.weights.len() != s.rest_vertices.len() {
-        return Err("weights size".into());
+        return Err(SkeletonError::WeightsSize);
     }
     for (i, w) in s.weights.iter().enumerate() {
         let sum: f64 = w.iter().map(|x| x.1).sum();
@@ -272,7 +306,10 @@ pub fn validate_skeleton(s: &MotionSkeleton) -> Result<(), String> {
                 .any(|&(b, x)| b as usize >= s.bones.len() || !(x >= 0.0))
             || w.windows(2).any(|p| p[0].1 < p[1].1)
         {
-            return Err(format!("bad weights at vertex {i}: {w:?}"));
+            return Err(SkeletonError::BadWeights {
+                vertex: i,
+                weights: w.clone(),
+            });
         }
     }
     Ok(())

@@ -12,6 +12,60 @@ use gltf::mesh::Semantic;
 
 use super::gltf_scene::GltfAsset;
 
+/// An accessor that may not be read: which one (`what`, its index) and why.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{what} (accessor {index}): {problem}")]
+pub struct AccessorError {
+    /// Its use (`mesh 0 primitive 0 Positions`).
+    pub what: String,
+    pub index: usize,
+    pub problem: AccessorProblem,
+}
+
+/// What is wrong with an accessor ([`AccessorError`]).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum AccessorProblem {
+    #[error("type {dimensions:?} of {data_type:?} is not allowed here (glTF 2.0 allows {allowed_dimensions:?} of {allowed_types:?})")]
+    Type {
+        dimensions: Dimensions,
+        data_type: DataType,
+        allowed_dimensions: &'static [Dimensions],
+        allowed_types: &'static [DataType],
+    },
+    #[error("count is 0 (glTF requires at least 1)")]
+    Empty,
+    #[error("byteStride {stride} is below the element size {elem}")]
+    Stride { stride: usize, elem: usize },
+    #[error("{0}")]
+    Data(ViewError),
+    #[error("sparse indices: {0}")]
+    SparseIndices(ViewError),
+    #[error("sparse values: {0}")]
+    SparseValues(ViewError),
+}
+
+/// Elements that do not lie inside their buffer view and its buffer.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum ViewError {
+    #[error("its extent overflows")]
+    ExtentOverflows,
+    #[error("needs {need} bytes of buffer view {view}, which has {len}")]
+    BeyondView {
+        need: usize,
+        view: usize,
+        len: usize,
+    },
+    #[error("the buffer view's extent overflows")]
+    ViewOverflows,
+    #[error("buffer view {view} ends at byte {end} of buffer {buffer}, which holds {len}")]
+    BeyondBuffer {
+        view: usize,
+        end: usize,
+        buffer: usize,
+        len: usize,
+    },
+}
+
 /// The (dimensions, component types) an accessor may have for one use.
 struct Allowed(&'static [Dimensions], &'static [DataType]);
 
@@ -53,32 +107,31 @@ fn check(
     a: &gltf::Accessor<'_>,
     allowed: &Allowed,
     what: &str,
-) -> Result<(), String> {
-    let at = || format!("{what} (accessor {})", a.index());
+) -> Result<(), AccessorError> {
+    let at = |problem: AccessorProblem| AccessorError {
+        what: what.to_string(),
+        index: a.index(),
+        problem,
+    };
     if !allowed.0.contains(&a.dimensions()) || !allowed.1.contains(&a.data_type()) {
-        return Err(format!(
-            "{}: type {:?} of {:?} is not allowed here (glTF 2.0 allows {:?} of {:?})",
-            at(),
-            a.dimensions(),
-            a.data_type(),
-            allowed.0,
-            allowed.1
-        ));
+        return Err(at(AccessorProblem::Type {
+            dimensions: a.dimensions(),
+            data_type: a.data_type(),
+            allowed_dimensions: allowed.0,
+            allowed_types: allowed.1,
+        }));
     }
     if a.count() == 0 {
-        return Err(format!("{}: count is 0 (glTF requires at least 1)", at()));
+        return Err(at(AccessorProblem::Empty));
     }
     let elem = a.size();
     if let Some(view) = a.view() {
         let stride = view.stride().unwrap_or(elem);
         if stride < elem {
-            return Err(format!(
-                "{}: byteStride {stride} is below the element size {elem}",
-                at()
-            ));
+            return Err(at(AccessorProblem::Stride { stride, elem }));
         }
         in_view(asset, &view, a.offset(), a.count(), stride, elem)
-            .map_err(|e| format!("{}: {e}", at()))?;
+            .map_err(|e| at(AccessorProblem::Data(e)))?;
     }
     if let Some(sparse) = a.sparse() {
         let n = sparse.count();
@@ -89,10 +142,10 @@ fn check(
             gltf::accessor::sparse::IndexType::U32 => 4,
         };
         in_view(asset, &idx.view(), idx.offset(), n, idx_size, idx_size)
-            .map_err(|e| format!("{}: sparse indices: {e}", at()))?;
+            .map_err(|e| at(AccessorProblem::SparseIndices(e)))?;
         let vals = sparse.values();
         in_view(asset, &vals.view(), vals.offset(), n, elem, elem)
-            .map_err(|e| format!("{}: sparse values: {e}", at()))?;
+            .map_err(|e| at(AccessorProblem::SparseValues(e)))?;
     }
     Ok(())
 }
@@ -105,7 +158,7 @@ fn in_view(
     count: usize,
     stride: usize,
     elem: usize,
-) -> Result<(), String> {
+) -> Result<(), ViewError> {
     if count == 0 {
         return Ok(());
     }
@@ -113,32 +166,33 @@ fn in_view(
         .checked_mul(stride)
         .and_then(|x| x.checked_add(offset))
         .and_then(|x| x.checked_add(elem))
-        .ok_or("its extent overflows")?;
+        .ok_or(ViewError::ExtentOverflows)?;
     if need > view.length() {
-        return Err(format!(
-            "needs {need} bytes of buffer view {}, which has {}",
-            view.index(),
-            view.length()
-        ));
+        return Err(ViewError::BeyondView {
+            need,
+            view: view.index(),
+            len: view.length(),
+        });
     }
     let data_len = asset.buffer_data()(view.buffer()).map_or(0, <[u8]>::len);
     let end = view
         .offset()
         .checked_add(view.length())
-        .ok_or("the buffer view's extent overflows")?;
+        .ok_or(ViewError::ViewOverflows)?;
     if end > data_len {
-        return Err(format!(
-            "buffer view {} ends at byte {end} of buffer {}, which holds {data_len}",
-            view.index(),
-            view.buffer().index()
-        ));
+        return Err(ViewError::BeyondBuffer {
+            view: view.index(),
+            end,
+            buffer: view.buffer().index(),
+            len: data_len,
+        });
     }
     Ok(())
 }
 
 /// Checks every accessor that [`super::gltf_scene::read_scene`] reads: positions, indices, joints and weights,
 /// morph targets and inverse bind matrices.
-pub fn check_scene_accessors(asset: &GltfAsset) -> Result<(), String> {
+pub fn check_scene_accessors(asset: &GltfAsset) -> Result<(), AccessorError> {
     for mesh in asset.doc.meshes() {
         for prim in mesh.primitives() {
             let name = format!("mesh {} primitive {}", mesh.index(), prim.index());
@@ -186,7 +240,7 @@ pub fn check_scene_accessors(asset: &GltfAsset) -> Result<(), String> {
 }
 
 /// Checks every accessor that [`super::gltf_scene::clips`] reads: sampler times and outputs per property.
-pub fn check_animation_accessors(asset: &GltfAsset) -> Result<(), String> {
+pub fn check_animation_accessors(asset: &GltfAsset) -> Result<(), AccessorError> {
     for anim in asset.doc.animations() {
         for ch in anim.channels() {
             let s = ch.sampler();

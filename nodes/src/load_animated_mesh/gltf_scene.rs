@@ -20,6 +20,67 @@ use t4d_runtime::NodeError;
 
 use crate::types::{Mesh, Quat, M4, V3};
 
+/// Why a URI of a glTF file may not be read ([`resolve_uri`]).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum UriError {
+    #[error("URI `{0}`: only relative file names inside the asset's folder and data: URIs are supported")]
+    Scheme(String),
+    #[error("URI `{0}` is not valid UTF-8")]
+    NotUtf8(String),
+    #[error("URI `{0}` climbs out of the asset's folder")]
+    ClimbsOut(String),
+    #[error("URI `{0}` is an absolute path; only files inside the asset's folder are read")]
+    Absolute(String),
+    #[error("URI `{0}` names no file")]
+    NoFile(String),
+}
+
+/// Why a buffer of a glTF document could not be loaded ([`import_buffers`]); `buffer` is its index.
+#[derive(Debug, thiserror::Error)]
+pub enum BufferError {
+    #[error("buffer {0} refers to the glb BIN chunk, which is missing")]
+    NoBinChunk(usize),
+    #[error("buffer {buffer}: bad data URI: {error}")]
+    DataUri { buffer: usize, error: gltf::Error },
+    #[error("buffer {buffer}: external file `{uri}` needs the asset's folder")]
+    NoFolder { buffer: usize, uri: String },
+    #[error("buffer {buffer}: {error}")]
+    Uri { buffer: usize, error: UriError },
+    #[error("buffer {buffer}: cannot open `{uri}` ({}): {error}", file.display())]
+    Open {
+        buffer: usize,
+        uri: String,
+        file: PathBuf,
+        error: std::io::Error,
+    },
+    #[error("buffer {buffer}: `{uri}` ({}) leads out of the asset's folder through a link", file.display())]
+    Link {
+        buffer: usize,
+        uri: String,
+        file: PathBuf,
+    },
+    #[error("buffer {buffer}: `{uri}`: {error}")]
+    Read {
+        buffer: usize,
+        uri: String,
+        error: NodeError,
+    },
+    #[error("buffer {buffer}: `{uri}` ({}) has {len} bytes but byteLength is {byte_length}", file.display())]
+    ShortFile {
+        buffer: usize,
+        uri: String,
+        file: PathBuf,
+        len: u64,
+        byte_length: usize,
+    },
+    #[error("buffer {buffer} has {len} bytes but byteLength is {byte_length}")]
+    Short {
+        buffer: usize,
+        len: usize,
+        byte_length: usize,
+    },
+}
+
 /// A glTF document with its buffers loaded (images are not decoded).
 pub struct GltfAsset {
     pub doc: gltf::Document,
@@ -107,14 +168,12 @@ fn percent_decode(uri: &str) -> Option<String> {
 
 /// The file a relative URI names inside `base`, or why it may not be read: absolute paths, schemes other than
 /// `data:`, and `..` climbing out of the asset's folder (also through symlinks) are refused.
-pub fn resolve_uri(base: &Path, uri: &str) -> Result<PathBuf, String> {
+pub fn resolve_uri(base: &Path, uri: &str) -> Result<PathBuf, UriError> {
     use std::path::Component;
     if uri.contains(':') {
-        return Err(format!(
-            "URI `{uri}`: only relative file names inside the asset's folder and data: URIs are supported"
-        ));
+        return Err(UriError::Scheme(uri.to_string()));
     }
-    let rel = percent_decode(uri).ok_or_else(|| format!("URI `{uri}` is not valid UTF-8"))?;
+    let rel = percent_decode(uri).ok_or_else(|| UriError::NotUtf8(uri.to_string()))?;
     let mut parts: Vec<&std::ffi::OsStr> = Vec::new();
     for c in Path::new(&rel).components() {
         match c {
@@ -122,48 +181,46 @@ pub fn resolve_uri(base: &Path, uri: &str) -> Result<PathBuf, String> {
             Component::CurDir => {}
             Component::ParentDir => {
                 if parts.pop().is_none() {
-                    return Err(format!("URI `{uri}` climbs out of the asset's folder"));
+                    return Err(UriError::ClimbsOut(uri.to_string()));
                 }
             }
             Component::RootDir | Component::Prefix(_) => {
-                return Err(format!(
-                    "URI `{uri}` is an absolute path; only files inside the asset's folder are read"
-                ))
+                return Err(UriError::Absolute(uri.to_string()))
             }
         }
     }
     if parts.is_empty() {
-        return Err(format!("URI `{uri}` names no file"));
+        return Err(UriError::NoFile(uri.to_string()));
     }
     Ok(parts.iter().fold(base.to_path_buf(), |p, n| p.join(n)))
 }
 
 /// Load the buffers of a glTF document: the glb's BIN chunk, data URIs, or regular files inside `base` (the
 /// asset's folder) holding at least the declared `byteLength`. Every external file is pushed on `files` before it
-/// is read, found or not. Errors are messages for the asset's path.
+/// is read, found or not. The errors are for the asset's path to be added.
 pub fn import_buffers(
     doc: &gltf::Document,
     base: Option<&Path>,
     mut blob: Option<Vec<u8>>,
     files: &mut Vec<PathBuf>,
-) -> Result<Vec<gltf::buffer::Data>, String> {
+) -> Result<Vec<gltf::buffer::Data>, BufferError> {
     let mut out = Vec::new();
     for buffer in doc.buffers() {
         let i = buffer.index();
         let mut data = match buffer.source() {
-            gltf::buffer::Source::Bin => blob.take().ok_or(format!(
-                "buffer {i} refers to the glb BIN chunk, which is missing"
-            ))?,
+            gltf::buffer::Source::Bin => blob.take().ok_or(BufferError::NoBinChunk(i))?,
             gltf::buffer::Source::Uri(uri) if uri.starts_with("data:") => {
                 gltf::buffer::Data::from_source(buffer.source(), None)
-                    .map_err(|e| format!("buffer {i}: bad data URI: {e}"))?
+                    .map_err(|error| BufferError::DataUri { buffer: i, error })?
                     .0
             }
             gltf::buffer::Source::Uri(uri) => {
-                let base = base.ok_or(format!(
-                    "buffer {i}: external file `{uri}` needs the asset's folder"
-                ))?;
-                let file = resolve_uri(base, uri).map_err(|m| format!("buffer {i}: {m}"))?;
+                let base = base.ok_or_else(|| BufferError::NoFolder {
+                    buffer: i,
+                    uri: uri.to_string(),
+                })?;
+                let file = resolve_uri(base, uri)
+                    .map_err(|error| BufferError::Uri { buffer: i, error })?;
                 files.push(file.clone());
                 let folder = if base.as_os_str().is_empty() {
                     Path::new(".")
@@ -172,38 +229,46 @@ pub fn import_buffers(
                 };
                 let inside = match (file.canonicalize(), folder.canonicalize()) {
                     (Ok(f), Ok(b)) => f.starts_with(b),
-                    (Err(e), _) | (_, Err(e)) => {
-                        return Err(format!(
-                            "buffer {i}: cannot open `{uri}` ({}): {e}",
-                            file.display()
-                        ))
+                    (Err(error), _) | (_, Err(error)) => {
+                        return Err(BufferError::Open {
+                            buffer: i,
+                            uri: uri.to_string(),
+                            file,
+                            error,
+                        })
                     }
                 };
                 if !inside {
-                    return Err(format!(
-                        "buffer {i}: `{uri}` ({}) leads out of the asset's folder through a link",
-                        file.display()
-                    ));
+                    return Err(BufferError::Link {
+                        buffer: i,
+                        uri: uri.to_string(),
+                        file,
+                    });
                 }
-                let len = crate::load_mesh::regular_file_len(&file)
-                    .map_err(|e| format!("buffer {i}: `{uri}`: {e}"))?;
+                let read = |error| BufferError::Read {
+                    buffer: i,
+                    uri: uri.to_string(),
+                    error,
+                };
+                let len = crate::load_mesh::regular_file_len(&file).map_err(read)?;
                 if len < buffer.length() as u64 {
-                    return Err(format!(
-                        "buffer {i}: `{uri}` ({}) has {len} bytes but byteLength is {}",
-                        file.display(),
-                        buffer.length()
-                    ));
+                    return Err(BufferError::ShortFile {
+                        buffer: i,
+                        uri: uri.to_string(),
+                        file,
+                        len,
+                        byte_length: buffer.length(),
+                    });
                 }
-                crate::load_mesh::read_regular_file(&file)
-                    .map_err(|e| format!("buffer {i}: `{uri}`: {e}"))?
+                crate::load_mesh::read_regular_file(&file).map_err(read)?
             }
         };
         if data.len() < buffer.length() {
-            return Err(format!(
-                "buffer {i} has {} bytes but byteLength is {}",
-                data.len(),
-                buffer.length()
-            ));
+            return Err(BufferError::Short {
+                buffer: i,
+                len: data.len(),
+                byte_length: buffer.length(),
+            });
         }
         // As gltf::import_buffers does: pad to a multiple of 4.
         while data.len() % 4 != 0 {

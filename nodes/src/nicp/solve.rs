@@ -18,6 +18,16 @@ const PCG_TOLERANCE: f64 = 1e-2;
 /// Conjugate-gradient iterations before a solve falls back to a fresh factorisation.
 const PCG_MAX_ITERATIONS: usize = 12;
 
+/// Why a damped solve gave no step (the step is then retried with more damping).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub(super) enum SolveError {
+    /// faer refused: no memory for the scratch, or a factorisation that failed (its error, `Debug`-formatted).
+    #[error("{0}")]
+    Faer(String),
+    #[error("non-finite step")]
+    NonFinite,
+}
+
 impl<'a> Problem<'a> {
     /// The diagonal shift of the damped system `A + λ D`: λ·max(A_ii, floor) + floor per unknown (the floor keeps
     /// nodes without data or edges solvable).
@@ -34,7 +44,7 @@ impl<'a> Problem<'a> {
     }
 
     /// Numeric Cholesky factor (the values of L) of `A + diag(shift)`, on the fixed symbolic analysis.
-    fn factorize(&self, blocks: &[M6], shift: &[f64]) -> Result<Vec<f64>, String> {
+    fn factorize(&self, blocks: &[M6], shift: &[f64]) -> Result<Vec<f64>, SolveError> {
         let nn = self.n_nodes();
         let mut vals = Vec::with_capacity(self.symbolic.row_idx().len());
         for c in 0..nn {
@@ -64,7 +74,7 @@ impl<'a> Problem<'a> {
         let mut mem = MemBuffer::try_new(
             sym.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()),
         )
-        .map_err(|e| format!("{e:?}"))?;
+        .map_err(|e| SolveError::Faer(format!("{e:?}")))?;
         let mut l_values = vec![0.0f64; sym.len_val()];
         sym.factorize_numeric_llt(
             &mut l_values,
@@ -75,7 +85,7 @@ impl<'a> Problem<'a> {
             MemStack::new(&mut mem),
             Default::default(),
         )
-        .map_err(|e| format!("{e:?}"))?;
+        .map_err(|e| SolveError::Faer(format!("{e:?}")))?;
         Ok(l_values)
     }
 
@@ -88,9 +98,9 @@ impl<'a> Problem<'a> {
     }
 
     /// Scratch for [`Problem::solve_factor`].
-    fn solve_scratch(&self) -> Result<MemBuffer, String> {
+    fn solve_scratch(&self) -> Result<MemBuffer, SolveError> {
         MemBuffer::try_new(self.llt_symbolic.solve_in_place_scratch::<f64>(1, Par::Seq))
-            .map_err(|e| format!("{e:?}"))
+            .map_err(|e| SolveError::Faer(format!("{e:?}")))
     }
 
     /// `(A + diag(shift)) x` from the upper-triangle blocks.
@@ -129,7 +139,7 @@ impl<'a> Problem<'a> {
         grad: &[f64],
         lambda: f64,
         factor: &mut Option<Vec<f64>>,
-    ) -> Result<Vec<f64>, String> {
+    ) -> Result<Vec<f64>, SolveError> {
         let shift = self.damping(blocks, lambda);
         let mut mem = self.solve_scratch()?;
         let b: Vec<f64> = grad.iter().map(|g| -g).collect();
@@ -138,7 +148,7 @@ impl<'a> Problem<'a> {
             if v.iter().all(|v| v.is_finite()) {
                 Ok(v)
             } else {
-                Err("non-finite step".to_string())
+                Err(SolveError::NonFinite)
             }
         };
         if let Some(l) = factor.as_deref() {
