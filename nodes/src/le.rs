@@ -431,7 +431,8 @@ impl Node for LeSkeleton {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "LeSkeleton",
-            1,
+            // 2: SSDR v2 (its rearranged sums move Le's pruned bone sets; docs/quality.md "Embed v14").
+            2,
             "Baselines",
             "Skeleton by SSDR with bone pruning and least-squares joints (Le & Deng 2014).",
         )

@@ -13,11 +13,11 @@
 //!    budget ([`astar`], §3.2). Partial
 //!    embedding (Transfer4D's fix): when no full match exists, the first compressed joint never matched is
 //!    dropped with its subtree and the search repeats until it succeeds. The variant with the most embedded
-//!    joints, then the lowest penalty, wins. With `fill_dropped` (default, Embed v14) the dropped joints are then
-//!    put back, parents first, at their parent's placed position plus their oriented, scaled source bone (moved to
-//!    the nearest medial sample when that lands outside the target), so the rig keeps every source joint; the
-//!    search drops joints mostly because it runs out of expansions, not because the limb has no place
-//!    (docs/quality.md, "Embed v14").
+//!    joints, then the lowest penalty, wins. With `fill_dropped` (default, Embed v14) and a registered
+//!    orientation, the dropped joints are then put back ([`fill`]): parents first, at their parent's placed
+//!    position plus their registered source bone, moved to the nearest free medial sample when that lands outside
+//!    the target or in another limb. The search drops joints mostly because it runs out of expansions, not
+//!    because the limb has no place (docs/quality.md, "Embed v14").
 //! 4. Degree-2 joints are reinserted by arc length and the joints refined continuously ([`refine`], §3.3).
 //! 5. Skinning weights by bone heat ([`crate::bone_heat`], §4).
 //!
@@ -31,6 +31,7 @@ pub mod astar;
 pub mod captured_weights;
 pub mod distance_field;
 pub mod error;
+pub mod fill;
 pub mod refine;
 pub mod register;
 pub mod spheres;
@@ -77,7 +78,7 @@ t4d_runtime::params! {
         placement: String = "registered".to_string(), "where the skeleton is put before the search: `bbox` = scaled to the medial structure's extent and centred on it; `registered` = where the registration put its rest vertices (scale and shift too; `bbox` when there is no registration)", choices(PLACEMENTS);
         captured_weights: f64 = 0.16, "target vertices within this fraction of the target's largest side of the registered captured surface take its SSDR weights (blended into bone heat's from half this distance to this distance; 0 = bone heat only; needs `register`)", range(0.0, 1.0);
         anchor_prior: f64 = 0.0, "weight of the anchor prior: squared distance of each placed joint from its registered position, per medial extent² (outside the budget; only with placement `registered`)", range(0.0, 100.0);
-        fill_dropped: bool = true, "joints the partial match left out are put back, each at its parent's position plus its oriented, scaled source bone (pulled to the nearest medial sample when that is outside the target), then refined with the others; false: they and their subtrees are left out of the rig";
+        fill_dropped: bool = true, "joints the partial match left out are put back, each at its parent's position plus its registered source bone (moved to the nearest free medial sample when that is outside the target or inside another limb), then refined with the others; only with a registered orientation; false: they and their subtrees are left out of the rig";
     }
 }
 
@@ -170,48 +171,6 @@ fn mark_subtree(parents: &[Option<u32>], active: &mut [bool], root: usize) {
         active[j] = false;
         stack.extend(children[j].iter().copied());
     }
-}
-
-/// Puts back the joints a partial match left out (`fill_dropped`): parents first, each at its parent's placed
-/// position plus the bone of the given (oriented, scaled) skeleton; a joint that lands outside the target (or within
-/// a tenth of a cell of its surface) moves to the nearest medial sample. The continuous refinement then treats them
-/// like the others.
-fn fill_dropped(o: &mut Oriented, parents: &[Option<u32>], df: &DistanceField, medial: &[Sphere]) {
-    let n = parents.len();
-    if o.embedded.len() != n || medial.is_empty() {
-        return;
-    }
-    loop {
-        let mut changed = false;
-        for j in 0..n {
-            if o.active[j] {
-                continue;
-            }
-            let Some(pp) = parents[j].map(|q| q as usize) else {
-                continue;
-            };
-            if !o.active[pp] {
-                continue;
-            }
-            let mut x = o.embedded[pp] + (o.given[j] - o.given[pp]);
-            if df.eval(&x) < 0.1 * df.h {
-                let near = medial
-                    .iter()
-                    .map(|m| m.center)
-                    .min_by(|a, b| (a - x).norm_squared().total_cmp(&(b - x).norm_squared()));
-                if let Some(c) = near {
-                    x = c;
-                }
-            }
-            o.embedded[j] = x;
-            o.active[j] = true;
-            changed = true;
-        }
-        if !changed {
-            break;
-        }
-    }
-    o.count = o.active.iter().filter(|a| **a).count();
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -567,8 +526,20 @@ pub fn embed(
     );
 
     tick("discrete embedding");
-    if p.fill_dropped {
-        fill_dropped(&mut o, &skel.parents, &df, &samples);
+    // Only a registered orientation gives source bones that point the right way; after the yaw search they may
+    // not (the Fox was once turned by 177°), and filling would put limbs into other limbs.
+    if p.fill_dropped && fit.is_some() {
+        let mut placed = fill::Placed {
+            parents: &skel.parents,
+            active: &mut o.active,
+            embedded: &mut o.embedded,
+        };
+        let filled = fill::fill_dropped(&mut placed, &o.given, &df, &samples);
+        o.count = o.active.iter().filter(|a| **a).count();
+        log::debug!(
+            "fill_dropped: {filled} joints put back, {} of {nj} embedded",
+            o.count
+        );
     }
     // 4. Refinement over the embedded joints.
     let act: Vec<usize> = (0..nj).filter(|&j| o.active[j]).collect();
@@ -973,7 +944,7 @@ mod tests {
         check_weights(&rig);
     }
 
-    /// With `fill_dropped`, the limb the search leaves out is put back: every joint is in the rig, the dropped
+    /// With `fill_dropped` (and a registered orientation), the limb the search leaves out is put back: every joint is in the rig, the dropped
     /// ones inside the target (nothing is outside it there, so they go to the medial samples) and no further from
     /// their parent than the source bone allows after refinement; the rest is placed as without it.
     #[test]
@@ -983,6 +954,8 @@ mod tests {
         sk.joints.push(V3::new(-0.4, 0.9, 0.0));
         sk.joints.push(V3::new(-0.4, 1.3, 0.0));
         sk.parents.extend([Some(2), Some(15)]);
+        // The captured surface: the target's own (fill needs a registered orientation).
+        sk.rest_vertices = mesh.positions.clone();
         let base = EmbedParams {
             yaw_search: false,
             max_expansions: 20000,
