@@ -32,6 +32,7 @@ pub mod captured_weights;
 pub mod distance_field;
 pub mod error;
 pub mod fill;
+pub mod penalty;
 pub mod refine;
 pub mod register;
 pub mod spheres;
