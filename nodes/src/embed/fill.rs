@@ -36,8 +36,9 @@ pub(super) struct Placed<'a> {
 }
 
 impl Placed<'_> {
-    /// True when `y` lies in the region of a placed bone off `j`'s chain (see the module docs).
-    fn taken(&self, y: &V3, j: usize, depth: f64) -> bool {
+    /// The placed bones off `j`'s chain (see the module docs): not ending at one of its ancestors, not leaving
+    /// its parent.
+    fn other_bones(&self, j: usize) -> Vec<(V3, V3)> {
         let parent = self.parents[j].map(|q| q as usize);
         let mut chain = vec![false; self.parents.len()];
         let mut a = parent;
@@ -48,17 +49,22 @@ impl Placed<'_> {
             chain[k] = true;
             a = self.parents[k].map(|q| q as usize);
         }
-        let reach = 1.5 * depth;
-        self.parents.iter().enumerate().any(|(k, par)| {
-            let Some(a) = par.map(|q| q as usize) else {
-                return false;
-            };
-            if !self.active[k] || !self.active[a] || chain[k] || Some(a) == parent {
-                return false;
-            }
-            segment_distance(y, &self.embedded[a], &self.embedded[k]) < reach
-        })
+        self.parents
+            .iter()
+            .enumerate()
+            .filter_map(|(k, par)| {
+                let a = par.map(|q| q as usize)?;
+                (self.active[k] && self.active[a] && !chain[k] && Some(a) != parent)
+                    .then(|| (self.embedded[a], self.embedded[k]))
+            })
+            .collect()
     }
+}
+
+/// True when `y` (at `depth` inside the target) lies in the region of one of `bones`.
+fn taken(bones: &[(V3, V3)], y: &V3, depth: f64) -> bool {
+    let reach = 1.5 * depth;
+    bones.iter().any(|(a, b)| segment_distance(y, a, b) < reach)
 }
 
 /// Puts back the dropped joints of `placed` whose parent is placed (parents first), at `given` offsets from their
@@ -94,14 +100,16 @@ pub(super) fn fill_dropped(
             let x = from + (given[j] - given[pp]);
             // A moved joint keeps at least half its bone's length from its parent (no collapsed bones).
             let min2 = 0.25 * (given[j] - given[pp]).norm_squared();
-            let keep = df.eval(&x) >= 0.1 * df.h && !placed.taken(&x, j, depth(&x));
+            let others = placed.other_bones(j);
+            let dx = df.eval(&x);
+            let keep = dx >= 0.1 * df.h && !taken(&others, &x, dx.max(df.h));
             let at = if keep {
                 Some(x)
             } else {
                 medial
                     .iter()
                     .map(|m| m.center)
-                    .filter(|c| (c - from).norm_squared() >= min2 && !placed.taken(c, j, depth(c)))
+                    .filter(|c| (c - from).norm_squared() >= min2 && !taken(&others, c, depth(c)))
                     .min_by(|a, b| (a - x).norm_squared().total_cmp(&(b - x).norm_squared()))
             };
             match at {
@@ -154,17 +162,20 @@ mod tests {
             embedded: &mut embedded,
         };
         let in_leg = V3::new(-0.2, 0.5, 0.0);
-        assert!(placed.taken(&in_leg, 4, 0.08), "inside leg 1→3");
         assert!(
-            !placed.taken(&V3::new(0.2, 0.5, 0.0), 4, 0.08),
+            taken(&placed.other_bones(4), &in_leg, 0.08),
+            "inside leg 1→3"
+        );
+        assert!(
+            !taken(&placed.other_bones(4), &V3::new(0.2, 0.5, 0.0), 0.08),
             "a leg's width away"
         );
         // For joint 3 itself the bone 1→3 is its own (it leaves its parent).
-        assert!(!placed.taken(&in_leg, 3, 0.08));
+        assert!(!taken(&placed.other_bones(3), &in_leg, 0.08));
         // Bone 0→1 leaves the root, the parent of hip 2: free for joint 2, taken for joint 4 (not its chain).
         let near_hip = V3::new(-0.1, 1.0, 0.0);
         // (0.1 from the leg's bone 1→3: free at depth 0.05, reach 0.075.)
-        assert!(!placed.taken(&near_hip, 2, 0.05));
-        assert!(placed.taken(&near_hip, 4, 0.05));
+        assert!(!taken(&placed.other_bones(2), &near_hip, 0.05));
+        assert!(taken(&placed.other_bones(4), &near_hip, 0.05));
     }
 }

@@ -536,7 +536,7 @@ pub fn embed(
             embedded: &mut o.embedded,
         };
         let filled = fill::fill_dropped(&mut placed, &o.given, &df, &samples);
-        o.count = o.active.iter().filter(|a| **a).count();
+        o.count += filled;
         log::debug!(
             "fill_dropped: {filled} joints put back, {} of {nj} embedded",
             o.count
