@@ -10,6 +10,7 @@ pub mod basic;
 
 // Sources and sinks.
 pub mod back_project;
+pub mod capture_folder;
 pub mod depth_loader;
 pub mod export;
 pub mod load_animated_mesh;
