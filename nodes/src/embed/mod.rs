@@ -41,7 +41,7 @@ use nalgebra::Unit;
 use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
-use crate::types::{Mesh, MotionSkeleton, Rig, M3, V3};
+use crate::types::{Camera, Mesh, MotionSkeleton, Rig, M3, V3};
 use astar::{CompressedSkeleton, Problem};
 use distance_field::DistanceField;
 pub use error::{EmbedError, MeshProblem, SkeletonProblem};
@@ -64,6 +64,7 @@ t4d_runtime::params! {
         target_up: String = "+y".to_string(), "up axis of the target mesh", choices(AXES);
         yaw_search: bool = true, "also try the skeleton rotated 0/90/180/270° about up and mirrored; keep the best (unused when `register` succeeds)";
         register: bool = true, "orient the skeleton by registering its rest vertices (the captured surface) onto the target: yaw about up, no mirror (falls back to yaw_search without rest vertices)";
+        register_camera: bool = true, "with the `camera` input (Embed v15): the registration starts with the captured surface on the side of the target facing the camera, and ranks its fits by a symmetric chamfer (the residual plus how far the target surface the camera would see lies from the fitted capture), so a head-on capture is not laid on the rump";
         grid_res: usize = 128, "distance-field cells along the target's longest side", range(16.0, 512.0);
         max_spheres: usize = 1000, "maximum number of packed medial spheres", range(10.0, 4000.0);
         max_queue: usize = 100000, "A* priority-queue cap (worst entries are dropped beyond it)", range(100.0, 10000000.0);
@@ -272,6 +273,18 @@ pub fn embed(
     target: &Mesh,
     p: &EmbedParams,
 ) -> Result<(Rig, EmbedReport), EmbedError> {
+    embed_seen_from(skel, target, p, None)
+}
+
+/// [`embed`], knowing where the capture's camera was (`eye`: its centre in the skeleton's frame). With
+/// `register_camera`, the registration then starts with the captured surface on the camera's side of the target
+/// and ranks its fits by how much of what the camera would see they explain ([`register::rank_by_coverage`]).
+pub fn embed_seen_from(
+    skel: &MotionSkeleton,
+    target: &Mesh,
+    p: &EmbedParams,
+    eye: Option<&V3>,
+) -> Result<(Rig, EmbedReport), EmbedError> {
     let nj = skel.joints.len();
     if nj == 0 {
         return Err(SkeletonProblem::NoJoints.into());
@@ -338,8 +351,15 @@ pub fn embed(
     let mirror = M3::identity() - 2.0 * perp * perp.transpose();
     let fit = if p.register && !skel.rest_vertices.is_empty() {
         let pts: Vec<V3> = skel.rest_vertices.iter().map(|v| base * v).collect();
-        register::register_yaw(&pts, &npos, &tgt_up, &df, 12, 0.03)
-            .into_iter()
+        let eye = eye
+            .filter(|e| p.register_camera && e.iter().all(|c| c.is_finite()))
+            .map(|e| base * e);
+        let mut fits = register::register_yaw(&pts, &npos, &tgt_up, &df, 12, 0.03, eye.as_ref());
+        if let Some(e) = &eye {
+            let samples = register::surface_samples(&npos, tris, 3000);
+            register::rank_by_coverage(&mut fits, &pts, e, &tgt_up, &df, &samples, 0.03);
+        }
+        fits.into_iter()
             .next()
             // A fit that leaves most of the captured surface off the target is no orientation estimate.
             .filter(|f| f.inliers >= MIN_INLIERS)
@@ -348,10 +368,11 @@ pub fn embed(
     };
     if let Some(f) = &fit {
         log::debug!(
-            "embed: registered yaw {:.1}°, scale {:.4}, residual {:.5}, inliers {:.3}",
+            "embed: registered yaw {:.1}°, scale {:.4}, residual {:.5}, coverage {:.5}, inliers {:.3}",
             f.yaw.to_degrees(),
             f.scale,
             f.residual.sqrt(),
+            f.coverage.unwrap_or(f64::NAN).sqrt(),
             f.inliers
         );
     }
@@ -637,12 +658,13 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            14,
+            15,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )
         .input("skeleton", PortType::MotionSkeleton, "source motion skeleton (rest = frame 0)")
         .input("target", PortType::Mesh, "target character mesh")
+        .optional_input("camera", PortType::Camera, "camera of the capture (`register_camera`: where the captured surface was seen from)")
         .output("rig", PortType::Rig, "embedded rig with skinning weights")
         .params::<EmbedParams>()
     }
@@ -650,9 +672,12 @@ impl Node for Embed {
         let p: EmbedParams = ctx.params()?;
         let skel = inputs.get::<MotionSkeleton>("skeleton")?;
         let target = inputs.get::<Mesh>("target")?;
+        let eye = inputs
+            .get_opt::<Camera>("camera")?
+            .map(|c| c.cam_to_world.fixed_view::<3, 1>(0, 3).into_owned());
         ctx.progress(0.0, "embedding");
-        let (rig, rep) =
-            embed(&skel, &target, &p).map_err(|e| NodeError::invalid(e.to_string()))?;
+        let (rig, rep) = embed_seen_from(&skel, &target, &p, eye.as_ref())
+            .map_err(|e| NodeError::invalid(e.to_string()))?;
         ctx.progress(
             1.0,
             format!(
