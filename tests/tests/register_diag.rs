@@ -11,8 +11,10 @@
 //!   cargo test --release -p t4d-tests --test register_diag -- --ignored --nocapture
 //!
 //! The defaults are the tuning half's models and clips (docs/quality.md: never tune on the check half).
-//! `EYE=1` and `COVER=1` turn on `register_yaw`'s camera-side starts and `rank_by_coverage` (Embed v15's
-//! `register_camera`); `BONE_SCALE` re-proportions the target (the suite's cross-character cases).
+//! `EYE=1` turns on `register_yaw`'s camera-side starts (Embed v15's `register_camera`); `COVER=1` ranks the fits
+//! by `rank_by_coverage`, a symmetric chamfer that Embed does not use (it turns the main job's cross-species fit
+//! by 177°, docs/quality.md "Embed v15"); `BONE_SCALE` re-proportions the target (the suite's cross-character
+//! cases).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -73,7 +75,7 @@ fn registration_sweep() {
     });
     let azs = list("AZ", "0,30,60,90,120,150,180,210,240,270,300,330");
     let els = list("EL", "0,15,30");
-    // COVER=1: rank the fits by the symmetric chamfer (`rank_by_coverage`, Embed v15) as Embed does with a camera.
+    // COVER=1: rank the fits by the symmetric chamfer (`rank_by_coverage`).
     let cover = std::env::var("COVER").is_ok_and(|v| v == "1");
     // EYE=1: the registration's starts put the captured surface on the camera's side (`register_yaw`'s `eye`).
     let eye_start = std::env::var("EYE").is_ok_and(|v| v == "1");

@@ -6,7 +6,8 @@
 //! 2. A signed distance field ([`distance_field`]), medial samples where its gradients disagree, greedy sphere
 //!    packing (≤ `max_spheres`), the sphere graph and all-pairs shortest paths ([`spheres`], paper §3.1).
 //! 3. The source skeleton is oriented: `source_up` → `target_up`, then (`register`) turned about up by the yaw
-//!    that fits its rest vertices (the captured surface) onto the target ([`register`]); without rest vertices
+//!    that fits its rest vertices (the captured surface) onto the target ([`register`]; with the capture's `camera`,
+//!    each yaw start is also tried with the surface on the camera's side of the target); without rest vertices
 //!    or a usable fit, `yaw_search` tries 0/90/180/270° about up and mirrored (8 variants) instead. It is
 //!    scaled to the medial structure's extent, compressed (degree-2 joints removed) and embedded by A* with
 //!    Pinocchio's penalties plus a bone-offset prior that ranks placements without spending the penalty
@@ -64,7 +65,7 @@ t4d_runtime::params! {
         target_up: String = "+y".to_string(), "up axis of the target mesh", choices(AXES);
         yaw_search: bool = true, "also try the skeleton rotated 0/90/180/270° about up and mirrored; keep the best (unused when `register` succeeds)";
         register: bool = true, "orient the skeleton by registering its rest vertices (the captured surface) onto the target: yaw about up, no mirror (falls back to yaw_search without rest vertices)";
-        register_camera: bool = true, "with the `camera` input (Embed v15): the registration starts with the captured surface on the side of the target facing the camera, and ranks its fits by a symmetric chamfer (the residual plus how far the target surface the camera would see lies from the fitted capture), so a head-on capture is not laid on the rump";
+        register_camera: bool = true, "with the `camera` input (Embed v15): every yaw start of the registration is also tried with the captured surface on the side of the target that faces the camera, so that a head-on capture is not left inside the body (and laid on the rump)";
         grid_res: usize = 128, "distance-field cells along the target's longest side", range(16.0, 512.0);
         max_spheres: usize = 1000, "maximum number of packed medial spheres", range(10.0, 4000.0);
         max_queue: usize = 100000, "A* priority-queue cap (worst entries are dropped beyond it)", range(100.0, 10000000.0);
@@ -277,8 +278,8 @@ pub fn embed(
 }
 
 /// [`embed`], knowing where the capture's camera was (`eye`: its centre in the skeleton's frame). With
-/// `register_camera`, the registration then starts with the captured surface on the camera's side of the target
-/// and ranks its fits by how much of what the camera would see they explain ([`register::rank_by_coverage`]).
+/// `register_camera`, each yaw start of the registration is also tried with the captured surface on the camera's
+/// side of the target ([`register::register_yaw`]).
 pub fn embed_seen_from(
     skel: &MotionSkeleton,
     target: &Mesh,
@@ -354,10 +355,19 @@ pub fn embed_seen_from(
         let eye = eye
             .filter(|e| p.register_camera && e.iter().all(|c| c.is_finite()))
             .map(|e| base * e);
-        let mut fits = register::register_yaw(&pts, &npos, &tgt_up, &df, 12, 0.03, eye.as_ref());
-        if let Some(e) = &eye {
-            let samples = register::surface_samples(&npos, tris, 3000);
-            register::rank_by_coverage(&mut fits, &pts, e, &tgt_up, &df, &samples, 0.03);
+        // Ranked by the residual alone: `register::rank_by_coverage` (a symmetric chamfer) fixes one more view
+        // of the registration sweep but turns the main job's fox in the horse by 177° (cross-species, every fit's
+        // coverage is near its cutoff), docs/quality.md "Embed v15".
+        let fits = register::register_yaw(&pts, &npos, &tgt_up, &df, 12, 0.03, eye.as_ref());
+        for f in &fits {
+            log::trace!(
+                "embed: fit yaw {:.1}°, scale {:.4}, residual {:.5}, coverage {:.5}, inliers {:.3}",
+                f.yaw.to_degrees(),
+                f.scale,
+                f.residual.sqrt(),
+                f.coverage.unwrap_or(f64::NAN).sqrt(),
+                f.inliers
+            );
         }
         fits.into_iter()
             .next()

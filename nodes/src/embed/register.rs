@@ -237,7 +237,9 @@ pub fn surface_samples(positions: &[V3], triangles: &[[u32; 3]], max: usize) -> 
         .collect()
 }
 
-/// Rank registrations by a symmetric chamfer (Embed v15): a fit of a partial surface scores its residual (the
+/// Rank registrations by a symmetric chamfer (a diagnostic: `Embed` ranks by the residual alone, because on the
+/// main job's cross-species fit, the Fox in the Horse, every fit's coverage is near the cutoff and this ranking
+/// chose a fit turned by 177°; docs/quality.md "Embed v15"). A fit of a partial surface scores its residual (the
 /// captured points onto the target) plus the coverage cost, the truncated mean squared distance from the target
 /// surface that the capture's camera would see under the fit (`eye`, source frame, up-aligned, moved by the fit)
 /// to the nearest fitted captured point. The one-sided residual cannot tell a head-on capture of a face from the
