@@ -108,9 +108,31 @@ fn top_level_modules(src: &Path) -> std::io::Result<BTreeMap<String, Vec<PathBuf
         }
     }
     for files in out.values_mut() {
+        files.retain(|f| !is_test_module_file(f));
         files.sort();
     }
     Ok(out)
+}
+
+/// Whether `f` is a `tests.rs` that its parent module declares as `#[cfg(test)] mod tests;` (a unit-test file:
+/// like a `#[cfg(test)]` item, no node's code). The parent is `dir/mod.rs`, or `dir.rs` beside the folder.
+fn is_test_module_file(f: &Path) -> bool {
+    if f.file_name().is_none_or(|n| n != "tests.rs") {
+        return false;
+    }
+    let Some(dir) = f.parent() else {
+        return false;
+    };
+    [dir.join("mod.rs"), dir.with_extension("rs")]
+        .iter()
+        .filter_map(|p| fs::read_to_string(p).ok())
+        .any(|text| declares_test_module(&text))
+}
+
+/// Whether module source declares its `tests` module out of line under `#[cfg(test)]`.
+pub fn declares_test_module(src: &str) -> bool {
+    let flat: String = strip_comments(src).split_whitespace().collect::<Vec<_>>().join(" ");
+    flat.contains("#[cfg(test)] mod tests;") || flat.contains("#[cfg(test)] pub(crate) mod tests;")
 }
 
 fn rs_files(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {

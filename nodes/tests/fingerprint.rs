@@ -4,7 +4,7 @@
 #[path = "../build.rs"]
 mod build_script;
 
-use build_script::{crate_uses, normalise};
+use build_script::{crate_uses, declares_test_module, normalise};
 
 const CODE: &str = r#"
 //! Module doc.
@@ -53,4 +53,12 @@ fn code_and_string_literals_change_the_fingerprint() {
 fn crate_uses_follow_plain_and_grouped_paths() {
     let u: Vec<String> = crate_uses(&normalise(CODE)).into_iter().collect();
     assert_eq!(u, ["geom", "ssdr", "types"]);
+}
+
+#[test]
+fn an_out_of_line_test_module_is_recognised() {
+    assert!(declares_test_module("pub fn f() {}\n#[cfg(test)]\nmod tests;\n"));
+    assert!(declares_test_module("#[cfg(test)] // the unit tests\nmod   tests;"));
+    assert!(!declares_test_module("pub mod tests;"));
+    assert!(!declares_test_module("#[cfg(test)]\nmod tests {\n}"));
 }
