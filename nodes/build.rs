@@ -131,7 +131,10 @@ fn is_test_module_file(f: &Path) -> bool {
 
 /// Whether module source declares its `tests` module out of line under `#[cfg(test)]`.
 pub fn declares_test_module(src: &str) -> bool {
-    let flat: String = strip_comments(src).split_whitespace().collect::<Vec<_>>().join(" ");
+    let flat: String = strip_comments(src)
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ");
     flat.contains("#[cfg(test)] mod tests;") || flat.contains("#[cfg(test)] pub(crate) mod tests;")
 }
 

@@ -57,8 +57,12 @@ fn crate_uses_follow_plain_and_grouped_paths() {
 
 #[test]
 fn an_out_of_line_test_module_is_recognised() {
-    assert!(declares_test_module("pub fn f() {}\n#[cfg(test)]\nmod tests;\n"));
-    assert!(declares_test_module("#[cfg(test)] // the unit tests\nmod   tests;"));
+    assert!(declares_test_module(
+        "pub fn f() {}\n#[cfg(test)]\nmod tests;\n"
+    ));
+    assert!(declares_test_module(
+        "#[cfg(test)] // the unit tests\nmod   tests;"
+    ));
     assert!(!declares_test_module("pub mod tests;"));
     assert!(!declares_test_module("#[cfg(test)]\nmod tests {\n}"));
 }
