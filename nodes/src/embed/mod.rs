@@ -350,42 +350,20 @@ pub fn embed_seen_from(
     let base = align(&src_up, &tgt_up);
     let perp = any_perpendicular(&tgt_up);
     let mirror = M3::identity() - 2.0 * perp * perp.transpose();
-    let fit = if p.register && !skel.rest_vertices.is_empty() {
-        let pts: Vec<V3> = skel.rest_vertices.iter().map(|v| base * v).collect();
-        let eye = eye
-            .filter(|e| p.register_camera && e.iter().all(|c| c.is_finite()))
-            .map(|e| base * e);
-        // Ranked by the residual alone: `register::rank_by_coverage` (a symmetric chamfer) fixes one more view
-        // of the registration sweep but turns the main job's fox in the horse by 177° (cross-species, every fit's
-        // coverage is near its cutoff), docs/quality.md "Embed v15".
-        let fits = register::register_yaw(&pts, &npos, &tgt_up, &df, 12, 0.03, eye.as_ref());
-        for f in &fits {
-            log::trace!(
-                "embed: fit yaw {:.1}°, scale {:.4}, residual {:.5}, coverage {:.5}, inliers {:.3}",
-                f.yaw.to_degrees(),
-                f.scale,
-                f.residual.sqrt(),
-                f.coverage.unwrap_or(f64::NAN).sqrt(),
-                f.inliers
-            );
-        }
-        fits.into_iter()
-            .next()
-            // A fit that leaves most of the captured surface off the target is no orientation estimate.
-            .filter(|f| f.inliers >= MIN_INLIERS)
+    let fit = if p.register {
+        // A fit that leaves most of the captured surface off the target is no orientation estimate.
+        register::orient_capture(
+            &skel.rest_vertices,
+            &base,
+            eye.filter(|_| p.register_camera),
+            &npos,
+            &tgt_up,
+            &df,
+        )
+        .filter(|f| f.inliers >= MIN_INLIERS)
     } else {
         None
     };
-    if let Some(f) = &fit {
-        log::debug!(
-            "embed: registered yaw {:.1}°, scale {:.4}, residual {:.5}, coverage {:.5}, inliers {:.3}",
-            f.yaw.to_degrees(),
-            f.scale,
-            f.residual.sqrt(),
-            f.coverage.unwrap_or(f64::NAN).sqrt(),
-            f.inliers
-        );
-    }
     let yaw_of = |v: usize| (v % 4) as f64 * std::f64::consts::FRAC_PI_2;
     // Orientation variants: (report index, rotation).
     let yaw_variants = || -> Vec<(usize, M3)> {

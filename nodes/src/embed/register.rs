@@ -37,6 +37,16 @@ impl YawFit {
     pub fn score(&self) -> f64 {
         self.residual + self.coverage.unwrap_or(0.0)
     }
+    fn describe(&self) -> String {
+        format!(
+            "yaw {:.1}°, scale {:.4}, residual {:.5}, coverage {:.5}, inliers {:.3}",
+            self.yaw.to_degrees(),
+            self.scale,
+            self.residual.sqrt(),
+            self.coverage.unwrap_or(f64::NAN).sqrt(),
+            self.inliers
+        )
+    }
     /// `x` (source frame, up-aligned) under this fit.
     pub fn apply(&self, up: &V3, x: &V3) -> V3 {
         rot(up, self.yaw) * (x - self.centre) * self.scale + self.shift
@@ -194,6 +204,35 @@ pub fn register_yaw(
         .collect();
     fits.sort_by(|a, b| a.residual.total_cmp(&b.residual));
     fits
+}
+
+/// Embed's registration (step 3): the rest vertices (the captured surface), turned by `base` (source up → target
+/// up), fitted onto the normalised target `npos` (distance field `df`) from 12 yaw starts, with `eye` (the
+/// capture's camera centre, source frame; ignored unless finite) for the camera-side starts. The best fit by
+/// residual, logged. Ranked by the residual alone: [`rank_by_coverage`] fixes one more view of the registration
+/// sweep but turns the main job's Fox in the Horse by 177° (docs/quality.md, "Embed v15").
+pub fn orient_capture(
+    rest: &[V3],
+    base: &M3,
+    eye: Option<&V3>,
+    npos: &[V3],
+    up: &V3,
+    df: &DistanceField,
+) -> Option<YawFit> {
+    if rest.is_empty() {
+        return None;
+    }
+    let pts: Vec<V3> = rest.iter().map(|v| base * v).collect();
+    let eye = eye
+        .filter(|e| e.iter().all(|c| c.is_finite()))
+        .map(|e| base * e);
+    let fits = register_yaw(&pts, npos, up, df, 12, 0.03, eye.as_ref());
+    for f in &fits {
+        log::trace!("embed: fit {}", f.describe());
+    }
+    let best = fits.into_iter().next()?;
+    log::debug!("embed: registered {}", best.describe());
+    Some(best)
 }
 
 /// Whether the straight path from the surface point `x` to `eye` stays outside the target (positive depth =
