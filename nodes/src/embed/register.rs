@@ -329,18 +329,47 @@ pub fn rank_by_coverage(
 mod tests {
     use super::*;
     use crate::embed::test_meshes::quadruped;
+    use crate::types::Mesh;
+
+    /// The toy quadruped as Embed sees a target: welded, normalised (largest side 0.9), with its distance field.
+    struct Toy {
+        welded: Mesh,
+        lo: V3,
+        s: f64,
+        npos: Vec<V3>,
+        df: DistanceField,
+    }
+
+    fn toy() -> Toy {
+        let (welded, _) = crate::geom::weld(&quadruped(true), 1e-7);
+        let (lo, hi) = crate::geom::bbox(&welded.positions).unwrap();
+        let s = 0.9 / (hi - lo).max();
+        let npos: Vec<V3> = welded.positions.iter().map(|v| (v - lo) * s).collect();
+        let df = DistanceField::build(&npos, &welded.triangles, 128).unwrap();
+        Toy {
+            welded,
+            lo,
+            s,
+            npos,
+            df,
+        }
+    }
+
+    /// |yaw − want| wrapped to [0, π].
+    fn yaw_error(yaw: f64, want: f64) -> f64 {
+        ((yaw - want + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI)
+            .abs()
+    }
 
     /// The visible half (z > 0) of the toy quadruped, turned by 100° about up, shifted and scaled, registers back
     /// to a heading of −100° (mod 360°) within 10°. (On this box-like toy the fit stops about 6.5° off: flat faces
     /// let the half slide; on the quality suite's captures every fit is within 0.5°.)
     #[test]
     fn partial_quadruped_registers_to_its_yaw() {
-        let mesh = quadruped(true);
-        let (welded, _) = crate::geom::weld(&mesh, 1e-7);
-        let (lo, hi) = crate::geom::bbox(&welded.positions).unwrap();
-        let s = 0.9 / (hi - lo).max();
-        let npos: Vec<V3> = welded.positions.iter().map(|v| (v - lo) * s).collect();
-        let df = DistanceField::build(&npos, &welded.triangles, 128).unwrap();
+        let Toy {
+            welded, npos, df, ..
+        } = toy();
         let up = V3::y();
         let turn = rot(&up, 100f64.to_radians());
         let src: Vec<V3> = welded
@@ -351,10 +380,10 @@ mod tests {
             .collect();
         let fits = register_yaw(&src, &npos, &up, &df, 12, 0.03, None);
         let best = &fits[0];
-        let want = (-100f64).to_radians().rem_euclid(std::f64::consts::TAU);
-        let err = (best.yaw - want + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-            - std::f64::consts::PI;
-        assert!(err.abs() < 10f64.to_radians(), "{fits:?}");
+        assert!(
+            yaw_error(best.yaw, (-100f64).to_radians()) < 10f64.to_radians(),
+            "{fits:?}"
+        );
         assert!(best.inliers > 0.9, "{best:?}");
     }
 
@@ -363,12 +392,9 @@ mod tests {
     /// captured explains.
     #[test]
     fn coverage_prefers_the_side_the_camera_saw() {
-        let mesh = quadruped(true);
-        let (welded, _) = crate::geom::weld(&mesh, 1e-7);
-        let (lo, hi) = crate::geom::bbox(&welded.positions).unwrap();
-        let s = 0.9 / (hi - lo).max();
-        let npos: Vec<V3> = welded.positions.iter().map(|v| (v - lo) * s).collect();
-        let df = DistanceField::build(&npos, &welded.triangles, 128).unwrap();
+        let Toy {
+            welded, npos, df, ..
+        } = toy();
         let up = V3::y();
         let turn = rot(&up, 100f64.to_radians());
         let to_src = |p: &V3| turn * p * 2.5 + V3::new(3.0, -1.0, 7.0);
@@ -382,13 +408,10 @@ mod tests {
         let mut fits = register_yaw(&src, &npos, &up, &df, 12, 0.03, Some(&eye));
         let samples = surface_samples(&npos, &welded.triangles, 3000);
         rank_by_coverage(&mut fits, &src, &eye, &up, &df, &samples, 0.03);
-        let want = (-100f64).to_radians();
-        let off = |f: &YawFit| {
-            ((f.yaw - want + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-                - std::f64::consts::PI)
-                .abs()
-        };
-        assert!(off(&fits[0]) < 10f64.to_radians(), "{fits:?}");
+        assert!(
+            yaw_error(fits[0].yaw, (-100f64).to_radians()) < 10f64.to_radians(),
+            "{fits:?}"
+        );
         let mut flipped = fits[0].clone();
         flipped.yaw += std::f64::consts::PI;
         flipped.coverage = None;
@@ -404,12 +427,13 @@ mod tests {
     /// target along the direction to the camera, not at the target's centre.
     #[test]
     fn head_on_capture_registers_with_the_camera() {
-        let mesh = quadruped(true);
-        let (welded, _) = crate::geom::weld(&mesh, 1e-7);
-        let (lo, hi) = crate::geom::bbox(&welded.positions).unwrap();
-        let s = 0.9 / (hi - lo).max();
-        let npos: Vec<V3> = welded.positions.iter().map(|v| (v - lo) * s).collect();
-        let df = DistanceField::build(&npos, &welded.triangles, 128).unwrap();
+        let Toy {
+            welded,
+            lo,
+            s,
+            npos,
+            df,
+        } = toy();
         let up = V3::y();
         // The camera in front of the head (+x), a little above it and to the side.
         let eye_n = (V3::new(2.5, 0.9, 0.4) - lo) * s;
@@ -431,10 +455,10 @@ mod tests {
         let mut fits = register_yaw(&src, &npos, &up, &df, 12, 0.03, Some(&eye));
         let samples = surface_samples(&npos, &welded.triangles, 3000);
         rank_by_coverage(&mut fits, &src, &eye, &up, &df, &samples, 0.03);
-        let want = (-40f64).to_radians();
-        let err = (fits[0].yaw - want + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-            - std::f64::consts::PI;
-        assert!(err.abs() < 5f64.to_radians(), "{fits:?}");
+        assert!(
+            yaw_error(fits[0].yaw, (-40f64).to_radians()) < 5f64.to_radians(),
+            "{fits:?}"
+        );
         // The box-like toy lets the fit slide on its flat faces (scale 0.89 of the truth here); on the suite's
         // renders the fits are within 0.1° and 2 % (tests/tests/register_diag.rs).
         assert!((fits[0].scale * 1.7 - 1.0).abs() < 0.15, "{:?}", fits[0]);
