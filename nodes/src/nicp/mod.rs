@@ -24,7 +24,11 @@
 //! - **normal-augmented closest points** (`normal_search` κ): a sample's correspondence is its nearest frame
 //!   point in position + κ·normal space (a 6-D kd-tree), so that on curved surfaces it matches where the normals
 //!   agree; plain closest points let the tracked surface slide around its curvature, which on the Fox was most
-//!   of the remaining error.
+//!   of the remaining error;
+//! - **island anchors** (`w_island_body`, `island_visibility`; on since NICP v7): a part of the deformation graph
+//!   that frame 0 shows detached from the body (a far leg) and that a frame neither matches nor shows in its
+//!   depth image is pulled along with the body's rigid motion, so it keeps its frame-0 pose relative to the body
+//!   instead of folding where nothing pulls it (docs/quality.md, "NICP v7").
 //!
 //! Correspondences farther than `max_distance` (3× in the first iteration, 2× in the second: coarse to fine) or
 //! whose normals disagree by more than `max_normal_angle_deg` are dropped; the rest are Huber-weighted (ψ). Unlike the paper's code (Adam on a GPU, 100 iterations per frame, ~30 s
@@ -103,8 +107,8 @@ t4d_runtime::params! {
         backward_gate: f64 = 1.0, "backward correspondences reach this × the forward gate (`max_distance`, widened in the first iterations)", range(0.0, 1e6);
         rescue_trigger: f64 = 0.0, "when a registered frame leaves more than this fraction of its points unexplained (farther than `max_distance` from every deformed sample), two more poses are tried, the constant-velocity prediction and a pass whose backward term reaches `rescue_gate` × the gate, and the pose with the lowest truncated symmetric chamfer distance is kept (0 = off)", range(0.0, 1.0);
         w_island: f64 = 3.0, "ARAP weight of the deformation graph's island links (`DeformGraph::links`) while their island is unseen, × (1 − the seen fraction of the island's samples)²: a detached part the frame does not show follows its surroundings, one it shows is left to its data", range(0.0, 1e6);
-        w_island_body: f64 = 0.0, "weight of the anchors that carry the deformation graph's islands (components apart from the largest: a far leg the frame-0 view shows detached) with the body's rigid motion while the frame does not show them, × (1 − the island's seen fraction)² (0 = off)", range(0.0, 1e6);
-        island_visibility: bool = false, "with `w_island_body`: an island's seen fraction is depth-tested (the share of its camera-facing samples not hidden behind the observed surface) instead of its share of matched samples, so a far leg hidden behind the near one counts as unseen although its samples match the near leg (needs the capture's camera and pixels)";
+        w_island_body: f64 = 0.1, "weight of the anchors that carry the deformation graph's islands (components apart from the largest: a far leg the frame-0 view shows detached) with the body's rigid motion while the frame does not show them, × (1 − the island's seen fraction)² (0 = off; 0.1 since NICP v7, docs/quality.md)", range(0.0, 1e6);
+        island_visibility: bool = true, "with `w_island_body` (on since NICP v7): an island's seen fraction is depth-tested (the share of its camera-facing samples not hidden behind the observed surface) instead of its share of matched samples, so a far leg hidden behind the near one counts as unseen although its samples match the near leg (needs the capture's camera and pixels)";
         island_body_from_previous: bool = false, "with `w_island_body`: an island keeps the pose relative to the body that it had when the frame's registration began (the previous frame's result), not its frame-0 pose";
         island_body_seen: f64 = 1.0, "an island whose seen fraction of samples reaches this gets no body anchor; below, the anchor's weight falls as (1 − seen / this)²", range(1e-6, 1.0);
         rescue_gate: f64 = 4.0, "reach of the backward term in the rescue pass, × the forward gate (0: no such pass)", range(0.0, 1e6);
@@ -160,10 +164,11 @@ pub fn extrapolate(t0: &NodeTransforms, t1: &NodeTransforms) -> Result<NodeTrans
 }
 
 /// Bump when the registration result for the same inputs changes (part of the per-frame keys).
-/// 6: no change of the result. The bump makes every NICP entry recompute once. Until the runtime namespaced sub-results by
+/// 7: the island anchors are on by default (`w_island_body` 0.1, `island_visibility`); same result for the same
+/// params. 6: no change of the result. The bump makes every NICP entry recompute once. Until the runtime namespaced sub-results by
 /// code fingerprint, a frame memoised by older code could be served after a code change, and a node-level entry
 /// cooked from such frames still carries them.
-const NODE_VERSION: u32 = 6;
+const NODE_VERSION: u32 = 7;
 
 fn finite(p: &V3) -> bool {
     p.iter().all(|c| c.is_finite())
