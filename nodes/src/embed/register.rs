@@ -423,16 +423,13 @@ mod tests {
     }
 
     /// A head-on capture (what a camera in front of the toy quadruped's head sees of it) registers to its
-    /// heading when the starts know the camera: each yaw also starts with the captured patch at the front of the
-    /// target along the direction to the camera, not at the target's centre.
+    /// heading with the camera-side starts, ranked by the residual as Embed ranks them. This toy does not need
+    /// those starts: it registers as well without the camera (six camera positions tried), so the guard of the
+    /// camera-side starts is the registration sweep (`tests/tests/register_diag.rs`), not this test.
     #[test]
     fn head_on_capture_registers_with_the_camera() {
         let Toy {
-            welded,
-            lo,
-            s,
-            npos,
-            df,
+            lo, s, npos, df, ..
         } = toy();
         let up = V3::y();
         // The camera in front of the head (+x), a little above it and to the side.
@@ -452,9 +449,8 @@ mod tests {
         let to_src = |p: &V3| turn * p * 1.7 + V3::new(-2.0, 0.5, 1.0);
         let src: Vec<V3> = seen.iter().map(to_src).collect();
         let eye = to_src(&eye_n);
-        let mut fits = register_yaw(&src, &npos, &up, &df, 12, 0.03, Some(&eye));
-        let samples = surface_samples(&npos, &welded.triangles, 3000);
-        rank_by_coverage(&mut fits, &src, &eye, &up, &df, &samples, 0.03);
+        // Ranked by the residual alone, as Embed ranks them (`rank_by_coverage` is not used there).
+        let fits = register_yaw(&src, &npos, &up, &df, 12, 0.03, Some(&eye));
         assert!(
             yaw_error(fits[0].yaw, (-40f64).to_radians()) < 5f64.to_radians(),
             "{fits:?}"
