@@ -45,31 +45,39 @@ fn chain_decomposition() {
     .map(|s| s.to_string())
     .collect();
     let r = ev.evaluate(&g, &targets).unwrap_or_else(|e| panic!("{e}"));
-    let anim = r
-        .output("retarget", "animation")
-        .and_then(|v| v.get::<Animation>())
+    for (id, n) in &r.nodes {
+        assert!(n.status.ok(), "node `{id}`: {:?}", n.status);
+    }
+    let anim = ev
+        .value(&r, "retarget", "animation")
+        .unwrap_or_else(|e| panic!("{e}"))
+        .get::<Animation>()
         .cloned()
-        .unwrap();
-    let skel = r
-        .output("skeleton", "skeleton")
-        .and_then(|v| v.get::<MotionSkeleton>())
+        .expect("the output's type");
+    let skel = ev
+        .value(&r, "skeleton", "skeleton")
+        .unwrap_or_else(|e| panic!("{e}"))
+        .get::<MotionSkeleton>()
         .cloned()
-        .unwrap();
-    let rig = r
-        .output("embed", "rig")
-        .and_then(|v| v.get::<Rig>())
+        .expect("the output's type");
+    let rig = ev
+        .value(&r, "embed", "rig")
+        .unwrap_or_else(|e| panic!("{e}"))
+        .get::<Rig>()
         .cloned()
-        .unwrap();
-    let truth = r
-        .output("target", "sequence")
-        .and_then(|v| v.get::<MeshSequence>())
+        .expect("the output's type");
+    let truth = ev
+        .value(&r, "target", "sequence")
+        .unwrap_or_else(|e| panic!("{e}"))
+        .get::<MeshSequence>()
         .cloned()
-        .unwrap();
-    let traj = r
-        .output(&traj_node, "trajectory")
-        .and_then(|v| v.get::<Trajectory>())
+        .expect("the output's type");
+    let traj = ev
+        .value(&r, &traj_node, "trajectory")
+        .unwrap_or_else(|e| panic!("{e}"))
+        .get::<Trajectory>()
         .cloned()
-        .unwrap();
+        .expect("the output's type");
     let s = 2.0 / geom::bbox_diagonal(&truth.frames[0]);
     if std::env::var("ORACLE").is_ok() {
         // Per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the

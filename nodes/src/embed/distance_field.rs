@@ -430,7 +430,7 @@ impl DistanceField {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A closed axis-aligned box mesh.

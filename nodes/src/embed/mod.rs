@@ -19,7 +19,8 @@
 //!    position plus their registered source bone, moved to the nearest free medial sample when that lands outside
 //!    the target or in another limb. The search drops joints mostly because it runs out of expansions, not
 //!    because the limb has no place (docs/quality.md, "Embed v14").
-//! 4. Degree-2 joints are reinserted by arc length and the joints refined continuously ([`refine`], §3.3).
+//! 4. Degree-2 joints are reinserted by arc length and the joints refined continuously ([`refine`], §3.3), each
+//!    within `refine_radius` of where the search put it and with the bone-offset prior (Embed v16).
 //! 5. Skinning weights by bone heat ([`crate::bone_heat`], §4).
 //!
 //! Penalty budget: Pinocchio keeps a branch while its total penalty is < 1, tuned for its ~13-joint
@@ -75,6 +76,8 @@ t4d_runtime::params! {
         budget: f64 = 0.0, "total penalty budget of a branch (0 = auto: 2 · max(1, (compressed joints − 1)/12))", range(0.0, 100.0);
         fat_root: bool = true, "restrict the root to the 50 largest spheres (Pinocchio's fat joints)";
         refine_iterations: usize = 10, "outer iterations of the continuous refinement", range(0.0, 100.0);
+        refine_radius: f64 = 0.1, "how far the refinement may move a joint from where the search put it, per medial extent (Embed v16; 0 = anywhere, as Pinocchio)", range(0.0, 1.0);
+        refine_prior: bool = true, "the refinement also pays the bone-offset prior (`offset_prior`), as the search does (Embed v16); false: Pinocchio's energy alone";
         offset_prior: f64 = astar::W_POS, "weight of the bone-offset prior (placed bone vs the oriented, scaled source bone, squared, per medial extent²; 0 = Pinocchio's terms only)", range(0.0, 20.0);
         prior_in_budget: bool = false, "the offset prior counts toward the penalty budget (and a single prior term above 1 rejects a placement); false: it only ranks placements and cannot cost joints";
         skeleton_fill: f64 = 1.0, "skeleton extent relative to the medial structure's extent (placement `bbox`)", range(0.1, 2.0);
@@ -558,7 +561,17 @@ pub fn embed_seen_from(
         .filter_map(|&j| skel.parents[j].map(|pp| (j, pp as usize)))
         .collect();
     let medial_pts: Vec<V3> = samples.iter().map(|s| s.center).collect();
-    let refiner = refine::Refiner::new(&df, medial_pts, bones, &o.given)?;
+    let mut refiner = refine::Refiner::new(&df, medial_pts, bones, &o.given)?;
+    let extent = crate::geom::bbox(&sph.iter().map(|s| s.center).collect::<Vec<_>>())
+        .map_or(1.0, |(a, b)| (b - a).max())
+        .max(1e-12);
+    if p.refine_radius > 0.0 {
+        refiner.radius = p.refine_radius * extent;
+    }
+    if p.refine_prior {
+        refiner.w_prior = p.offset_prior;
+        refiner.extent = extent;
+    }
     let mut x = o.embedded.clone();
     #[allow(clippy::needless_range_loop)] // j indexes o.active and x together
     for j in 0..nj {
@@ -566,7 +579,18 @@ pub fn embed_seen_from(
             x[j] = V3::zeros();
         }
     }
+    let before = x.clone();
     refiner.refine(&mut x, &act, p.refine_iterations);
+    if let Some((j, d)) = act
+        .iter()
+        .map(|&j| (j, (x[j] - before[j]).norm()))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+    {
+        log::debug!(
+            "embed: refinement moved joint {j} the most, {:.3} of the medial extent",
+            d / extent
+        );
+    }
     if act.iter().all(|&j| x[j].iter().all(|c| c.is_finite())) {
         o.embedded = x;
     }
@@ -646,7 +670,7 @@ impl Node for Embed {
     fn info(&self) -> NodeInfo {
         NodeInfo::new(
             "Embed",
-            15,
+            16,
             "Embedding",
             "Pinocchio embedding of the source skeleton into the target mesh (partial when needed), bone-heat weights.",
         )
