@@ -215,8 +215,44 @@ pub fn split_bones(
     let who = "SplitBones";
     let n = check_trajectory(traj, 0, who)?;
     let frames = &traj.positions;
-    let nf = frames.len();
     let rest = &frames[0];
+    check_curve(curve, n, who)?;
+    let curves = decompose_curves(curve.nodes.len(), &curve.edges);
+    if curves.is_empty() {
+        return Err(NodeError::invalid(format!(
+            "{who}: the curve skeleton has no edges"
+        )));
+    }
+    let units = curve_units(curve, &curves, rest);
+    let costs = CurveCosts::new(&units, frames, rest, opt.min_cluster_size);
+    let (pieces, report) = split_pieces(&curves, &costs, opt);
+    let tree = bone_tree(curve, &curves, &pieces, rest);
+    let label = hard_labels(&tree, &pieces, &units, rest);
+    let mut transforms = cluster_transforms(rest, frames, &label, tree.bones.len(), who)?;
+    borrow_parent_motion(&mut transforms, &label, &tree);
+    let weights: Vec<Vec<(u32, f64)>> = label.iter().map(|&l| vec![(l, 1.0)]).collect();
+    let recon = reconstruct(rest, &weights, &transforms);
+    let sets = joint_sets(curve, &tree);
+    let joint_positions = joint_motion(&tree.joints, &sets, rest, &recon, 8)?;
+    let skel = MotionSkeleton {
+        joints: tree.joints,
+        parents: tree.parents,
+        bones: tree.bones,
+        joint_positions,
+        bone_transforms: transforms
+            .iter()
+            .map(|f| f.iter().map(Rt::to_iso).collect())
+            .collect(),
+        weights,
+        rest_vertices: rest.clone(),
+        fps: traj.fps,
+    };
+    Ok((skel, report))
+}
+
+/// Check that the curve skeleton's partition covers the trajectory's `n` vertices and refers to existing,
+/// finite nodes.
+fn check_curve(curve: &CurveSkeleton, n: usize, who: &str) -> Result<(), NodeError> {
     let nn = curve.nodes.len();
     if curve.vertex_node.len() != n {
         return Err(NodeError::invalid(format!(
@@ -239,13 +275,14 @@ pub fn split_bones(
             "{who}: curve node is not finite"
         )));
     }
-    let curves = decompose_curves(nn, &curve.edges);
-    if curves.is_empty() {
-        return Err(NodeError::invalid(format!(
-            "{who}: the curve skeleton has no edges"
-        )));
-    }
-    let mut sets = vec![Vec::new(); nn];
+    Ok(())
+}
+
+/// Step 2: the vertex units of every curve, one per curve node: `units[c][i]` is the set S of node `i` of curve
+/// `c`, and at the two ends that curve's share of the key node's set (each vertex of a key node goes to the
+/// incident curve whose node next to the key node is nearest).
+fn curve_units(curve: &CurveSkeleton, curves: &[Vec<u32>], rest: &[V3]) -> Vec<Vec<Vec<u32>>> {
+    let mut sets = vec![Vec::new(); curve.nodes.len()];
     for (v, &k) in curve.vertex_node.iter().enumerate() {
         sets[k as usize].push(v as u32);
     }
@@ -271,7 +308,7 @@ pub fn split_bones(
             }
         }
     }
-    let units: Vec<Vec<Vec<u32>>> = curves
+    curves
         .iter()
         .enumerate()
         .map(|(c, p)| {
@@ -287,62 +324,103 @@ pub fn split_bones(
                 })
                 .collect()
         })
-        .collect();
-    // Prefix sums of per-unit statistics: prefix[c][t][i] = Σ_{units < i}.
-    let prefix: Vec<Vec<Vec<Stats>>> = units
-        .par_iter()
-        .map(|us| {
-            frames
-                .iter()
-                .map(|f| {
-                    let mut acc = vec![Stats::default()];
-                    for u in us {
-                        let mut s = Stats::default();
-                        for &v in u {
-                            s.add(&rest[v as usize], &f[v as usize]);
+        .collect()
+}
+
+/// A candidate split of a piece: (position, relative drop, RC before, RC after).
+type Candidate = (usize, f64, f64, f64);
+
+/// Step 3: the reconstruction cost (Eq. 8) of any range of a curve's units, from prefix sums of their per-frame
+/// sufficient statistics.
+struct CurveCosts {
+    /// `prefix[c][t][i]` = Σ of the statistics of the units < i of curve c at frame t.
+    prefix: Vec<Vec<Vec<Stats>>>,
+    /// `counts[c][i]` = the number of vertices in the units < i of curve c.
+    counts: Vec<Vec<usize>>,
+    frames: usize,
+    /// RC below which a piece counts as exactly rigid (1e-6 of the model's extent).
+    floor: f64,
+    /// Minimum vertices on each side of a split.
+    min: usize,
+}
+
+impl CurveCosts {
+    fn new(
+        units: &[Vec<Vec<u32>>],
+        frames: &[Vec<V3>],
+        rest: &[V3],
+        min_cluster_size: usize,
+    ) -> Self {
+        let prefix: Vec<Vec<Vec<Stats>>> = units
+            .par_iter()
+            .map(|us| {
+                frames
+                    .iter()
+                    .map(|f| {
+                        let mut acc = vec![Stats::default()];
+                        for u in us {
+                            let mut s = Stats::default();
+                            for &v in u {
+                                s.add(&rest[v as usize], &f[v as usize]);
+                            }
+                            let last = acc[acc.len() - 1];
+                            acc.push(last.plus(&s));
                         }
-                        let last = acc[acc.len() - 1];
-                        acc.push(last.plus(&s));
-                    }
-                    acc
-                })
-                .collect()
-        })
-        .collect();
-    let counts: Vec<Vec<usize>> = units
-        .iter()
-        .map(|us| {
-            let mut acc = vec![0];
-            for u in us {
-                acc.push(acc[acc.len() - 1] + u.len());
-            }
-            acc
-        })
-        .collect();
-    let count = |c: usize, lo: usize, hi: usize| counts[c][hi + 1] - counts[c][lo];
-    let energy = |c: usize, lo: usize, hi: usize| -> f64 {
-        prefix[c]
+                        acc
+                    })
+                    .collect()
+            })
+            .collect();
+        let counts: Vec<Vec<usize>> = units
+            .iter()
+            .map(|us| {
+                let mut acc = vec![0];
+                for u in us {
+                    acc.push(acc[acc.len() - 1] + u.len());
+                }
+                acc
+            })
+            .collect();
+        CurveCosts {
+            prefix,
+            counts,
+            frames: frames.len(),
+            floor: 1e-6 * crate::geom::bbox_diagonal(rest).max(1e-12),
+            min: min_cluster_size.max(1),
+        }
+    }
+
+    /// Vertices of units `lo..=hi` of curve `c`.
+    fn count(&self, c: usize, lo: usize, hi: usize) -> usize {
+        self.counts[c][hi + 1] - self.counts[c][lo]
+    }
+
+    /// Σ_t of the rigid-fit residual of units `lo..=hi` of curve `c`.
+    fn energy(&self, c: usize, lo: usize, hi: usize) -> f64 {
+        self.prefix[c]
             .iter()
             .map(|p| p[hi + 1].minus(&p[lo]).cost())
             .sum()
-    };
-    let rc = |e: f64, n: usize| {
+    }
+
+    /// RC of Eq. 8 (Eq. 9 for two sides) from an energy and a vertex count.
+    fn rc(&self, e: f64, n: usize) -> f64 {
         if n == 0 {
             0.0
         } else {
-            (e / (nf as f64 * n as f64)).sqrt()
+            (e / (self.frames as f64 * n as f64)).sqrt()
         }
-    };
-    let floor = 1e-6 * crate::geom::bbox_diagonal(rest).max(1e-12);
-    let min = opt.min_cluster_size.max(1);
-    // Best split of a piece: (position, drop, rc_old, rc_new).
-    let best = |p: &Piece| -> Option<(usize, f64, f64, f64)> {
-        let total = count(p.curve, p.lo, p.hi);
-        if total < 2 * min {
+    }
+
+    /// Step 4: the best split of a piece by Eq. 9, if both sides can have `min` vertices and the piece is not
+    /// already exactly rigid.
+    fn best(&self, p: &Piece) -> Option<Candidate> {
+        let total = self.count(p.curve, p.lo, p.hi);
+        if total < 2 * self.min {
             return None;
         }
-        let old = rc(energy(p.curve, p.lo, p.hi), total);
-        if old <= floor {
+        let old = self.rc(self.energy(p.curve, p.lo, p.hi), total);
+        if old <= self.floor {
             return None;
         }
         let mut out: Option<(usize, f64)> = None;
@@ -350,12 +428,15 @@ pub fn split_bones(
             if i < p.lo || i >= p.hi {
                 continue;
             }
-            let (na, nb) = (count(p.curve, p.lo, i), count(p.curve, i + 1, p.hi));
-            if na < min || nb < min {
+            let (na, nb) = (
+                self.count(p.curve, p.lo, i),
+                self.count(p.curve, i + 1, p.hi),
+            );
+            if na < self.min || nb < self.min {
                 continue;
             }
-            let new = rc(
-                energy(p.curve, p.lo, i) + energy(p.curve, i + 1, p.hi),
+            let new = self.rc(
+                self.energy(p.curve, p.lo, i) + self.energy(p.curve, i + 1, p.hi),
                 na + nb,
             );
             if out.is_none_or(|o| new < o.1) {
@@ -363,7 +444,15 @@ pub fn split_bones(
             }
         }
         out.map(|(i, new)| (i, 1.0 - new / old, old, new))
-    };
+    }
+}
+
+/// Step 4: split the curves greedily, largest drop first, then undo the splits the merge pass finds useless.
+fn split_pieces(
+    curves: &[Vec<u32>],
+    costs: &CurveCosts,
+    opt: &SplitOptions,
+) -> (Vec<Piece>, SplitReport) {
     let mut pieces: Vec<Piece> = curves
         .iter()
         .enumerate()
@@ -375,7 +464,7 @@ pub fn split_bones(
             hi: p.len() - 1,
         })
         .collect();
-    let mut cand: Vec<Option<(usize, f64, f64, f64)>> = pieces.par_iter().map(&best).collect();
+    let mut cand: Vec<Option<Candidate>> = pieces.par_iter().map(|p| costs.best(p)).collect();
     let mut splits = vec![0usize; curves.len()];
     let mut report = SplitReport {
         curves: curves.len(),
@@ -399,14 +488,25 @@ pub fn split_bones(
         };
         pieces[k] = a;
         pieces.push(b);
-        cand[k] = best(&a);
-        cand.push(best(&b));
+        cand[k] = costs.best(&a);
+        cand.push(costs.best(&b));
         splits[p.curve] += 1;
         report.splits += 1;
         report.drops.push((old, new));
     }
-    // Merge pass: undo a split when the same criterion would not split the merged piece at all (greedy splitting
-    // of a curve with several hinges can first cut a rigid part in the middle).
+    merge_pieces(&mut pieces, &mut splits, &mut report, costs, opt);
+    (pieces, report)
+}
+
+/// Step 4, merge pass: undo a split when the same criterion would not split the merged piece at all (greedy
+/// splitting of a curve with several hinges can first cut a rigid part in the middle).
+fn merge_pieces(
+    pieces: &mut Vec<Piece>,
+    splits: &mut [usize],
+    report: &mut SplitReport,
+    costs: &CurveCosts,
+    opt: &SplitOptions,
+) {
     loop {
         let mut best_merge: Option<(usize, usize, f64)> = None;
         for a in 0..pieces.len() {
@@ -420,7 +520,7 @@ pub fn split_bones(
                     hi: pb.hi,
                     ..pa
                 };
-                let drop = best(&merged).map_or(0.0, |c| c.1);
+                let drop = costs.best(&merged).map_or(0.0, |c| c.1);
                 if drop < opt.epsilon_split && best_merge.is_none_or(|m| drop < m.2) {
                     best_merge = Some((a, b, drop));
                 }
@@ -435,12 +535,32 @@ pub fn split_bones(
         report.splits -= 1;
         report.merges += 1;
     }
-    // Joints and bones.
+}
+
+/// Step 5's result: the joints and the bone tree over them.
+struct BoneTree {
+    joints: Vec<V3>,
+    /// The curve node of each joint.
+    joint_node: Vec<u32>,
+    parents: Vec<Option<u32>>,
+    bones: Vec<[u32; 2]>,
+    /// The piece of each bone (`None`: a vertex-less bone linking two components).
+    bone_piece: Vec<Option<usize>>,
+}
+
+/// Step 5: joints at the pieces' end nodes, the root nearest the vertex centroid, and a spanning tree over the
+/// pieces (BFS from the root), separate components linked by a bone between their nearest joints.
+fn bone_tree(
+    curve: &CurveSkeleton,
+    curves: &[Vec<u32>],
+    pieces: &[Piece],
+    rest: &[V3],
+) -> BoneTree {
     let mut joint_of: HashMap<u32, u32> = HashMap::new();
     let mut joints = Vec::new();
     let mut joint_node = Vec::new();
     let mut piece_edges = Vec::new();
-    for p in &pieces {
+    for p in pieces {
         let path = &curves[p.curve];
         let mut j = |node: u32| {
             *joint_of.entry(node).or_insert_with(|| {
@@ -453,24 +573,23 @@ pub fn split_bones(
         piece_edges.push([a, b]);
     }
     let nj = joints.len();
-    let centroid = rest.iter().sum::<V3>() / n as f64;
+    let centroid = rest.iter().sum::<V3>() / rest.len() as f64;
     let root = choose_root(&joints, &piece_edges, &centroid);
-    // Spanning tree over pieces (BFS), linking components by their nearest joints.
+    let mut tree = BoneTree {
+        joints,
+        joint_node,
+        parents: vec![None; nj],
+        bones: Vec::new(),
+        bone_piece: Vec::new(),
+    };
     let mut inc = vec![Vec::new(); nj];
     for (e, &[a, b]) in piece_edges.iter().enumerate() {
         inc[a as usize].push(e);
         inc[b as usize].push(e);
     }
-    let mut parents: Vec<Option<u32>> = vec![None; nj];
     let mut reached = vec![false; nj];
-    let mut bones: Vec<[u32; 2]> = Vec::new();
-    let mut bone_piece: Vec<Option<usize>> = Vec::new();
     let mut used_piece = vec![false; pieces.len()];
-    let mut grow = |start: usize,
-                    reached: &mut Vec<bool>,
-                    parents: &mut Vec<Option<u32>>,
-                    bones: &mut Vec<[u32; 2]>,
-                    bone_piece: &mut Vec<Option<usize>>| {
+    let mut grow = |start: usize, reached: &mut Vec<bool>, tree: &mut BoneTree| {
         reached[start] = true;
         let mut queue = std::collections::VecDeque::from([start]);
         while let Some(x) = queue.pop_front() {
@@ -485,40 +604,45 @@ pub fn split_bones(
                 }
                 used_piece[e] = true;
                 reached[y] = true;
-                parents[y] = Some(x as u32);
-                bones.push([x as u32, y as u32]);
-                bone_piece.push(Some(e));
+                tree.parents[y] = Some(x as u32);
+                tree.bones.push([x as u32, y as u32]);
+                tree.bone_piece.push(Some(e));
                 queue.push_back(y);
             }
         }
     };
-    grow(
-        root,
-        &mut reached,
-        &mut parents,
-        &mut bones,
-        &mut bone_piece,
-    );
+    grow(root, &mut reached, &mut tree);
     while let Some(_first) = reached.iter().position(|r| !r) {
         let mut link: Option<(f64, usize, usize)> = None;
         for a in (0..nj).filter(|&a| reached[a]) {
             for b in (0..nj).filter(|&b| !reached[b]) {
-                let d = (joints[a] - joints[b]).norm();
+                let d = (tree.joints[a] - tree.joints[b]).norm();
                 if link.is_none_or(|l| d < l.0) {
                     link = Some((d, a, b));
                 }
             }
         }
         let Some((_, a, b)) = link else { break };
-        parents[b] = Some(a as u32);
-        bones.push([a as u32, b as u32]);
-        bone_piece.push(None);
-        grow(b, &mut reached, &mut parents, &mut bones, &mut bone_piece);
+        tree.parents[b] = Some(a as u32);
+        tree.bones.push([a as u32, b as u32]);
+        tree.bone_piece.push(None);
+        grow(b, &mut reached, &mut tree);
     }
-    let nb = bones.len();
-    // Hard labels.
+    tree
+}
+
+/// Step 6: each vertex hard-assigned to the bone of its piece; vertices of no bone's piece (the bone closing a
+/// cycle was dropped) go to the nearest bone with data.
+fn hard_labels(
+    tree: &BoneTree,
+    pieces: &[Piece],
+    units: &[Vec<Vec<u32>>],
+    rest: &[V3],
+) -> Vec<u32> {
+    let n = rest.len();
+    let nb = tree.bones.len();
     let mut label = vec![u32::MAX; n];
-    for (b, p) in bone_piece.iter().enumerate() {
+    for (b, p) in tree.bone_piece.iter().enumerate() {
         if let Some(e) = p {
             let pc = pieces[*e];
             for unit in &units[pc.curve][pc.lo..=pc.hi] {
@@ -529,6 +653,7 @@ pub fn split_bones(
         }
     }
     if label.contains(&u32::MAX) {
+        let (joints, bones) = (&tree.joints, &tree.bones);
         let seg = |b: usize, u: &V3| {
             let (a, c) = (joints[bones[b][0] as usize], joints[bones[b][1] as usize]);
             let d = c - a;
@@ -539,7 +664,7 @@ pub fn split_bones(
             };
             (u - (a + s * d)).norm()
         };
-        let with_data: Vec<usize> = (0..nb).filter(|&b| bone_piece[b].is_some()).collect();
+        let with_data: Vec<usize> = (0..nb).filter(|&b| tree.bone_piece[b].is_some()).collect();
         let pool: Vec<usize> = if with_data.is_empty() {
             (0..nb).collect()
         } else {
@@ -557,10 +682,15 @@ pub fn split_bones(
             }
         }
     }
-    let mut transforms = cluster_transforms(rest, frames, &label, nb, who)?;
-    // Bones with too few vertices take the motion of their parent bone (or of the nearest bone with data).
+    label
+}
+
+/// Step 6: bones with too few vertices take the motion of their parent bone (or of the nearest bone with data).
+fn borrow_parent_motion(transforms: &mut [Vec<Rt>], label: &[u32], tree: &BoneTree) {
+    let (joints, bones) = (&tree.joints, &tree.bones);
+    let nb = bones.len();
     let mut size = vec![0usize; nb];
-    for &l in &label {
+    for &l in label {
         if (l as usize) < nb {
             size[l as usize] += 1;
         }
@@ -589,11 +719,14 @@ pub fn split_bones(
             }
         }
     }
-    let weights: Vec<Vec<(u32, f64)>> = label.iter().map(|&l| vec![(l, 1.0)]).collect();
-    let recon = reconstruct(rest, &weights, &transforms);
-    let sets = joint_vertex_sets_from_curve(&joints, curve);
-    // Use exactly the joint's node (the matching by position above can tie for coincident nodes).
-    let sets: Vec<Vec<u32>> = joint_node
+}
+
+/// Step 6: the curve-node vertex set of every joint for its motion (Eq. 14): exactly the joint's node (the
+/// matching by position of [`joint_vertex_sets_from_curve`] can tie for coincident nodes), or that matching's
+/// set when the node has no vertices.
+fn joint_sets(curve: &CurveSkeleton, tree: &BoneTree) -> Vec<Vec<u32>> {
+    let sets = joint_vertex_sets_from_curve(&tree.joints, curve);
+    tree.joint_node
         .iter()
         .zip(sets)
         .map(|(&k, s)| {
@@ -609,22 +742,7 @@ pub fn split_bones(
                 s
             }
         })
-        .collect();
-    let joint_positions = joint_motion(&joints, &sets, rest, &recon, 8)?;
-    let skel = MotionSkeleton {
-        joints,
-        parents,
-        bones,
-        joint_positions,
-        bone_transforms: transforms
-            .iter()
-            .map(|f| f.iter().map(Rt::to_iso).collect())
-            .collect(),
-        weights,
-        rest_vertices: rest.clone(),
-        fps: traj.fps,
-    };
-    Ok((skel, report))
+        .collect()
 }
 
 fn sets_nonempty(curve: &CurveSkeleton, k: u32) -> bool {
