@@ -105,6 +105,21 @@ pub struct BvhMotion<'a> {
 
 /// BVH text of a motion.
 pub fn bvh_text(m: &BvhMotion, order: EulerOrder) -> Result<String, NodeError> {
+    let root = check_motion(m)?;
+    let n = m.joints.len();
+    let moved: Vec<bool> = (0..n)
+        .map(|j| m.parents[j].is_some() && m.offsets.iter().any(|f| f[j] != V3::zeros()))
+        .collect();
+    let heads: Vec<V3> = (0..n).map(|j| rig_head(m.joints, m.parents, j)).collect();
+    let mut s = String::from("HIERARCHY\n");
+    let order_out = write_hierarchy(&mut s, m, order, &heads, &moved, root);
+    write_motion(&mut s, m, order, &heads, &moved, &order_out);
+    Ok(s)
+}
+
+/// Check that a motion is a single-rooted joint tree with at least one frame, a valid frame rate and rotations,
+/// positions and offsets for every joint and frame; returns the root.
+fn check_motion(m: &BvhMotion) -> Result<usize, NodeError> {
     let n = m.joints.len();
     if n == 0 || m.parents.len() != n {
         return Err(NodeError::invalid(format!(
@@ -142,19 +157,26 @@ pub fn bvh_text(m: &BvhMotion, order: EulerOrder) -> Result<String, NodeError> {
             "BVH joint offsets do not match the joints and frames",
         ));
     }
-    let moved: Vec<bool> = (0..n)
-        .map(|j| m.parents[j].is_some() && m.offsets.iter().any(|f| f[j] != V3::zeros()))
-        .collect();
-    let heads: Vec<V3> = (0..n).map(|j| rig_head(m.joints, m.parents, j)).collect();
+    Ok(roots[0])
+}
+
+/// Write the HIERARCHY section (an iterative DFS from `root`); returns the joints in the channel order of the
+/// MOTION lines. Writing to a `String` cannot fail, hence the ignored `writeln!` results.
+fn write_hierarchy(
+    s: &mut String,
+    m: &BvhMotion,
+    order: EulerOrder,
+    heads: &[V3],
+    moved: &[bool],
+    root: usize,
+) -> Vec<usize> {
+    let n = m.joints.len();
     let mut children = vec![Vec::new(); n];
     for (j, p) in m.parents.iter().enumerate() {
         if let Some(p) = p {
             children[*p as usize].push(j);
         }
     }
-    let root = roots[0];
-    let mut s = String::from("HIERARCHY\n");
-    // Iterative DFS writing the hierarchy; `order_out` is the channel order of the MOTION lines.
     let mut order_out = Vec::with_capacity(n);
     enum Step {
         Open(usize, usize),
@@ -204,6 +226,21 @@ pub fn bvh_text(m: &BvhMotion, order: EulerOrder) -> Result<String, NodeError> {
             }
         }
     }
+    order_out
+}
+
+/// Write the MOTION section: per frame the root position, then per joint in `order_out` its position channels
+/// (moved joints) and its Euler angles in degrees, unwrapped frame to frame. Writing to a `String` cannot fail.
+fn write_motion(
+    s: &mut String,
+    m: &BvhMotion,
+    order: EulerOrder,
+    heads: &[V3],
+    moved: &[bool],
+    order_out: &[usize],
+) {
+    let n = m.joints.len();
+    let frames = m.rotations.len();
     let _ = writeln!(
         s,
         "MOTION\nFrames: {frames}\nFrame Time: {:.8}",
@@ -214,7 +251,7 @@ pub fn bvh_text(m: &BvhMotion, order: EulerOrder) -> Result<String, NodeError> {
         let mut line = Vec::with_capacity(3 + 3 * n);
         let p = m.root_position[t];
         line.extend([p.x, p.y, p.z]);
-        for &j in &order_out {
+        for &j in order_out {
             if moved[j] {
                 let p = heads[j] - heads[m.parents[j].map_or(j, |p| p as usize)] + m.offsets[t][j];
                 line.extend([p.x, p.y, p.z]);
@@ -228,7 +265,6 @@ pub fn bvh_text(m: &BvhMotion, order: EulerOrder) -> Result<String, NodeError> {
         let txt: Vec<String> = line.iter().map(|x| format!("{x:.6}")).collect();
         let _ = writeln!(s, "{}", txt.join(" "));
     }
-    Ok(s)
 }
 
 /// BVH of an [`Animation`] (exact in the bone convention).

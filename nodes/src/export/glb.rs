@@ -19,6 +19,8 @@
 use std::collections::BTreeMap;
 
 use gltf_json as json;
+use json::accessor::{ComponentType as C, Type as Ty};
+use json::buffer::Target;
 use json::validation::{Checked::Valid, USize64};
 use t4d_runtime::NodeError;
 
@@ -251,8 +253,6 @@ fn vertex_influences(anim: &Animation, static_joint: u32) -> (Vec<[(u32, f32); 4
 
 /// The glb bytes of an animated rig (see the module doc for the layout).
 pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
-    use json::accessor::{ComponentType as C, Type as Ty};
-    use json::buffer::Target;
     validate_animation(anim)?;
     let rig = &anim.rig;
     let n = rig.joints.len();
@@ -265,10 +265,104 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
         views: Vec::new(),
         accessors: Vec::new(),
     };
-
-    // --- mesh ---
     let static_joint = n as u32; // the armature node, used only when some vertex has no weights
     let (infl, used_static) = vertex_influences(anim, static_joint);
+    let (attributes, indices) = mesh_accessors(&mut bin, anim, &infl, used_static)?;
+    let (ibm_acc, skin_joints) = skin_accessor(&mut bin, &heads, used_static);
+    let nodes = scene_nodes(anim, &heads);
+    let animations = animation_accessors(&mut bin, anim, &heads)?;
+
+    while bin.data.len() & 3 != 0 {
+        bin.data.push(0);
+    }
+    let root = json::Root {
+        accessors: bin.accessors,
+        animations,
+        asset: json::Asset {
+            generator: Some("t4d Export".into()),
+            ..Default::default()
+        },
+        buffers: vec![json::Buffer {
+            byte_length: USize64::from(bin.data.len()),
+            name: None,
+            uri: None,
+            extensions: None,
+            extras: Default::default(),
+        }],
+        buffer_views: bin.views,
+        meshes: if nv > 0 {
+            vec![json::Mesh {
+                extensions: None,
+                extras: Default::default(),
+                name: Some("mesh".into()),
+                primitives: vec![json::mesh::Primitive {
+                    attributes,
+                    extensions: None,
+                    extras: Default::default(),
+                    indices,
+                    material: None,
+                    mode: Valid(json::mesh::Mode::Triangles),
+                    targets: None,
+                }],
+                weights: None,
+            }]
+        } else {
+            vec![]
+        },
+        nodes,
+        scene: Some(json::Index::new(0)),
+        scenes: vec![json::Scene {
+            extensions: None,
+            extras: Default::default(),
+            name: Some("scene".into()),
+            nodes: vec![json::Index::new(0), armature()],
+        }],
+        skins: if nv > 0 {
+            vec![json::Skin {
+                extensions: None,
+                extras: Default::default(),
+                inverse_bind_matrices: Some(ibm_acc),
+                joints: skin_joints,
+                name: Some("rig".into()),
+                skeleton: Some(armature()),
+            }]
+        } else {
+            vec![]
+        },
+        ..Default::default()
+    };
+    let json_bytes = json::serialize::to_vec(&root)
+        .map_err(|e| NodeError::Other(format!("glTF JSON serialisation failed: {e}")))?;
+    Ok(glb_container(&json_bytes, &bin.data))
+}
+
+/// Node 1 of the layout: the armature.
+fn armature() -> json::Index<json::Node> {
+    json::Index::<json::Node>::new(1)
+}
+
+/// Node of rig joint `j` (node 2 + j of the layout).
+fn joint_node(j: usize) -> json::Index<json::Node> {
+    json::Index::<json::Node>::new(2 + j as u32)
+}
+
+/// The mesh of the layout: the accessors of its attributes (POSITION, NORMAL, JOINTS_0, WEIGHTS_0) and of its
+/// indices, none when the rig has no vertices.
+type MeshAccessors = (
+    BTreeMap<json::validation::Checked<json::mesh::Semantic>, json::Index<json::Accessor>>,
+    Option<json::Index<json::Accessor>>,
+);
+
+/// The mesh's accessors (see [`MeshAccessors`]), skinned by the vertex influences `infl`.
+fn mesh_accessors(
+    bin: &mut Bin,
+    anim: &Animation,
+    infl: &[[(u32, f32); 4]],
+    used_static: bool,
+) -> Result<MeshAccessors, NodeError> {
+    let rig = &anim.rig;
+    let n = rig.joints.len();
+    let nv = rig.mesh.positions.len();
     let mut attributes = BTreeMap::new();
     let mut indices = None;
     if nv > 0 {
@@ -285,25 +379,8 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
         );
         attributes.insert(Valid(json::mesh::Semantic::Positions), a);
 
-        let normals = if rig.mesh.normals.len() == nv {
-            rig.mesh.normals.clone()
-        } else {
-            vertex_normals(&rig.mesh)
-        };
-        let nrm: Vec<f32> = normals
-            .iter()
-            .flat_map(|v| {
-                let f = [v.x as f32, v.y as f32, v.z as f32];
-                let l = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
-                if l.is_finite() && l > 1e-12 {
-                    [f[0] / l, f[1] / l, f[2] / l]
-                } else {
-                    [0.0, 1.0, 0.0]
-                }
-            })
-            .collect();
         let a = bin.accessor(
-            &f32_bytes(nrm),
+            &f32_bytes(unit_normals(anim)),
             Some(Target::ArrayBuffer),
             nv,
             C::F32,
@@ -313,25 +390,7 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
         );
         attributes.insert(Valid(json::mesh::Semantic::Normals), a);
 
-        let skin_joints = n + usize::from(used_static);
-        let (jbytes, jtype): (Vec<u8>, C) = if skin_joints <= 256 {
-            (
-                infl.iter().flat_map(|s| s.map(|(j, _)| j as u8)).collect(),
-                C::U8,
-            )
-        } else if skin_joints <= 65536 {
-            (
-                infl.iter()
-                    .flat_map(|s| s.map(|(j, _)| j as u16))
-                    .flat_map(u16::to_le_bytes)
-                    .collect(),
-                C::U16,
-            )
-        } else {
-            return Err(NodeError::invalid(format!(
-                "{skin_joints} joints exceed glTF's 65536-joint limit"
-            )));
-        };
+        let (jbytes, jtype) = joint_index_bytes(infl, n + usize::from(used_static))?;
         let a = bin.accessor(
             &jbytes,
             Some(Target::ArrayBuffer),
@@ -372,12 +431,67 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
             ));
         }
     }
+    Ok((attributes, indices))
+}
 
-    // --- skin ---
-    let joint_node = |j: usize| json::Index::<json::Node>::new(2 + j as u32);
-    let armature = json::Index::<json::Node>::new(1);
+/// The NORMAL attribute: the mesh's normals (or its vertex normals) normalised in f32, `(0, 1, 0)` where that
+/// is not possible.
+fn unit_normals(anim: &Animation) -> Vec<f32> {
+    let rig = &anim.rig;
+    let normals = if rig.mesh.normals.len() == rig.mesh.positions.len() {
+        rig.mesh.normals.clone()
+    } else {
+        vertex_normals(&rig.mesh)
+    };
+    normals
+        .iter()
+        .flat_map(|v| {
+            let f = [v.x as f32, v.y as f32, v.z as f32];
+            let l = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+            if l.is_finite() && l > 1e-12 {
+                [f[0] / l, f[1] / l, f[2] / l]
+            } else {
+                [0.0, 1.0, 0.0]
+            }
+        })
+        .collect()
+}
+
+/// The JOINTS_0 attribute for a skin of `skin_joints` joints: u8 indices up to 256 joints, u16 up to 65536.
+fn joint_index_bytes(
+    infl: &[[(u32, f32); 4]],
+    skin_joints: usize,
+) -> Result<(Vec<u8>, C), NodeError> {
+    if skin_joints <= 256 {
+        Ok((
+            infl.iter().flat_map(|s| s.map(|(j, _)| j as u8)).collect(),
+            C::U8,
+        ))
+    } else if skin_joints <= 65536 {
+        Ok((
+            infl.iter()
+                .flat_map(|s| s.map(|(j, _)| j as u16))
+                .flat_map(u16::to_le_bytes)
+                .collect(),
+            C::U16,
+        ))
+    } else {
+        Err(NodeError::invalid(format!(
+            "{skin_joints} joints exceed glTF's 65536-joint limit"
+        )))
+    }
+}
+
+/// The skin: its inverse bind matrices `T(−head(j))` (identity for the armature when it is the static joint)
+/// and its joint nodes.
+fn skin_accessor(
+    bin: &mut Bin,
+    heads: &[V3],
+    used_static: bool,
+) -> (json::Index<json::Accessor>, Vec<json::Index<json::Node>>) {
+    let n = heads.len();
     let mut ibm: Vec<f32> = Vec::with_capacity((n + 1) * 16);
-    for h in &heads {
+    for h in heads {
         ibm.extend_from_slice(&[
             1.0,
             0.0,
@@ -402,7 +516,7 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
         ibm.extend_from_slice(&[
             1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
         ]);
-        skin_joints.push(armature);
+        skin_joints.push(armature());
     }
     let ibm_acc = bin.accessor(
         &f32_bytes(ibm),
@@ -413,8 +527,15 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
         None,
         "inverseBindMatrices",
     );
+    (ibm_acc, skin_joints)
+}
 
-    // --- nodes ---
+/// The nodes of the layout: the mesh, the armature (parent of the roots) and one node per joint at its rest
+/// offset from its parent.
+fn scene_nodes(anim: &Animation, heads: &[V3]) -> Vec<json::Node> {
+    let rig = &anim.rig;
+    let n = heads.len();
+    let nv = rig.mesh.positions.len();
     let mut children: Vec<Vec<json::Index<json::Node>>> = vec![Vec::new(); n];
     let mut roots = Vec::new();
     for (j, p) in rig.parents.iter().enumerate() {
@@ -449,8 +570,18 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
             ..Default::default()
         });
     }
+    nodes
+}
 
-    // --- animation ---
+/// The animation `capture` (none without frames): the key times, a rotation channel per joint and the
+/// translation channels of the roots and of the joints the animation moves.
+fn animation_accessors(
+    bin: &mut Bin,
+    anim: &Animation,
+    heads: &[V3],
+) -> Result<Vec<json::Animation>, NodeError> {
+    let rig = &anim.rig;
+    let n = heads.len();
     let frames = anim.local_rotations.len();
     let mut animations = Vec::new();
     if frames > 0 {
@@ -496,24 +627,8 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
             });
         };
         for j in 0..n {
-            let mut prev: Option<Quat> = None;
-            let mut q4 = Vec::with_capacity(frames * 4);
-            for t in 0..frames {
-                let mut q = anim.local_rotations[t][j];
-                // Keep consecutive keys in one hemisphere so that slerp between them takes the short way.
-                if let Some(p) = prev {
-                    if p.coords.dot(&q.coords) < 0.0 {
-                        q = Quat::new_unchecked(-q.into_inner());
-                    }
-                }
-                prev = Some(q);
-                let c = q.coords; // (x, y, z, w)
-                let f = [c[0] as f32, c[1] as f32, c[2] as f32, c[3] as f32];
-                let l = f.iter().map(|x| x * x).sum::<f32>().sqrt();
-                q4.extend(f.iter().map(|x| x / l));
-            }
             let out = bin.accessor(
-                &f32_bytes(q4),
+                &f32_bytes(rotation_keys(anim, j)),
                 None,
                 frames,
                 C::F32,
@@ -565,69 +680,29 @@ pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
             samplers,
         });
     }
+    Ok(animations)
+}
 
-    while bin.data.len() & 3 != 0 {
-        bin.data.push(0);
+/// The rotation keys of joint `j`, (x, y, z, w) normalised in f32, consecutive keys in one hemisphere so that
+/// slerp between them takes the short way.
+fn rotation_keys(anim: &Animation, j: usize) -> Vec<f32> {
+    let frames = anim.local_rotations.len();
+    let mut prev: Option<Quat> = None;
+    let mut q4 = Vec::with_capacity(frames * 4);
+    for t in 0..frames {
+        let mut q = anim.local_rotations[t][j];
+        if let Some(p) = prev {
+            if p.coords.dot(&q.coords) < 0.0 {
+                q = Quat::new_unchecked(-q.into_inner());
+            }
+        }
+        prev = Some(q);
+        let c = q.coords; // (x, y, z, w)
+        let f = [c[0] as f32, c[1] as f32, c[2] as f32, c[3] as f32];
+        let l = f.iter().map(|x| x * x).sum::<f32>().sqrt();
+        q4.extend(f.iter().map(|x| x / l));
     }
-    let root = json::Root {
-        accessors: bin.accessors,
-        animations,
-        asset: json::Asset {
-            generator: Some("t4d Export".into()),
-            ..Default::default()
-        },
-        buffers: vec![json::Buffer {
-            byte_length: USize64::from(bin.data.len()),
-            name: None,
-            uri: None,
-            extensions: None,
-            extras: Default::default(),
-        }],
-        buffer_views: bin.views,
-        meshes: if nv > 0 {
-            vec![json::Mesh {
-                extensions: None,
-                extras: Default::default(),
-                name: Some("mesh".into()),
-                primitives: vec![json::mesh::Primitive {
-                    attributes,
-                    extensions: None,
-                    extras: Default::default(),
-                    indices,
-                    material: None,
-                    mode: Valid(json::mesh::Mode::Triangles),
-                    targets: None,
-                }],
-                weights: None,
-            }]
-        } else {
-            vec![]
-        },
-        nodes,
-        scene: Some(json::Index::new(0)),
-        scenes: vec![json::Scene {
-            extensions: None,
-            extras: Default::default(),
-            name: Some("scene".into()),
-            nodes: vec![json::Index::new(0), armature],
-        }],
-        skins: if nv > 0 {
-            vec![json::Skin {
-                extensions: None,
-                extras: Default::default(),
-                inverse_bind_matrices: Some(ibm_acc),
-                joints: skin_joints,
-                name: Some("rig".into()),
-                skeleton: Some(armature),
-            }]
-        } else {
-            vec![]
-        },
-        ..Default::default()
-    };
-    let json_bytes = json::serialize::to_vec(&root)
-        .map_err(|e| NodeError::Other(format!("glTF JSON serialisation failed: {e}")))?;
-    Ok(glb_container(&json_bytes, &bin.data))
+    q4
 }
 
 /// Wrap a JSON chunk and a BIN chunk into a GLB container (both chunks padded to 4 bytes).

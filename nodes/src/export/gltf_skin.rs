@@ -450,6 +450,61 @@ pub fn rig_from_gltf_data(
         )));
     }
     let ibm = inverse_binds(data, &skin);
+    let b = bind_positions(&ibm, what)?;
+    let kpar = skin_parents(doc, &joint_nodes);
+    let (root, kchildren) = skin_children(&kpar, what)?;
+    let (mesh, infl) = skinned_mesh(data, &node, what)?;
+    let (r, korder, kept) = rig_root(root, &kchildren, &infl);
+    let diag = bbox_diagonal(&mesh.positions)
+        .max(bbox_diagonal(&b))
+        .max(1e-9);
+    let rj = rig_joints(&b, &kpar, &kchildren, &korder, r, diag);
+    let weights = rig_weights(&infl, &rj.weight_joint, what)?;
+    let rig = Rig {
+        mesh,
+        joints: rj.joints,
+        parents: rj.parents,
+        source_joint: rj.source,
+        embedded: kept,
+        weights,
+    };
+    let (times, fps, clip_data) =
+        sample_times(data, clip, fps, nk, rig.mesh.positions.len(), what)?;
+    let skin_joints = SkinJoints {
+        nodes: &joint_nodes,
+        ibm: &ibm,
+        bind: &b,
+        root: r,
+    };
+    let (local_rotations, root_translation) = sample_motion(
+        doc,
+        clip_data.as_ref(),
+        &times,
+        &skin_joints,
+        &rig,
+        &rj.head_of,
+        what,
+    )?;
+    let mut joint_positions = Vec::with_capacity(times.len());
+    let mut vertices = Vec::with_capacity(times.len());
+    for (rots, tr) in local_rotations.iter().zip(&root_translation) {
+        let (j, v) = pose_rig(&rig, rots, tr);
+        joint_positions.push(j);
+        vertices.push(v);
+    }
+    Ok(Animation {
+        rig,
+        fps,
+        local_rotations,
+        root_translation,
+        joint_offsets: Vec::new(),
+        joint_positions,
+        vertices,
+    })
+}
+
+/// The world bind positions `b_k = IBM_k⁻¹·0` of the skin joints.
+fn bind_positions(ibm: &[Matrix4<f64>], what: &str) -> Result<Vec<V3>, NodeError> {
     let bind: Vec<Matrix4<f64>> = ibm
         .iter()
         .enumerate()
@@ -459,18 +514,20 @@ pub fn rig_from_gltf_data(
             })
         })
         .collect::<Result<_, _>>()?;
-    let b: Vec<V3> = bind
+    Ok(bind
         .iter()
         .map(|m| m.fixed_view::<3, 1>(0, 3).into_owned())
-        .collect();
+        .collect())
+}
 
-    // Skin hierarchy: nearest ancestor node that is a skin joint.
+/// Skin hierarchy: the parent of each skin joint is its nearest ancestor node that is a skin joint.
+fn skin_parents(doc: &gltf::Document, joint_nodes: &[usize]) -> Vec<Option<usize>> {
     let node_par = node_parents(doc);
     let mut slot = vec![None; doc.nodes().len()];
     for (k, &n) in joint_nodes.iter().enumerate() {
         slot[n] = Some(k);
     }
-    let kpar: Vec<Option<usize>> = joint_nodes
+    joint_nodes
         .iter()
         .map(|&n| {
             let mut cur = node_par[n];
@@ -487,7 +544,16 @@ pub fn rig_from_gltf_data(
             }
             None
         })
-        .collect();
+        .collect()
+}
+
+/// The one root of the skin joints and the children of every skin joint (in topological order); an error if
+/// they do not form a single tree.
+fn skin_children(
+    kpar: &[Option<usize>],
+    what: &str,
+) -> Result<(usize, Vec<Vec<usize>>), NodeError> {
+    let nk = kpar.len();
     let kpar_u32: Vec<Option<u32>> = kpar.iter().map(|p| p.map(|p| p as u32)).collect();
     let korder = topological_joints(&kpar_u32)
         .ok_or_else(|| NodeError::invalid(format!("{what}: skin joints do not form a tree")))?;
@@ -504,19 +570,30 @@ pub fn rig_from_gltf_data(
             kchildren[p].push(*k);
         }
     }
-    let (mesh, infl) = skinned_mesh(data, &node, what)?;
+    Ok((roots[0], kchildren))
+}
+
+/// The skin joint that becomes the rig root, the skin joints below it (breadth first from it) and which skin
+/// joints are kept.
+///
+/// A leading chain of unweighted joints is dropped (e.g. Fox's `_rootJoint → b_Root_00` above the hip, whose child
+/// has an animated translation): the first branching or weighted joint becomes the rig root, and its world
+/// motion (which includes theirs) is carried by the root rotation and translation, exactly.
+fn rig_root(
+    root: usize,
+    kchildren: &[Vec<usize>],
+    infl: &Influences,
+) -> (usize, Vec<usize>, Vec<bool>) {
+    let nk = kchildren.len();
     let mut weighted = vec![false; nk];
-    for ws in &infl {
+    for ws in infl {
         for &(k, w) in ws {
             if let Some(x) = weighted.get_mut(k as usize) {
                 *x |= w > 0.0;
             }
         }
     }
-    // Drop a leading chain of unweighted joints (e.g. Fox's `_rootJoint → b_Root_00` above the hip, whose child
-    // has an animated translation): the first branching or weighted joint becomes the rig root, and its world
-    // motion (which includes theirs) is carried by the root rotation and translation, exactly.
-    let mut r = roots[0];
+    let mut r = root;
     while kchildren[r].len() == 1 && !weighted[r] {
         r = kchildren[r][0];
     }
@@ -534,24 +611,45 @@ pub fn rig_from_gltf_data(
         }
         v
     };
+    (r, korder, kept)
+}
 
-    // Rig joints.
-    let diag = bbox_diagonal(&mesh.positions)
-        .max(bbox_diagonal(&b))
-        .max(1e-9);
+/// The rig joints made from the skin joints (see the module doc).
+struct RigJoints {
+    joints: Vec<V3>,
+    parents: Vec<Option<u32>>,
+    /// The skin joint each rig joint stands for.
+    source: Vec<u32>,
+    /// The skin joint at each rig joint's head.
+    head_of: Vec<usize>,
+    /// The rig joint that skin joint k's weights go to (`usize::MAX`: a dropped joint).
+    weight_joint: Vec<usize>,
+}
+
+/// Rig joints: the root at `b_r`, a bone `p→c` per skin joint `p` with child `c` (rig joint at `b_c`), and a
+/// virtual leaf along the parent bone for a skin leaf.
+fn rig_joints(
+    b: &[V3],
+    kpar: &[Option<usize>],
+    kchildren: &[Vec<usize>],
+    korder: &[usize],
+    r: usize,
+    diag: f64,
+) -> RigJoints {
+    let nk = kchildren.len();
     let mut joints: Vec<V3> = Vec::new();
     let mut parents: Vec<Option<u32>> = Vec::new();
-    let mut source: Vec<u32> = Vec::new(); // skin joint each rig joint stands for
-    let mut head_of: Vec<usize> = Vec::new(); // skin joint at each rig joint's head
+    let mut source: Vec<u32> = Vec::new();
+    let mut head_of: Vec<usize> = Vec::new();
     let mut ending_at = vec![usize::MAX; nk]; // rig joint of the bone ending at skin joint k (root: the rig root)
-    let mut weight_joint = vec![usize::MAX; nk]; // rig joint that skin joint k's weights go to
+    let mut weight_joint = vec![usize::MAX; nk];
     joints.push(b[r]);
     parents.push(None);
     source.push(r as u32);
     head_of.push(r);
     ending_at[r] = 0;
     weight_joint[r] = 0;
-    for &p in &korder {
+    for &p in korder {
         let from = ending_at[p];
         for &c in &kchildren[p] {
             joints.push(b[c]);
@@ -576,10 +674,24 @@ pub fn rig_from_gltf_data(
             weight_joint[p] = joints.len() - 1;
         }
     }
-    let n = joints.len();
+    RigJoints {
+        joints,
+        parents,
+        source,
+        head_of,
+        weight_joint,
+    }
+}
 
-    let weights = infl
-        .iter()
+/// The rig's weights: each skin joint's weights moved to its rig joint, summed per rig joint, sorted by weight
+/// and normalised.
+fn rig_weights(
+    infl: &Influences,
+    weight_joint: &[usize],
+    what: &str,
+) -> Result<Vec<Vec<(u32, f64)>>, NodeError> {
+    let nk = weight_joint.len();
+    infl.iter()
         .map(|ws| {
             let mut acc: Vec<(u32, f64)> = Vec::new();
             for &(k, w) in ws {
@@ -606,19 +718,21 @@ pub fn rig_from_gltf_data(
             }
             Ok(acc)
         })
-        .collect::<Result<Vec<_>, NodeError>>()?;
+        .collect::<Result<Vec<_>, NodeError>>()
+}
 
-    let rig = Rig {
-        mesh,
-        joints,
-        parents,
-        source_joint: source,
-        embedded: kept,
-        weights,
-    };
-
-    // Motion.
-    let (times, fps, clip_data) = match clip {
+/// The sample times, the frame rate and the clip of the motion: the rest pose (one frame) without a clip, else
+/// the clip named `clip` sampled at `fps` (`None`: its key rate, rounded when within 1e-3 of a whole number).
+fn sample_times(
+    data: &GltfData,
+    clip: Option<&str>,
+    fps: Option<f64>,
+    nk: usize,
+    nv: usize,
+    what: &str,
+) -> Result<(Vec<f64>, f64, Option<Clip>), NodeError> {
+    let doc = &data.document;
+    Ok(match clip {
         None => (vec![0.0], fps.unwrap_or(30.0), None),
         Some(name) => {
             let idx = doc
@@ -652,7 +766,7 @@ pub fn rig_from_gltf_data(
             let frames = (((c.end - c.start) * fps).round() as usize).saturating_add(1);
             // Rotations, positions and skinned vertices of every frame.
             crate::geom::check_memory(
-                frames as u128 * (nk as u128 * 80 + rig.mesh.positions.len() as u128 * 24),
+                frames as u128 * (nk as u128 * 80 + nv as u128 * 24),
                 || format!("{what}: animation {name:?} sampled at {fps} fps ({frames} frames)"),
             )?;
             let times = (0..frames)
@@ -660,16 +774,40 @@ pub fn rig_from_gltf_data(
                 .collect::<Vec<_>>();
             (times, fps, Some(c))
         }
-    };
+    })
+}
 
+/// The skin joints: their nodes, inverse bind matrices and bind positions.
+struct SkinJoints<'a> {
+    nodes: &'a [usize],
+    ibm: &'a [Matrix4<f64>],
+    bind: &'a [V3],
+    /// The skin joint of the rig root.
+    root: usize,
+}
+
+/// Motion at every sample time: the rig joints' local rotations (from `M_k(t) = G_k(t)·IBM_k` of the skin joint
+/// at their head) and the root translation `M_r(t)·b_r − b_r`.
+fn sample_motion(
+    doc: &gltf::Document,
+    clip: Option<&Clip>,
+    times: &[f64],
+    skin: &SkinJoints,
+    rig: &Rig,
+    head_of: &[usize],
+    what: &str,
+) -> Result<(Vec<Vec<Quat>>, Vec<V3>), NodeError> {
+    let nk = skin.nodes.len();
+    let n = rig.joints.len();
+    let (b, r) = (skin.bind, skin.root);
     let mut local_rotations = Vec::with_capacity(times.len());
     let mut root_translation = Vec::with_capacity(times.len());
-    for &t in &times {
-        let world = node_world_matrices(doc, clip_data.as_ref(), t);
+    for &t in times {
+        let world = node_world_matrices(doc, clip, t);
         let mut q = Vec::with_capacity(nk);
         let mut pos = Vec::with_capacity(nk);
         for k in 0..nk {
-            let m = world[joint_nodes[k]] * ibm[k];
+            let m = world[skin.nodes[k]] * skin.ibm[k];
             let lin: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
             q.push(crate::geom::rotation_from_matrix(&lin).ok_or_else(|| {
                 NodeError::invalid(format!(
@@ -687,20 +825,5 @@ pub fn rig_from_gltf_data(
         local_rotations.push(rots);
         root_translation.push(pos[r] - b[r]);
     }
-    let mut joint_positions = Vec::with_capacity(times.len());
-    let mut vertices = Vec::with_capacity(times.len());
-    for (rots, tr) in local_rotations.iter().zip(&root_translation) {
-        let (j, v) = pose_rig(&rig, rots, tr);
-        joint_positions.push(j);
-        vertices.push(v);
-    }
-    Ok(Animation {
-        rig,
-        fps,
-        local_rotations,
-        root_translation,
-        joint_offsets: Vec::new(),
-        joint_positions,
-        vertices,
-    })
+    Ok((local_rotations, root_translation))
 }
