@@ -49,19 +49,8 @@ pub fn bone_heat_weights_with_prior(
     prior: Option<&WeightPrior>,
 ) -> Result<SparseWeights, EmbedError> {
     crate::embed::validate_mesh(mesh, "bone heat")?;
+    check_joints(joints, parents)?;
     let nj = joints.len();
-    if nj == 0 || parents.len() != nj {
-        return Err(EmbedError::HeatJoints {
-            joints: nj,
-            parents: parents.len(),
-        });
-    }
-    if joints.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
-        return Err(EmbedError::HeatNonFinite);
-    }
-    if parents.iter().any(|p| p.is_some_and(|p| p as usize >= nj)) {
-        return Err(EmbedError::HeatParentOutOfRange);
-    }
     let root = parents.iter().position(|p| p.is_none()).unwrap_or(0) as u32;
     // Bones: (rig joint j, head, tail).
     let bones: Vec<(u32, V3, V3)> = (0..nj)
@@ -85,90 +74,11 @@ pub fn bone_heat_weights_with_prior(
         .map(|(_, a, b)| ((a - lo) * s, (b - lo) * s))
         .collect();
     let df = DistanceField::build(&npos, tris, grid_res)?;
-    let tol = df.h;
     let n = npos.len();
 
-    // Nearest visible bone per vertex: (H_i, bones with p_ij = 1).
-    let heat: Vec<(f64, Vec<usize>)> = npos
-        .par_iter()
-        .map(|v| {
-            let mut d: Vec<(f64, usize, V3)> = nb
-                .iter()
-                .enumerate()
-                .map(|(b, (a, c))| {
-                    let (q, _) = closest_point_segment(v, a, c);
-                    ((q - v).norm(), b, q)
-                })
-                .collect();
-            d.sort_by(|x, y| x.0.total_cmp(&y.0));
-            let visible = |q: &V3| df.segment_inside(&(v + (q - v) * 0.02), q, -tol);
-            let mut best: Option<f64> = None;
-            let mut on = Vec::new();
-            for (dist, b, q) in &d {
-                if let Some(m) = best {
-                    if *dist > m * 1.0001 + 1e-12 {
-                        break;
-                    }
-                }
-                if visible(q) {
-                    best.get_or_insert(*dist);
-                    on.push(*b);
-                }
-            }
-            match best {
-                Some(m) => (1.0 / m.max(1e-3 * df.h).powi(2), on),
-                None => (0.0, vec![d[0].1]),
-            }
-        })
-        .collect();
-    // Per connected piece: does any of its vertices see a bone?
-    let (piece, pieces) = crate::geom::components(n, tris);
-    let mut piece_visible = vec![false; pieces];
-    for (i, h) in heat.iter().enumerate() {
-        if h.0 > 0.0 {
-            piece_visible[piece[i] as usize] = true;
-        }
-    }
-
-    // Cotangent Laplacian (clamped) and vertex areas.
-    let mut area = vec![0.0; n];
-    let mut trip: Vec<Triplet<usize, usize, f64>> = Vec::with_capacity(tris.len() * 12 + n);
-    let mut diag = vec![0.0; n];
-    for t in tris {
-        let p = t.map(|i| npos[i as usize]);
-        let a2 = (p[1] - p[0]).cross(&(p[2] - p[0])).norm();
-        for k in 0..3 {
-            area[t[k] as usize] += a2 / 6.0;
-            let (i, j, o) = (t[(k + 1) % 3] as usize, t[(k + 2) % 3] as usize, k);
-            let u = npos[i] - p[o];
-            let w = npos[j] - p[o];
-            let cr = u.cross(&w).norm();
-            if cr <= 1e-300 {
-                continue;
-            }
-            let cot = (u.dot(&w) / cr).max(0.0) * 0.5;
-            if cot > 0.0 {
-                trip.push(Triplet::new(i, j, -cot));
-                trip.push(Triplet::new(j, i, -cot));
-                diag[i] += cot;
-                diag[j] += cot;
-            }
-        }
-    }
-    let hval: Vec<f64> = (0..n)
-        .map(|i| {
-            let a = area[i].max(1e-12);
-            if piece_visible[piece[i] as usize] {
-                a * heat[i].0
-            } else {
-                // Nothing visible from this piece (open or inside-out mesh): use the nearest bones.
-                let v = &npos[i];
-                let (a0, b0) = nb[heat[i].1[0]];
-                let (q, _) = closest_point_segment(v, &a0, &b0);
-                a / (q - v).norm().max(1e-3 * df.h).powi(2)
-            }
-        })
-        .collect();
+    let heat = nearest_visible_bones(&npos, &nb, &df);
+    let (mut trip, diag, area) = cotangent_laplacian(&npos, tris);
+    let hval = area_heat(&npos, tris, &nb, &heat, &area, df.h);
     for i in 0..n {
         // A tiny regulariser keeps isolated vertices (no Laplacian entries, no heat) solvable.
         trip.push(Triplet::new(i, i, diag[i] + hval[i] + 1e-12));
@@ -178,35 +88,7 @@ pub fn bone_heat_weights_with_prior(
     let llt = a
         .sp_cholesky(Side::Lower)
         .map_err(|e| EmbedError::HeatSolve(format!("Cholesky failed: {e:?}")))?;
-    // The prior per welded vertex (from its first given vertex), as (a, bone column, weight).
-    type Prior = Option<(f64, Vec<(usize, f64)>)>;
-    let mut welded_prior: Vec<Prior> = vec![None; n];
-    if let Some(pr) = prior {
-        let mut column = vec![usize::MAX; nj];
-        for (b, bone) in bones.iter().enumerate() {
-            column[bone.0 as usize] = b;
-        }
-        for (g, &w) in remap.iter().enumerate() {
-            let w = w as usize;
-            if welded_prior[w].is_some() {
-                continue;
-            }
-            if let Some(Some((a, pw))) = pr.get(g) {
-                let cols: Vec<(usize, f64)> = pw
-                    .iter()
-                    .filter_map(|&(j, x)| {
-                        let c = *column.get(j as usize)?;
-                        (c != usize::MAX && x > 0.0).then_some((c, x))
-                    })
-                    .collect();
-                let sum: f64 = cols.iter().map(|c| c.1).sum();
-                if sum > 0.0 && a.is_finite() && *a > 0.0 {
-                    let cols = cols.into_iter().map(|(c, x)| (c, x / sum)).collect();
-                    welded_prior[w] = Some((a.min(1.0), cols));
-                }
-            }
-        }
-    }
+    let welded_prior = welded_prior(prior, &bones, &remap, n, nj);
     let mut rhs = Mat::<f64>::zeros(n, nb.len());
     for i in 0..n {
         if hval[i] > 0.0 {
@@ -242,6 +124,175 @@ pub fn bone_heat_weights_with_prior(
 
     // Back to the given (possibly split) vertices.
     Ok(remap.iter().map(|&w| main_w[w as usize].clone()).collect())
+}
+
+/// Check the rig: at least one joint, one parent entry per joint, finite joints, parents in range.
+fn check_joints(joints: &[V3], parents: &[Option<u32>]) -> Result<(), EmbedError> {
+    let nj = joints.len();
+    if nj == 0 || parents.len() != nj {
+        return Err(EmbedError::HeatJoints {
+            joints: nj,
+            parents: parents.len(),
+        });
+    }
+    if joints.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(EmbedError::HeatNonFinite);
+    }
+    if parents.iter().any(|p| p.is_some_and(|p| p as usize >= nj)) {
+        return Err(EmbedError::HeatParentOutOfRange);
+    }
+    Ok(())
+}
+
+/// H and p of the module doc: per (normalised) vertex, H_i = 1/d_i² for the distance d_i to its nearest
+/// visible bone and the bones at that distance (p_ij = 1); (0, the nearest bone) when no bone is visible.
+fn nearest_visible_bones(
+    npos: &[V3],
+    nb: &[(V3, V3)],
+    df: &DistanceField,
+) -> Vec<(f64, Vec<usize>)> {
+    let tol = df.h;
+    npos.par_iter()
+        .map(|v| {
+            let mut d: Vec<(f64, usize, V3)> = nb
+                .iter()
+                .enumerate()
+                .map(|(b, (a, c))| {
+                    let (q, _) = closest_point_segment(v, a, c);
+                    ((q - v).norm(), b, q)
+                })
+                .collect();
+            d.sort_by(|x, y| x.0.total_cmp(&y.0));
+            let visible = |q: &V3| df.segment_inside(&(v + (q - v) * 0.02), q, -tol);
+            let mut best: Option<f64> = None;
+            let mut on = Vec::new();
+            for (dist, b, q) in &d {
+                if let Some(m) = best {
+                    if *dist > m * 1.0001 + 1e-12 {
+                        break;
+                    }
+                }
+                if visible(q) {
+                    best.get_or_insert(*dist);
+                    on.push(*b);
+                }
+            }
+            match best {
+                Some(m) => (1.0 / m.max(1e-3 * df.h).powi(2), on),
+                None => (0.0, vec![d[0].1]),
+            }
+        })
+        .collect()
+}
+
+/// The clamped cotangent Laplacian's off-diagonal triplets, its diagonal, and the vertex areas.
+type Laplacian = (Vec<Triplet<usize, usize, f64>>, Vec<f64>, Vec<f64>);
+
+/// L_c of the module doc, cotangent weights clamped at 0: its off-diagonal triplets, its diagonal, and the
+/// vertex areas A (a third of the incident triangles' areas).
+fn cotangent_laplacian(npos: &[V3], tris: &[[u32; 3]]) -> Laplacian {
+    let n = npos.len();
+    let mut area = vec![0.0; n];
+    let mut trip: Vec<Triplet<usize, usize, f64>> = Vec::with_capacity(tris.len() * 12 + n);
+    let mut diag = vec![0.0; n];
+    for t in tris {
+        let p = t.map(|i| npos[i as usize]);
+        let a2 = (p[1] - p[0]).cross(&(p[2] - p[0])).norm();
+        for k in 0..3 {
+            area[t[k] as usize] += a2 / 6.0;
+            let (i, j, o) = (t[(k + 1) % 3] as usize, t[(k + 2) % 3] as usize, k);
+            let u = npos[i] - p[o];
+            let w = npos[j] - p[o];
+            let cr = u.cross(&w).norm();
+            if cr <= 1e-300 {
+                continue;
+            }
+            let cot = (u.dot(&w) / cr).max(0.0) * 0.5;
+            if cot > 0.0 {
+                trip.push(Triplet::new(i, j, -cot));
+                trip.push(Triplet::new(j, i, -cot));
+                diag[i] += cot;
+                diag[j] += cot;
+            }
+        }
+    }
+    (trip, diag, area)
+}
+
+/// The diagonal A H of the system: A_i H_i, where a connected piece from which no bone is visible uses the
+/// distance to its nearest bone instead.
+fn area_heat(
+    npos: &[V3],
+    tris: &[[u32; 3]],
+    nb: &[(V3, V3)],
+    heat: &[(f64, Vec<usize>)],
+    area: &[f64],
+    h: f64,
+) -> Vec<f64> {
+    let n = npos.len();
+    // Per connected piece: does any of its vertices see a bone?
+    let (piece, pieces) = crate::geom::components(n, tris);
+    let mut piece_visible = vec![false; pieces];
+    for (i, h) in heat.iter().enumerate() {
+        if h.0 > 0.0 {
+            piece_visible[piece[i] as usize] = true;
+        }
+    }
+    (0..n)
+        .map(|i| {
+            let a = area[i].max(1e-12);
+            if piece_visible[piece[i] as usize] {
+                a * heat[i].0
+            } else {
+                // Nothing visible from this piece (open or inside-out mesh): use the nearest bones.
+                let v = &npos[i];
+                let (a0, b0) = nb[heat[i].1[0]];
+                let (q, _) = closest_point_segment(v, &a0, &b0);
+                a / (q - v).norm().max(1e-3 * h).powi(2)
+            }
+        })
+        .collect()
+}
+
+/// The prior of a welded vertex: (a, [(bone column, weight)]) with the weights normalised.
+type Prior = Option<(f64, Vec<(usize, f64)>)>;
+
+/// The prior per welded vertex (from its first given vertex), as (a ≤ 1, bone columns and normalised weights).
+fn welded_prior(
+    prior: Option<&WeightPrior>,
+    bones: &[(u32, V3, V3)],
+    remap: &[u32],
+    n: usize,
+    nj: usize,
+) -> Vec<Prior> {
+    let mut welded_prior: Vec<Prior> = vec![None; n];
+    if let Some(pr) = prior {
+        let mut column = vec![usize::MAX; nj];
+        for (b, bone) in bones.iter().enumerate() {
+            column[bone.0 as usize] = b;
+        }
+        for (g, &w) in remap.iter().enumerate() {
+            let w = w as usize;
+            if welded_prior[w].is_some() {
+                continue;
+            }
+            if let Some(Some((a, pw))) = pr.get(g) {
+                let cols: Vec<(usize, f64)> = pw
+                    .iter()
+                    .filter_map(|&(j, x)| {
+                        let c = *column.get(j as usize)?;
+                        (c != usize::MAX && x > 0.0).then_some((c, x))
+                    })
+                    .collect();
+                let sum: f64 = cols.iter().map(|c| c.1).sum();
+                if sum > 0.0 && a.is_finite() && *a > 0.0 {
+                    let cols = cols.into_iter().map(|(c, x)| (c, x / sum)).collect();
+                    welded_prior[w] = Some((a.min(1.0), cols));
+                }
+            }
+        }
+    }
+    welded_prior
 }
 
 t4d_runtime::params! {
