@@ -213,6 +213,241 @@ fn origin(m: &M4) -> V3 {
     V3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)])
 }
 
+/// The inverse of node `j`'s rest world matrix `m`, an error naming the param when there is none.
+fn inverse(m: &M4, j: usize) -> Result<M4, NodeError> {
+    m.try_inverse().ok_or_else(|| {
+        param_err(format!(
+            "the rest world matrix of node {j} is not invertible (a zero scale?)"
+        ))
+    })
+}
+
+/// World matrix `j` of `m`, the identity past its end.
+fn world_of(m: &[M4], j: usize) -> M4 {
+    m.get(j).copied().unwrap_or_else(M4::identity)
+}
+
+/// Per node: whether it is a skin joint, and its child nodes that are skin joints.
+fn joints_and_children(scene: &Scene) -> (Vec<bool>, Vec<Vec<usize>>) {
+    let n = scene.parents.len();
+    let mut is_joint = vec![false; n];
+    for j in skin_joints(scene) {
+        is_joint[j] = true;
+    }
+    let mut child_joints = vec![Vec::new(); n];
+    for (c, p) in scene.parents.iter().enumerate() {
+        if let Some(p) = *p {
+            if p < n && is_joint[c] {
+                child_joints[p].push(c);
+            }
+        }
+    }
+    (is_joint, child_joints)
+}
+
+/// Per node: the stretch `S_J = I + (f − 1) a_J a_Jᵀ` along its bone axis in its local frame (`None` = identity:
+/// not a stretched joint, or no axis), the axis as in the module doc.
+fn bone_stretches(
+    scene: &Scene,
+    factor: &[f64],
+    is_joint: &[bool],
+    child_joints: &[Vec<usize>],
+    w: &[M4],
+) -> Result<Vec<Option<M4>>, NodeError> {
+    let n = scene.parents.len();
+    let parents = &scene.parents;
+    let mut stretch: Vec<Option<M4>> = vec![None; n];
+    for j in 0..n {
+        if !(factor[j] != 1.0 && is_joint[j]) {
+            continue;
+        }
+        let axis = if child_joints[j].is_empty() {
+            match parents[j] {
+                Some(p) if p < n => {
+                    // Parent's origin in j's local frame; the bone continues away from it.
+                    let q = transform_point(&inverse(&w[j], j)?, &origin(&w[p]));
+                    (q.norm() > 0.0 && q.norm().is_finite()).then(|| -q.normalize())
+                }
+                _ => None,
+            }
+        } else {
+            let units: Vec<V3> = child_joints[j]
+                .iter()
+                .map(|&c| scene.rest.local.get(c).map_or(V3::zeros(), |l| l.t))
+                .filter(|t| t.norm() > 0.0)
+                .map(|t| t.normalize())
+                .collect();
+            let sum: V3 = units.iter().sum();
+            (!units.is_empty() && sum.norm() > 1e-6 * units.len() as f64).then(|| sum.normalize())
+        };
+        if let Some(a) = axis {
+            let s3 = M3::identity() + (a * a.transpose()) * (factor[j] - 1.0);
+            let mut s = M4::identity();
+            s.fixed_view_mut::<3, 3>(0, 0).copy_from(&s3);
+            stretch[j] = Some(s);
+        }
+    }
+    Ok(stretch)
+}
+
+/// Per skin and joint: the matrices B_k (original rest) and E_k (stretched rest) of [`Rests::rebind_skins`].
+type SkinRests = (Vec<Vec<M4>>, Vec<Vec<M4>>);
+
+/// What the steps of [`Variant::new`] read: the scene, its factors, and its original and stretched rest.
+struct Rests<'s> {
+    scene: &'s Scene,
+    factor: &'s [f64],
+    is_joint: Vec<bool>,
+    /// Original rest world matrices `W_j`.
+    w: Vec<M4>,
+    /// Stretched rest world matrices `W'_j`.
+    w2: Vec<M4>,
+    /// Per node: its stretch `S_j` (`None` = identity), from [`bone_stretches`].
+    stretch: Vec<Option<M4>>,
+}
+
+impl Rests<'_> {
+    fn stretched(&self, j: usize) -> bool {
+        self.factor[j] != 1.0
+    }
+
+    /// Rest deformation of joint-local coordinates: W'_j · S_j (W'_j alone when not stretched).
+    fn deform(&self, j: usize) -> M4 {
+        match &self.stretch[j] {
+            Some(s) => world_of(&self.w2, j) * s,
+            None => world_of(&self.w2, j),
+        }
+    }
+
+    /// Nearest joint ancestor of a node (itself when it is a joint).
+    fn carrier(&self, mut m: usize) -> Option<usize> {
+        let n = self.scene.parents.len();
+        for _ in 0..=n {
+            if m >= n {
+                return None;
+            }
+            if self.is_joint[m] {
+                return Some(m);
+            }
+            m = self.scene.parents[m]?;
+        }
+        None
+    }
+
+    /// Skins: per skin the matrices B_k = W_j IBM_k (original rest) and E_k = W'_j S_j IBM_k (stretched rest);
+    /// the new IBMs `W'_j⁻¹ · (W_j · IBM_j)` go into `out`.
+    fn rebind_skins(&self, out: &mut Scene) -> Result<SkinRests, NodeError> {
+        let mut bind: Vec<Vec<M4>> = Vec::new();
+        let mut rest_def: Vec<Vec<M4>> = Vec::new();
+        for (si, skin) in self.scene.skins.iter().enumerate() {
+            let mut b = Vec::new();
+            let mut e = Vec::new();
+            for (k, (&j, ibm)) in skin.joints.iter().zip(&skin.inverse_bind).enumerate() {
+                let (wj, w2j) = (world_of(&self.w, j), world_of(&self.w2, j));
+                b.push(wj * ibm);
+                e.push(self.deform(j) * ibm);
+                if w2j != wj {
+                    out.skins[si].inverse_bind[k] = inverse(&w2j, j)? * (wj * ibm);
+                }
+            }
+            bind.push(b);
+            rest_def.push(e);
+        }
+        Ok((bind, rest_def))
+    }
+
+    /// Skinned primitive `pi`: each (rest-morphed) bind-space vertex moved by `δ = L_v⁻¹ (x' − x)`, with its
+    /// skin's matrices `b` (B_k) and `e` (E_k).
+    fn move_skinned_vertices(
+        &self,
+        pi: usize,
+        b: &[M4],
+        e: &[M4],
+        out: &mut Scene,
+    ) -> Result<(), NodeError> {
+        let p = &self.scene.primitives[pi];
+        let rest_weights: &[f64] = match self.scene.rest.weights.get(p.node) {
+            Some(wt) if !wt.is_empty() => wt,
+            _ => &p.default_weights,
+        };
+        let morphed = |v: usize| -> V3 {
+            let mut x = p.positions[v];
+            for (k, t) in p.targets.iter().enumerate() {
+                let wk = rest_weights.get(k).copied().unwrap_or(0.0);
+                if wk != 0.0 {
+                    x += t[v] * wk;
+                }
+            }
+            x
+        };
+        for v in 0..p.positions.len() {
+            let x = morphed(v);
+            let (mut xr, mut xn, mut lin, mut used) = (V3::zeros(), V3::zeros(), M3::zeros(), 0.0);
+            for &(j, wt) in p.skin_weights.get(v).map_or(&[][..], |s| &s[..]) {
+                if let (Some(bj), Some(ej)) = (b.get(j as usize), e.get(j as usize)) {
+                    xr += transform_point(bj, &x) * wt;
+                    xn += transform_point(ej, &x) * wt;
+                    lin += linear(bj) * wt;
+                    used += wt;
+                }
+            }
+            if used > 0.0 && xn != xr {
+                let l = lin / used;
+                let li = l.try_inverse().ok_or_else(|| {
+                    param_err(format!(
+                        "primitive {pi} vertex {v}: the blended bind matrix is singular"
+                    ))
+                })?;
+                out.primitives[pi].positions[v] += li * ((xn - xr) / used);
+            }
+        }
+        Ok(())
+    }
+
+    /// Unskinned primitive `pi` below a stretched joint j: the rigid part becomes skinned to j alone (one new
+    /// skin per such joint, remembered in `rigid_skin`) at x' = W'_j S_j W_j⁻¹ W_node x.
+    fn carry_rigid_part(
+        &self,
+        pi: usize,
+        rigid_skin: &mut Vec<(usize, usize)>,
+        out: &mut Scene,
+    ) -> Result<(), NodeError> {
+        let p = &self.scene.primitives[pi];
+        let Some(j) = self.carrier(p.node) else {
+            return Ok(());
+        };
+        if !self.stretched(j) {
+            return Ok(());
+        }
+        let (w, w2) = (&self.w, &self.w2);
+        let a = self.deform(j) * inverse(&world_of(w, j), j)? * world_of(w, p.node);
+        let la = linear(&a);
+        let skin_index = match rigid_skin.iter().find(|(jj, _)| *jj == j) {
+            Some(&(_, s)) => s,
+            None => {
+                out.skins.push(Skin {
+                    joints: vec![j],
+                    inverse_bind: vec![inverse(&world_of(w2, j), j)?],
+                });
+                rigid_skin.push((j, out.skins.len() - 1));
+                out.skins.len() - 1
+            }
+        };
+        let q = &mut out.primitives[pi];
+        for x in q.positions.iter_mut() {
+            *x = transform_point(&a, x);
+        }
+        for t in q.targets.iter_mut() {
+            for d in t.iter_mut() {
+                *d = la * *d;
+            }
+        }
+        q.skin = Some(skin_index);
+        q.skin_weights = vec![vec![(0u16, 1.0)]; q.positions.len()];
+        Ok(())
+    }
+}
+
 /// A re-proportioned character: its scene (new rest pose, bind-space vertices, inverse bind matrices) and the
 /// per-node factors that map the original clip's poses onto it.
 #[derive(Clone, Debug)]
@@ -257,177 +492,31 @@ impl Variant {
                 "needs one finite factor > 0 per node ({n} nodes)"
             )));
         }
-        let stretched = |j: usize| factor[j] != 1.0;
         let parents = &scene.parents;
         let original_rest = scene.rest.clone();
         let new_rest = scale_pose(parents, &factor, &scene.rest);
         let w = gltf_scene::world_matrices(parents, &scene.rest);
         let w2 = gltf_scene::world_matrices(parents, &new_rest);
-        let mut is_joint = vec![false; n];
-        for j in skin_joints(scene) {
-            is_joint[j] = true;
-        }
-        let mut child_joints = vec![Vec::new(); n];
-        for (c, p) in parents.iter().enumerate() {
-            if let Some(p) = *p {
-                if p < n && is_joint[c] {
-                    child_joints[p].push(c);
-                }
-            }
-        }
-        let inverse = |m: &M4, j: usize| -> Result<M4, NodeError> {
-            m.try_inverse().ok_or_else(|| {
-                param_err(format!(
-                    "the rest world matrix of node {j} is not invertible (a zero scale?)"
-                ))
-            })
-        };
-        // Per node: the stretch along its bone axis in its local frame (None = identity).
-        let mut stretch: Vec<Option<M4>> = vec![None; n];
-        for j in 0..n {
-            if !(stretched(j) && is_joint[j]) {
-                continue;
-            }
-            let axis = if child_joints[j].is_empty() {
-                match parents[j] {
-                    Some(p) if p < n => {
-                        // Parent's origin in j's local frame; the bone continues away from it.
-                        let q = transform_point(&inverse(&w[j], j)?, &origin(&w[p]));
-                        (q.norm() > 0.0 && q.norm().is_finite()).then(|| -q.normalize())
-                    }
-                    _ => None,
-                }
-            } else {
-                let units: Vec<V3> = child_joints[j]
-                    .iter()
-                    .map(|&c| scene.rest.local.get(c).map_or(V3::zeros(), |l| l.t))
-                    .filter(|t| t.norm() > 0.0)
-                    .map(|t| t.normalize())
-                    .collect();
-                let sum: V3 = units.iter().sum();
-                (!units.is_empty() && sum.norm() > 1e-6 * units.len() as f64)
-                    .then(|| sum.normalize())
-            };
-            if let Some(a) = axis {
-                let s3 = M3::identity() + (a * a.transpose()) * (factor[j] - 1.0);
-                let mut s = M4::identity();
-                s.fixed_view_mut::<3, 3>(0, 0).copy_from(&s3);
-                stretch[j] = Some(s);
-            }
-        }
-        let world_of = |m: &[M4], j: usize| m.get(j).copied().unwrap_or_else(M4::identity);
-        // Rest deformation of joint-local coordinates: W'_j · S_j (W'_j alone when not stretched).
-        let deform = |j: usize| -> M4 {
-            match &stretch[j] {
-                Some(s) => world_of(&w2, j) * s,
-                None => world_of(&w2, j),
-            }
+        let (is_joint, child_joints) = joints_and_children(scene);
+        let stretch = bone_stretches(scene, &factor, &is_joint, &child_joints, &w)?;
+        let rests = Rests {
+            scene,
+            factor: &factor,
+            is_joint,
+            w,
+            w2,
+            stretch,
         };
         let mut out = scene.clone();
         out.rest = new_rest;
-        // Skins: B_k = W_j IBM_k (original rest), E_k = W'_j S_j IBM_k (stretched rest), new IBMs.
-        let mut bind: Vec<Vec<M4>> = Vec::new();
-        let mut rest_def: Vec<Vec<M4>> = Vec::new();
-        for (si, skin) in scene.skins.iter().enumerate() {
-            let mut b = Vec::new();
-            let mut e = Vec::new();
-            for (k, (&j, ibm)) in skin.joints.iter().zip(&skin.inverse_bind).enumerate() {
-                let (wj, w2j) = (world_of(&w, j), world_of(&w2, j));
-                b.push(wj * ibm);
-                e.push(deform(j) * ibm);
-                if w2j != wj {
-                    out.skins[si].inverse_bind[k] = inverse(&w2j, j)? * (wj * ibm);
-                }
-            }
-            bind.push(b);
-            rest_def.push(e);
-        }
-        // Nearest joint ancestor of a node (itself when it is a joint).
-        let carrier = |mut m: usize| -> Option<usize> {
-            for _ in 0..=n {
-                if m >= n {
-                    return None;
-                }
-                if is_joint[m] {
-                    return Some(m);
-                }
-                m = parents[m]?;
-            }
-            None
-        };
+        let (bind, rest_def) = rests.rebind_skins(&mut out)?;
         let mut rigid_skin: Vec<(usize, usize)> = Vec::new(); // (joint, skin index in out.skins)
         for (pi, p) in scene.primitives.iter().enumerate() {
-            let rest_weights: &[f64] = match scene.rest.weights.get(p.node) {
-                Some(wt) if !wt.is_empty() => wt,
-                _ => &p.default_weights,
-            };
-            let morphed = |v: usize| -> V3 {
-                let mut x = p.positions[v];
-                for (k, t) in p.targets.iter().enumerate() {
-                    let wk = rest_weights.get(k).copied().unwrap_or(0.0);
-                    if wk != 0.0 {
-                        x += t[v] * wk;
-                    }
-                }
-                x
-            };
             match p.skin {
                 Some(si) if si < scene.skins.len() => {
-                    let (b, e) = (&bind[si], &rest_def[si]);
-                    for v in 0..p.positions.len() {
-                        let x = morphed(v);
-                        let (mut xr, mut xn, mut lin, mut used) =
-                            (V3::zeros(), V3::zeros(), M3::zeros(), 0.0);
-                        for &(j, wt) in p.skin_weights.get(v).map_or(&[][..], |s| &s[..]) {
-                            if let (Some(bj), Some(ej)) = (b.get(j as usize), e.get(j as usize)) {
-                                xr += transform_point(bj, &x) * wt;
-                                xn += transform_point(ej, &x) * wt;
-                                lin += linear(bj) * wt;
-                                used += wt;
-                            }
-                        }
-                        if used > 0.0 && xn != xr {
-                            let l = lin / used;
-                            let li = l.try_inverse().ok_or_else(|| {
-                                param_err(format!(
-                                    "primitive {pi} vertex {v}: the blended bind matrix is singular"
-                                ))
-                            })?;
-                            out.primitives[pi].positions[v] += li * ((xn - xr) / used);
-                        }
-                    }
+                    rests.move_skinned_vertices(pi, &bind[si], &rest_def[si], &mut out)?;
                 }
-                _ => {
-                    let Some(j) = carrier(p.node) else { continue };
-                    if !stretched(j) {
-                        continue;
-                    }
-                    // Rigid part carried by j: x' = W'_j S_j W_j⁻¹ W_node x, skinned to j alone.
-                    let a = deform(j) * inverse(&world_of(&w, j), j)? * world_of(&w, p.node);
-                    let la = linear(&a);
-                    let skin_index = match rigid_skin.iter().find(|(jj, _)| *jj == j) {
-                        Some(&(_, s)) => s,
-                        None => {
-                            out.skins.push(Skin {
-                                joints: vec![j],
-                                inverse_bind: vec![inverse(&world_of(&w2, j), j)?],
-                            });
-                            rigid_skin.push((j, out.skins.len() - 1));
-                            out.skins.len() - 1
-                        }
-                    };
-                    let q = &mut out.primitives[pi];
-                    for x in q.positions.iter_mut() {
-                        *x = transform_point(&a, x);
-                    }
-                    for t in q.targets.iter_mut() {
-                        for d in t.iter_mut() {
-                            *d = la * *d;
-                        }
-                    }
-                    q.skin = Some(skin_index);
-                    q.skin_weights = vec![vec![(0u16, 1.0)]; q.positions.len()];
-                }
+                _ => rests.carry_rigid_part(pi, &mut rigid_skin, &mut out)?,
             }
         }
         if out

@@ -75,8 +75,56 @@ pub fn read_scene(asset: &GltfAsset) -> Result<Scene, NodeError> {
     crate::load_animated_mesh::accessors::check_scene_accessors(asset).map_err(|e| asset.err(e))?;
     let parents = node_parents(asset)?;
     let rest = rest_pose(&asset.doc);
-    let get = asset.buffer_data();
-    // Nodes in a deterministic depth-first order from the scene roots.
+    let nodes: Vec<gltf::Node<'_>> = asset.doc.nodes().collect();
+    let order = node_order(asset, &parents, &nodes);
+    let skins = read_skins(asset)?;
+    let mut primitives = Vec::new();
+    for &ni in &order {
+        let node = &nodes[ni];
+        let Some(mesh) = node.mesh() else { continue };
+        let skin = node.skin().map(|s| s.index());
+        let default_weights: Vec<f64> = mesh
+            .weights()
+            .map(|w| w.iter().map(|x| *x as f64).collect())
+            .unwrap_or_default();
+        for prim in mesh.primitives() {
+            let instance = Instance {
+                node: ni,
+                mesh: &mesh,
+                skin,
+                default_weights: &default_weights,
+            };
+            if let Some(p) = read_primitive(asset, &instance, &prim)? {
+                primitives.push(p);
+            }
+        }
+    }
+    if primitives.is_empty() {
+        return Err(asset.err("the scene has no triangle mesh"));
+    }
+    let node_names = nodes
+        .iter()
+        .map(|n| {
+            n.name()
+                .map(str::to_string)
+                .unwrap_or_else(|| format!("node{}", n.index()))
+        })
+        .collect();
+    Ok(Scene {
+        parents,
+        rest,
+        primitives,
+        skins,
+        node_names,
+    })
+}
+
+/// The nodes in a deterministic depth-first order from the scene roots.
+fn node_order(
+    asset: &GltfAsset,
+    parents: &[Option<usize>],
+    nodes: &[gltf::Node<'_>],
+) -> Vec<usize> {
     let roots: Vec<usize> = match asset
         .doc
         .default_scene()
@@ -87,7 +135,6 @@ pub fn read_scene(asset: &GltfAsset) -> Result<Scene, NodeError> {
             .filter(|&i| parents[i].is_none())
             .collect(),
     };
-    let nodes: Vec<gltf::Node<'_>> = asset.doc.nodes().collect();
     let mut order = Vec::new();
     let mut stack: Vec<usize> = roots.into_iter().rev().collect();
     let mut seen = vec![false; nodes.len()];
@@ -100,6 +147,12 @@ pub fn read_scene(asset: &GltfAsset) -> Result<Scene, NodeError> {
         let ch: Vec<usize> = nodes[i].children().map(|c| c.index()).collect();
         stack.extend(ch.into_iter().rev());
     }
+    order
+}
+
+/// The skins: joint nodes and finite inverse bind matrices (identities when the skin has none).
+fn read_skins(asset: &GltfAsset) -> Result<Vec<Skin>, NodeError> {
+    let get = asset.buffer_data();
     let mut skins = Vec::new();
     for skin in asset.doc.skins() {
         let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
@@ -134,142 +187,137 @@ pub fn read_scene(asset: &GltfAsset) -> Result<Scene, NodeError> {
             inverse_bind,
         });
     }
-    let mut primitives = Vec::new();
-    for &ni in &order {
-        let node = &nodes[ni];
-        let Some(mesh) = node.mesh() else { continue };
-        let skin = node.skin().map(|s| s.index());
-        let default_weights: Vec<f64> = mesh
-            .weights()
-            .map(|w| w.iter().map(|x| *x as f64).collect())
-            .unwrap_or_default();
-        for prim in mesh.primitives() {
-            use gltf::mesh::Mode;
-            let mode = prim.mode();
-            if !matches!(
-                mode,
-                Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
-            ) {
-                continue;
-            }
-            let reader = prim.reader(get.clone());
-            let positions: Vec<V3> = reader
-                .read_positions()
-                .ok_or_else(|| {
-                    asset.err(format!(
-                        "mesh {} primitive {}: no readable POSITION",
-                        mesh.index(),
-                        prim.index()
-                    ))
-                })?
-                .map(|p| V3::new(p[0] as f64, p[1] as f64, p[2] as f64))
-                .collect();
-            if positions.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
-                return Err(asset.err(format!(
-                    "mesh {} primitive {}: non-finite positions",
-                    mesh.index(),
-                    prim.index()
-                )));
-            }
-            let nv = positions.len();
-            let idx: Vec<u32> = match reader.read_indices() {
-                Some(it) => it.into_u32().collect(),
-                None => (0..nv as u32).collect(),
-            };
-            let mut triangles = Vec::new();
-            match mode {
-                Mode::Triangles => {
-                    for c in idx.chunks_exact(3) {
-                        triangles.push([c[0], c[1], c[2]]);
+    Ok(skins)
+}
+
+/// A mesh instance: the node, its mesh, its skin and the mesh's default morph weights.
+struct Instance<'m, 'a> {
+    node: usize,
+    mesh: &'m gltf::Mesh<'a>,
+    skin: Option<usize>,
+    default_weights: &'m [f64],
+}
+
+/// One primitive of a mesh instance, `None` when it is not in a triangle mode.
+fn read_primitive(
+    asset: &GltfAsset,
+    instance: &Instance,
+    prim: &gltf::Primitive<'_>,
+) -> Result<Option<Primitive>, NodeError> {
+    use gltf::mesh::Mode;
+    let mesh = instance.mesh;
+    let mode = prim.mode();
+    if !matches!(
+        mode,
+        Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
+    ) {
+        return Ok(None);
+    }
+    let reader = prim.reader(asset.buffer_data());
+    let positions: Vec<V3> = reader
+        .read_positions()
+        .ok_or_else(|| {
+            asset.err(format!(
+                "mesh {} primitive {}: no readable POSITION",
+                mesh.index(),
+                prim.index()
+            ))
+        })?
+        .map(|p| V3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+        .collect();
+    if positions.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(asset.err(format!(
+            "mesh {} primitive {}: non-finite positions",
+            mesh.index(),
+            prim.index()
+        )));
+    }
+    let nv = positions.len();
+    let idx: Vec<u32> = match reader.read_indices() {
+        Some(it) => it.into_u32().collect(),
+        None => (0..nv as u32).collect(),
+    };
+    let triangles = mode_triangles(mode, &idx);
+    if triangles.iter().flatten().any(|&i| i as usize >= nv) {
+        return Err(asset.err(format!(
+            "mesh {} primitive {}: index out of range ({} vertices)",
+            mesh.index(),
+            prim.index(),
+            nv
+        )));
+    }
+    let mut skin_weights: Vec<Vec<(u16, f64)>> = vec![Vec::new(); nv];
+    if instance.skin.is_some() {
+        let mut set = 0;
+        while let (Some(j), Some(w)) = (reader.read_joints(set), reader.read_weights(set)) {
+            for (v, (jj, ww)) in j.into_u16().zip(w.into_f32()).enumerate().take(nv) {
+                for k in 0..4 {
+                    let wk = ww[k] as f64;
+                    if wk > 0.0 && wk.is_finite() {
+                        skin_weights[v].push((jj[k], wk));
                     }
                 }
-                Mode::TriangleStrip => {
-                    for i in 2..idx.len() {
-                        triangles.push(if i % 2 == 0 {
-                            [idx[i - 2], idx[i - 1], idx[i]]
-                        } else {
-                            [idx[i - 1], idx[i - 2], idx[i]]
-                        });
-                    }
-                }
-                _ => {
-                    for i in 2..idx.len() {
-                        triangles.push([idx[0], idx[i - 1], idx[i]]);
-                    }
-                }
             }
-            if triangles.iter().flatten().any(|&i| i as usize >= nv) {
-                return Err(asset.err(format!(
-                    "mesh {} primitive {}: index out of range ({} vertices)",
-                    mesh.index(),
-                    prim.index(),
-                    nv
-                )));
-            }
-            let mut skin_weights: Vec<Vec<(u16, f64)>> = vec![Vec::new(); nv];
-            if skin.is_some() {
-                let mut set = 0;
-                while let (Some(j), Some(w)) = (reader.read_joints(set), reader.read_weights(set)) {
-                    for (v, (jj, ww)) in j.into_u16().zip(w.into_f32()).enumerate().take(nv) {
-                        for k in 0..4 {
-                            let wk = ww[k] as f64;
-                            if wk > 0.0 && wk.is_finite() {
-                                skin_weights[v].push((jj[k], wk));
-                            }
-                        }
-                    }
-                    set += 1;
-                }
-            }
-            let mut targets = Vec::new();
-            for (pos, _, _) in reader.read_morph_targets() {
-                let d: Vec<V3> = match pos {
-                    Some(it) => it
-                        .map(|p| V3::new(p[0] as f64, p[1] as f64, p[2] as f64))
-                        .collect(),
-                    None => vec![V3::zeros(); nv],
-                };
-                if d.len() != nv {
-                    return Err(asset.err(format!(
-                        "mesh {} primitive {}: morph target has {} of {} vertices",
-                        mesh.index(),
-                        prim.index(),
-                        d.len(),
-                        nv
-                    )));
-                }
-                targets.push(d);
-            }
-            primitives.push(Primitive {
-                node: ni,
-                mesh: mesh.index(),
-                positions,
-                triangles,
-                skin_weights,
-                targets,
-                default_weights: default_weights.clone(),
-                skin,
-            });
+            set += 1;
         }
     }
-    if primitives.is_empty() {
-        return Err(asset.err("the scene has no triangle mesh"));
+    let mut targets = Vec::new();
+    for (pos, _, _) in reader.read_morph_targets() {
+        let d: Vec<V3> = match pos {
+            Some(it) => it
+                .map(|p| V3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+                .collect(),
+            None => vec![V3::zeros(); nv],
+        };
+        if d.len() != nv {
+            return Err(asset.err(format!(
+                "mesh {} primitive {}: morph target has {} of {} vertices",
+                mesh.index(),
+                prim.index(),
+                d.len(),
+                nv
+            )));
+        }
+        targets.push(d);
     }
-    let node_names = nodes
-        .iter()
-        .map(|n| {
-            n.name()
-                .map(str::to_string)
-                .unwrap_or_else(|| format!("node{}", n.index()))
-        })
-        .collect();
-    Ok(Scene {
-        parents,
-        rest,
-        primitives,
-        skins,
-        node_names,
-    })
+    Ok(Some(Primitive {
+        node: instance.node,
+        mesh: mesh.index(),
+        positions,
+        triangles,
+        skin_weights,
+        targets,
+        default_weights: instance.default_weights.to_vec(),
+        skin: instance.skin,
+    }))
+}
+
+/// The triangles of a primitive's indices in a triangle mode (list, strip or fan).
+fn mode_triangles(mode: gltf::mesh::Mode, idx: &[u32]) -> Vec<[u32; 3]> {
+    use gltf::mesh::Mode;
+    let mut triangles = Vec::new();
+    match mode {
+        Mode::Triangles => {
+            for c in idx.chunks_exact(3) {
+                triangles.push([c[0], c[1], c[2]]);
+            }
+        }
+        Mode::TriangleStrip => {
+            for i in 2..idx.len() {
+                triangles.push(if i % 2 == 0 {
+                    [idx[i - 2], idx[i - 1], idx[i]]
+                } else {
+                    [idx[i - 1], idx[i - 2], idx[i]]
+                });
+            }
+        }
+        _ => {
+            for i in 2..idx.len() {
+                triangles.push([idx[0], idx[i - 1], idx[i]]);
+            }
+        }
+    }
+    triangles
 }
 
 fn transform_point(m: &M4, p: &V3) -> V3 {
