@@ -27,7 +27,7 @@ use t4d_runtime::prelude::*;
 use crate::skeleton::{check_trajectory, knn_graph, nearest_points};
 use crate::ssdr::transforms::{cluster_transforms, reconstruct, sequence_rmse, Rt};
 use crate::ssdr::weights::{normalise, smoothness_weights};
-use crate::ssdr::{ssdr_with_laplacian, SsdrOptions};
+use crate::ssdr::{ssdr_with_laplacian, SsdrOptions, SsdrResult};
 use crate::types::{Mesh, MotionSkeleton, SparseWeights, Trajectory, V3};
 use crate::zhang::{farthest_point_sample, skeleton_from_cluster_tree};
 
@@ -240,7 +240,33 @@ pub fn le_skeleton(
         .iter()
         .map(|&l| vec![(l.min(nb as u32 - 1), 1.0)])
         .collect();
-    let mut cur = ssdr_with_laplacian(rest, frames, hard, m, nb, None, &lap, &opt.ssdr, cancel)?;
+    let cur = ssdr_with_laplacian(rest, frames, hard, m, nb, None, &lap, &opt.ssdr, cancel)?;
+    let (cur, active) = prune_bones(rest, frames, &lap, cur, nb, opt, cancel)?;
+    let (weights, transforms, kb) = compact_bones(&cur, &active);
+    let labels: Vec<u32> = weights.iter().map(|w| w[0].0).collect();
+    let parent = bone_tree(rest, &weights, &labels, &adj, kb)?;
+    skeleton_from_cluster_tree(
+        rest,
+        &transforms,
+        &labels,
+        &parent,
+        &weights,
+        &adj,
+        traj.fps,
+    )
+}
+
+/// Step 3: remove the least influential bone while the re-solved RMSE stays within max(`error_threshold` ·
+/// bbox diagonal, 1.5 · RMSE with all bones); returns the last accepted solution and which bones are left (of `nb`).
+fn prune_bones(
+    rest: &[V3],
+    frames: &[Vec<V3>],
+    lap: &[Vec<(u32, f64)>],
+    mut cur: SsdrResult,
+    nb: usize,
+    opt: &LeOptions,
+    cancel: &dyn Fn() -> Result<(), NodeError>,
+) -> Result<(SsdrResult, Vec<bool>), NodeError> {
     let full = cur.rmse.last().copied().unwrap_or(0.0);
     let allowed = (opt.error_threshold * crate::geom::bbox_diagonal(rest)).max(1.5 * full);
     let mut active: Vec<bool> = vec![true; nb];
@@ -266,21 +292,7 @@ pub fn le_skeleton(
         else {
             break;
         };
-        let mut w = cur.weights.clone();
-        w.par_iter_mut().enumerate().for_each(|(i, wi)| {
-            wi.retain(|x| x.0 as usize != rm);
-            normalise(wi);
-            if wi.is_empty() {
-                let best = (0..nb)
-                    .filter(|&j| active[j] && j != rm)
-                    .min_by(|&a, &b| {
-                        vertex_bone_error(&rest[i], frames, i, &cur.transforms, a)
-                            .total_cmp(&vertex_bone_error(&rest[i], frames, i, &cur.transforms, b))
-                    })
-                    .unwrap_or(0);
-                wi.push((best as u32, 1.0));
-            }
-        });
+        let w = weights_without(&cur, rm, &active, rest, frames);
         let trial = ssdr_with_laplacian(
             rest,
             frames,
@@ -288,7 +300,7 @@ pub fn le_skeleton(
             cur.transforms.clone(),
             nb,
             None,
-            &lap,
+            lap,
             &prune_opt,
             cancel,
         )?;
@@ -302,7 +314,40 @@ pub fn le_skeleton(
         active[rm] = false;
         cur = trial;
     }
-    // Compact bone indices.
+    Ok((cur, active))
+}
+
+/// Step 3: the weights of `cur` without bone `rm`, renormalised; a vertex left without weights goes to the
+/// active bone that fits it best.
+fn weights_without(
+    cur: &SsdrResult,
+    rm: usize,
+    active: &[bool],
+    rest: &[V3],
+    frames: &[Vec<V3>],
+) -> SparseWeights {
+    let nb = active.len();
+    let mut w = cur.weights.clone();
+    w.par_iter_mut().enumerate().for_each(|(i, wi)| {
+        wi.retain(|x| x.0 as usize != rm);
+        normalise(wi);
+        if wi.is_empty() {
+            let best = (0..nb)
+                .filter(|&j| active[j] && j != rm)
+                .min_by(|&a, &b| {
+                    vertex_bone_error(&rest[i], frames, i, &cur.transforms, a)
+                        .total_cmp(&vertex_bone_error(&rest[i], frames, i, &cur.transforms, b))
+                })
+                .unwrap_or(0);
+            wi.push((best as u32, 1.0));
+        }
+    });
+    w
+}
+
+/// The weights and transforms of the bones left by the pruning, renumbered, and their count.
+fn compact_bones(cur: &SsdrResult, active: &[bool]) -> (SparseWeights, Vec<Vec<Rt>>, usize) {
+    let nb = active.len();
     let keep: Vec<usize> = (0..nb).filter(|&j| active[j]).collect();
     let mut newid = vec![u32::MAX; nb];
     for (k, &j) in keep.iter().enumerate() {
@@ -330,17 +375,7 @@ pub fn le_skeleton(
         .iter()
         .map(|f| keep.iter().map(|&j| f[j]).collect())
         .collect();
-    let labels: Vec<u32> = weights.iter().map(|w| w[0].0).collect();
-    let parent = bone_tree(rest, &weights, &labels, &adj, kb)?;
-    skeleton_from_cluster_tree(
-        rest,
-        &transforms,
-        &labels,
-        &parent,
-        &weights,
-        &adj,
-        traj.fps,
-    )
+    (weights, transforms, kb)
 }
 
 /// Bone tree by shared influence (step 4).

@@ -239,50 +239,162 @@ pub fn skeleton_from_cluster_tree(
         .ok_or_else(|| NodeError::Other("cluster tree has no root".into()))?;
     let order = crate::geom::topological_joints(cluster_parent)
         .ok_or_else(|| NodeError::Other("cluster parents are not a tree".into()))?;
+    let tree = ClusterTree {
+        rest,
+        transforms,
+        labels,
+        cluster_parent,
+        adj,
+        members: cluster_members(labels, k),
+    };
+    let cj = tree.joints(root, &order)?;
+    if cj.joints.len() < 2 {
+        return Err(NodeError::invalid("the clustering produced no bone"));
+    }
+    let (bones, bone_cluster, rep) = cluster_bones(&cj, cluster_parent, &order);
+    let bone_transforms = (0..nf)
+        .map(|t| {
+            bone_cluster
+                .iter()
+                .map(|&c| transforms[t][c.min(k - 1)].to_iso())
+                .collect()
+        })
+        .collect();
+    let weights = bone_weights(weights, &rep);
+    let joint_positions = (0..nf)
+        .map(|t| cj.motion.iter().map(|m| m[t]).collect())
+        .collect();
+    Ok(MotionSkeleton {
+        joints: cj.joints,
+        parents: cj.parents,
+        bones,
+        joint_positions,
+        bone_transforms,
+        weights,
+        rest_vertices: rest.to_vec(),
+        fps,
+    })
+}
+
+/// The vertices of each of `k` clusters (labels ≥ k are left out).
+fn cluster_members(labels: &[u32], k: usize) -> Vec<Vec<usize>> {
     let mut members = vec![Vec::new(); k];
     for (i, &l) in labels.iter().enumerate() {
         if (l as usize) < k {
             members[l as usize].push(i);
         }
     }
-    let centroid = |c: usize| {
+    members
+}
+
+/// The inputs of [`skeleton_from_cluster_tree`] that its step-6 joint placement reads.
+struct ClusterTree<'a> {
+    rest: &'a [V3],
+    transforms: &'a [Vec<Rt>],
+    labels: &'a [u32],
+    cluster_parent: &'a [Option<u32>],
+    adj: &'a [Vec<u32>],
+    members: Vec<Vec<usize>>,
+}
+
+/// Step 6's joints: positions, per-frame motion, parents, and the entry joint of every cluster
+/// (`u32::MAX`: none).
+struct ClusterJoints {
+    joints: Vec<V3>,
+    motion: Vec<Vec<V3>>,
+    parents: Vec<Option<u32>>,
+    entry: Vec<u32>,
+}
+
+impl ClusterTree<'_> {
+    fn centroid(&self, c: usize) -> V3 {
+        let members = &self.members;
         if members[c].is_empty() {
             V3::zeros()
         } else {
-            members[c].iter().map(|&i| rest[i]).sum::<V3>() / members[c].len() as f64
-        }
-    };
-    let series = |c: usize| -> Vec<Rt> { transforms.iter().map(|f| f[c]).collect() };
-    let mut joints: Vec<V3> = Vec::new();
-    let mut motion: Vec<Vec<V3>> = Vec::new();
-    let mut parents: Vec<Option<u32>> = Vec::new();
-    let mut entry = vec![u32::MAX; k];
-    let mut children = vec![Vec::new(); k];
-    for (c, p) in cluster_parent.iter().enumerate() {
-        if let Some(p) = p {
-            children[*p as usize].push(c);
+            members[c].iter().map(|&i| self.rest[i]).sum::<V3>() / members[c].len() as f64
         }
     }
-    // Root joint.
-    let c0 = centroid(root);
-    joints.push(c0);
-    motion.push(transforms.iter().map(|f| f[root].apply(&c0)).collect());
-    parents.push(None);
-    entry[root] = 0;
-    for &c in &order {
-        let Some(p) = cluster_parent[c] else { continue };
-        let p = p as usize;
-        // Boundary vertices between p and c.
+
+    fn series(&self, c: usize) -> Vec<Rt> {
+        self.transforms.iter().map(|f| f[c]).collect()
+    }
+
+    /// Step 6: the root cluster's centroid, the joint of every tree edge (in topological `order`), and a virtual
+    /// end joint for every leaf cluster (and a lone root) at its vertex farthest from its entry joint.
+    fn joints(&self, root: usize, order: &[usize]) -> Result<ClusterJoints, NodeError> {
+        let (rest, transforms) = (self.rest, self.transforms);
+        let k = self.cluster_parent.len();
+        let mut cj = ClusterJoints {
+            joints: Vec::new(),
+            motion: Vec::new(),
+            parents: Vec::new(),
+            entry: vec![u32::MAX; k],
+        };
+        let mut children = vec![Vec::new(); k];
+        for (c, p) in self.cluster_parent.iter().enumerate() {
+            if let Some(p) = p {
+                children[*p as usize].push(c);
+            }
+        }
+        // Root joint.
+        let c0 = self.centroid(root);
+        cj.joints.push(c0);
+        cj.motion
+            .push(transforms.iter().map(|f| f[root].apply(&c0)).collect());
+        cj.parents.push(None);
+        cj.entry[root] = 0;
+        for &c in order {
+            let Some(p) = self.cluster_parent[c] else {
+                continue;
+            };
+            let p = p as usize;
+            let prior = self.boundary_prior(p, c)?;
+            let (pos, m) = joint_between(&self.series(p), &self.series(c), &prior, JOINT_REG);
+            cj.joints.push(pos);
+            cj.motion.push(m);
+            cj.parents.push(Some(cj.entry[p]));
+            cj.entry[c] = (cj.joints.len() - 1) as u32;
+        }
+        // Virtual end joints of leaf clusters (and of a lone root).
+        for c in 0..k {
+            let members = &self.members[c];
+            if !children[c].is_empty() || members.is_empty() {
+                continue;
+            }
+            let e = cj.joints[cj.entry[c] as usize];
+            let Some(&far) = members
+                .iter()
+                .max_by(|&&a, &&b| (rest[a] - e).norm().total_cmp(&(rest[b] - e).norm()))
+            else {
+                continue;
+            };
+            let v = rest[far];
+            cj.joints.push(v);
+            cj.motion
+                .push(transforms.iter().map(|f| f[c].apply(&v)).collect());
+            cj.parents.push(Some(cj.entry[c]));
+        }
+        Ok(cj)
+    }
+
+    /// Step 6: the prior c of the joint between parent cluster `p` and child `c`: the centroid of their boundary
+    /// vertices, or, when they do not touch, the midpoint of their closest vertex pair.
+    fn boundary_prior(&self, p: usize, c: usize) -> Result<V3, NodeError> {
+        let (rest, labels, members) = (self.rest, self.labels, &self.members);
         let mut bsum = V3::zeros();
         let mut bn = 0usize;
         for &i in members[c].iter().chain(&members[p]) {
             let other = if labels[i] as usize == c { p } else { c };
-            if adj[i].iter().any(|&j| labels[j as usize] as usize == other) {
+            if self.adj[i]
+                .iter()
+                .any(|&j| labels[j as usize] as usize == other)
+            {
                 bsum += rest[i];
                 bn += 1;
             }
         }
-        let prior = if bn > 0 {
+        Ok(if bn > 0 {
             bsum / bn as f64
         } else {
             // Not touching: midpoint of the closest vertex pair.
@@ -301,34 +413,20 @@ pub fn skeleton_from_cluster_tree(
                     }
                 }
             }
-            best.map_or(0.5 * (centroid(p) + centroid(c)), |b| b.1)
-        };
-        let (pos, m) = joint_between(&series(p), &series(c), &prior, JOINT_REG);
-        joints.push(pos);
-        motion.push(m);
-        parents.push(Some(entry[p]));
-        entry[c] = (joints.len() - 1) as u32;
+            best.map_or(0.5 * (self.centroid(p) + self.centroid(c)), |b| b.1)
+        })
     }
-    // Virtual end joints of leaf clusters (and of a lone root).
-    for c in 0..k {
-        if !children[c].is_empty() || members[c].is_empty() {
-            continue;
-        }
-        let e = joints[entry[c] as usize];
-        let Some(&far) = members[c]
-            .iter()
-            .max_by(|&&a, &&b| (rest[a] - e).norm().total_cmp(&(rest[b] - e).norm()))
-        else {
-            continue;
-        };
-        let v = rest[far];
-        joints.push(v);
-        motion.push(transforms.iter().map(|f| f[c].apply(&v)).collect());
-        parents.push(Some(entry[c]));
-    }
-    if joints.len() < 2 {
-        return Err(NodeError::invalid("the clustering produced no bone"));
-    }
+}
+
+/// Step 6's bones: one per non-root joint, owned by the cluster its parent joint is the entry of; and per
+/// cluster the bone that carries its motion (a cluster without a bone hands it to its parent's bone).
+fn cluster_bones(
+    cj: &ClusterJoints,
+    cluster_parent: &[Option<u32>],
+    order: &[usize],
+) -> (Vec<[u32; 2]>, Vec<usize>, Vec<u32>) {
+    let k = cluster_parent.len();
+    let (joints, parents, entry) = (&cj.joints, &cj.parents, &cj.entry);
     // Owner cluster of every joint: the cluster it is the entry of (root joint → root cluster).
     let mut owner = vec![usize::MAX; joints.len()];
     for c in 0..k {
@@ -353,20 +451,17 @@ pub fn skeleton_from_cluster_tree(
         }
     }
     // A cluster without a bone (empty) hands its weight to its parent's bone.
-    for &c in &order {
+    for &c in order {
         if rep[c] == u32::MAX {
             rep[c] = cluster_parent[c].map_or(0, |p| rep[p as usize]);
         }
     }
-    let bone_transforms = (0..nf)
-        .map(|t| {
-            bone_cluster
-                .iter()
-                .map(|&c| transforms[t][c.min(k - 1)].to_iso())
-                .collect()
-        })
-        .collect();
-    let weights: SparseWeights = weights
+    (bones, bone_cluster, rep)
+}
+
+/// Step 7: weights over clusters mapped to the bones `rep` that carry the clusters' motion, ≤ 4, normalised.
+fn bone_weights(weights: &SparseWeights, rep: &[u32]) -> SparseWeights {
+    weights
         .iter()
         .map(|w| {
             let mut out: Vec<(u32, f64)> = Vec::new();
@@ -385,20 +480,7 @@ pub fn skeleton_from_cluster_tree(
             }
             out
         })
-        .collect();
-    let joint_positions = (0..nf)
-        .map(|t| motion.iter().map(|m| m[t]).collect())
-        .collect();
-    Ok(MotionSkeleton {
-        joints,
-        parents,
-        bones,
-        joint_positions,
-        bone_transforms,
-        weights,
-        rest_vertices: rest.to_vec(),
-        fps,
-    })
+        .collect()
 }
 
 /// Options of [`zhang_skeleton`].
@@ -432,7 +514,6 @@ pub fn zhang_skeleton(
     let who = "ZhangSkeleton";
     let n = check_trajectory(traj, mesh.map_or(0, |m| m.positions.len()), who)?;
     let frames = &traj.positions;
-    let nf = frames.len();
     let rest = &frames[0];
     if n < 4 {
         return Err(NodeError::invalid(format!(
@@ -444,56 +525,12 @@ pub fn zhang_skeleton(
     let s = samples.len();
     let spos: Vec<V3> = samples.iter().map(|&i| rest[i as usize]).collect();
     let sadj = knn_graph(&spos, opt.knn.max(2))?;
-    let std_of = |a: usize, b: usize| -> f64 {
-        let (ia, ib) = (samples[a] as usize, samples[b] as usize);
-        let d: Vec<f64> = frames.iter().map(|f| (f[ia] - f[ib]).norm()).collect();
-        let m = d.iter().sum::<f64>() / nf as f64;
-        (d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / nf as f64).sqrt()
-    };
-    let edge_std: Vec<Vec<(u32, f64)>> = (0..s)
-        .into_par_iter()
-        .map(|a| {
-            sadj[a]
-                .iter()
-                .map(|&b| (b, std_of(a, b as usize)))
-                .collect()
-        })
-        .collect();
+    let edge_std = edge_deviations(frames, &samples, &sadj);
     let count: usize = edge_std.iter().map(Vec::len).sum();
     let mean = edge_std.iter().flatten().map(|e| e.1).sum::<f64>() / count.max(1) as f64;
     let sigma = (mean * opt.affinity_scale).max(1e-12 * crate::geom::bbox_diagonal(rest) + 1e-300);
-    // 3. Normalised Laplacian and its smallest eigenvectors.
-    let mut a = nalgebra::DMatrix::<f64>::zeros(s, s);
-    for (i, row) in edge_std.iter().enumerate() {
-        for &(j, sd) in row {
-            a[(i, j as usize)] = (-sd / sigma).exp();
-        }
-    }
-    let deg: Vec<f64> = (0..s).map(|i| a.row(i).sum().max(1e-300)).collect();
-    let mut l = nalgebra::DMatrix::<f64>::identity(s, s);
-    for i in 0..s {
-        for j in 0..s {
-            if a[(i, j)] != 0.0 {
-                l[(i, j)] -= a[(i, j)] / (deg[i] * deg[j]).sqrt();
-            }
-        }
-    }
-    let eig = nalgebra::SymmetricEigen::new(l);
-    let mut idx: Vec<usize> = (0..s).collect();
-    idx.sort_by(|&x, &y| eig.eigenvalues[x].total_cmp(&eig.eigenvalues[y]));
-    let k = opt.clusters.clamp(1, s);
-    let y: Vec<Vec<f64>> = (0..s)
-        .map(|i| {
-            let r: Vec<f64> = idx[..k].iter().map(|&c| eig.eigenvectors[(i, c)]).collect();
-            let nrm = r.iter().map(|v| v * v).sum::<f64>().sqrt();
-            if nrm > 0.0 {
-                r.iter().map(|v| v / nrm).collect()
-            } else {
-                r
-            }
-        })
-        .collect();
-    let slabels = kmeans(&y, k, 100);
+    // 3. Spectral clustering of the samples.
+    let slabels = spectral_labels(&edge_std, sigma, opt.clusters.clamp(1, s));
     // 4. Labels of all vertices; cleanup.
     let near = nearest_points(&spos, rest, 5.min(s))?;
     let raw: Vec<u32> = near
@@ -517,10 +554,87 @@ pub fn zhang_skeleton(
     let transforms = cluster_transforms(rest, frames, &labels, kc, who)?;
     let parent = cluster_mst(rest, frames, &labels, kc)?;
     // 7. Soft weights near boundaries.
+    let weights = boundary_weights(rest, &labels, &parent)?;
+    skeleton_from_cluster_tree(
+        rest,
+        &transforms,
+        &labels,
+        &parent,
+        &weights,
+        &adj,
+        traj.fps,
+    )
+}
+
+/// Step 2: per sample edge (a, b) of the k-NN graph `sadj`, σ_ab, the temporal standard deviation of
+/// ‖x_a^t − x_b^t‖.
+fn edge_deviations(frames: &[Vec<V3>], samples: &[u32], sadj: &[Vec<u32>]) -> Vec<Vec<(u32, f64)>> {
+    let nf = frames.len();
+    let std_of = |a: usize, b: usize| -> f64 {
+        let (ia, ib) = (samples[a] as usize, samples[b] as usize);
+        let d: Vec<f64> = frames.iter().map(|f| (f[ia] - f[ib]).norm()).collect();
+        let m = d.iter().sum::<f64>() / nf as f64;
+        (d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / nf as f64).sqrt()
+    };
+    (0..samples.len())
+        .into_par_iter()
+        .map(|a| {
+            sadj[a]
+                .iter()
+                .map(|&b| (b, std_of(a, b as usize)))
+                .collect()
+        })
+        .collect()
+}
+
+/// Step 3: the affinities exp(−σ_ab / σ), the normalised Laplacian, its `k` smallest eigenvectors with rows
+/// normalised, and their k-means labels (one per sample).
+fn spectral_labels(edge_std: &[Vec<(u32, f64)>], sigma: f64, k: usize) -> Vec<u32> {
+    let s = edge_std.len();
+    let mut a = nalgebra::DMatrix::<f64>::zeros(s, s);
+    for (i, row) in edge_std.iter().enumerate() {
+        for &(j, sd) in row {
+            a[(i, j as usize)] = (-sd / sigma).exp();
+        }
+    }
+    let deg: Vec<f64> = (0..s).map(|i| a.row(i).sum().max(1e-300)).collect();
+    let mut l = nalgebra::DMatrix::<f64>::identity(s, s);
+    for i in 0..s {
+        for j in 0..s {
+            if a[(i, j)] != 0.0 {
+                l[(i, j)] -= a[(i, j)] / (deg[i] * deg[j]).sqrt();
+            }
+        }
+    }
+    let eig = nalgebra::SymmetricEigen::new(l);
+    let mut idx: Vec<usize> = (0..s).collect();
+    idx.sort_by(|&x, &y| eig.eigenvalues[x].total_cmp(&eig.eigenvalues[y]));
+    let y: Vec<Vec<f64>> = (0..s)
+        .map(|i| {
+            let r: Vec<f64> = idx[..k].iter().map(|&c| eig.eigenvectors[(i, c)]).collect();
+            let nrm = r.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if nrm > 0.0 {
+                r.iter().map(|v| v / nrm).collect()
+            } else {
+                r
+            }
+        })
+        .collect();
+    kmeans(&y, k, 100)
+}
+
+/// Step 7: each vertex's label histogram over its 8 nearest neighbours (self included), restricted to its own
+/// cluster and the clusters adjacent to it in the tree `parent`, ≤ 4, normalised.
+fn boundary_weights(
+    rest: &[V3],
+    labels: &[u32],
+    parent: &[Option<u32>],
+) -> Result<SparseWeights, NodeError> {
+    let n = rest.len();
     let tree_adj =
         |a: u32, b: u32| a == b || parent[a as usize] == Some(b) || parent[b as usize] == Some(a);
     let near8 = nearest_points(rest, rest, 8.min(n))?;
-    let weights: SparseWeights = (0..n)
+    Ok((0..n)
         .map(|i| {
             let own = labels[i];
             let mut h: Vec<(u32, f64)> = Vec::new();
@@ -542,16 +656,7 @@ pub fn zhang_skeleton(
             normalise(&mut h);
             h
         })
-        .collect();
-    skeleton_from_cluster_tree(
-        rest,
-        &transforms,
-        &labels,
-        &parent,
-        &weights,
-        &adj,
-        traj.fps,
-    )
+        .collect())
 }
 
 /// Minimum spanning tree of clusters under max_t min distance (on ≤ 64 samples per cluster), rooted at the
