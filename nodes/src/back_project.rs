@@ -290,6 +290,48 @@ pub fn back_project(
     s: &BackProjectSettings,
 ) -> Result<(Mesh, PointClouds), NodeError> {
     check_video(video)?;
+    check_settings(video, s)?;
+    let cam = &video.camera;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let map = WorldMap(if s.world_frame {
+        Some(world_maps(&cam.cam_to_world)?)
+    } else {
+        None
+    });
+
+    let clouds: Vec<(PointCloud, Option<Vec<V3>>)> = video
+        .frames
+        .par_iter()
+        .enumerate()
+        .map(|(f, fr)| frame_cloud(f, fr, cam, s, &map))
+        .collect::<Result<_, NodeError>>()?;
+    let mut frames = Vec::with_capacity(clouds.len());
+    let mut source_points = None;
+    for (c, p) in clouds {
+        frames.push(c);
+        if p.is_some() {
+            source_points = p;
+        }
+    }
+    let points = source_points.unwrap_or_default();
+
+    let mut mesh = source_mesh(&points, w, h, s, frames[s.source_frame].points.len())?;
+    for (p, n) in mesh.positions.iter_mut().zip(mesh.normals.iter_mut()) {
+        (*p, *n) = map.apply(*p, *n);
+    }
+    Ok((
+        mesh,
+        PointClouds {
+            frames,
+            fps: video.fps,
+            camera: Some(cam.clone()),
+        },
+    ))
+}
+
+/// Check the settings against the video: a positive `max_edge`, a non-empty depth range, an existing source
+/// frame.
+fn check_settings(video: &DepthVideo, s: &BackProjectSettings) -> Result<(), NodeError> {
     if !(s.max_edge.is_finite() && s.max_edge > 0.0) {
         return Err(NodeError::invalid("max_edge must be positive"));
     }
@@ -306,74 +348,79 @@ pub fn back_project(
             video.frames.len()
         )));
     }
-    let cam = &video.camera;
-    let (w, h) = (cam.width as usize, cam.height as usize);
-    let maps = if s.world_frame {
-        Some(world_maps(&cam.cam_to_world)?)
-    } else {
-        None
-    };
-    let to_world = |p: V3, n: V3| -> (V3, V3) {
-        match &maps {
+    Ok(())
+}
+
+/// The map of points and normals to the output frame: `cam_to_world` (its linear part, translation and normal
+/// matrix) with `world_frame`, else the identity.
+struct WorldMap(Option<(M3, V3, M3)>);
+
+impl WorldMap {
+    fn apply(&self, p: V3, n: V3) -> (V3, V3) {
+        match &self.0 {
             Some((lin, t, nm)) => (lin * p + t, (nm * n).try_normalize(0.0).unwrap_or(n)),
             None => (p, n),
         }
-    };
+    }
+}
 
-    let clouds: Vec<(PointCloud, Option<Vec<V3>>)> = video
-        .frames
-        .par_iter()
-        .enumerate()
-        .map(|(f, fr)| {
-            let pts = point_image(fr, cam, s);
-            let normals = depth_normals(&pts, w, h, s.max_edge);
-            let mut cloud = PointCloud::default();
-            for (i, p) in pts.iter().enumerate() {
-                if valid(p) {
-                    let (pw, nw) = to_world(*p, normals[i]);
-                    if !(crate::load_mesh::sane_position(p) && crate::load_mesh::sane_position(&pw)) {
-                        return Err(NodeError::invalid(format!(
-                            "frame {f}, pixel ({}, {}) at depth {} m back-projects to ({:e}, {:e}, \
-                             {:e}): not finite or beyond ±{:e}; check the camera's intrinsics (fx {} fy {} cx {} \
-                             cy {}) and cam_to_world",
-                            i % w,
-                            i / w,
-                            fr.depth[i],
-                            pw.x,
-                            pw.y,
-                            pw.z,
-                            crate::load_mesh::MAX_COORDINATE,
-                            cam.fx,
-                            cam.fy,
-                            cam.cx,
-                            cam.cy
-                        )));
-                    }
-                    cloud.points.push(pw);
-                    cloud.normals.push(nw);
-                    cloud.pixel.push(i as u32);
-                }
+/// The point cloud of frame `f` (Eq. 1, in the output frame) and, for the source frame, its camera-space point
+/// image; an error naming the pixel when a point is not finite or out of range.
+fn frame_cloud(
+    f: usize,
+    fr: &DepthFrame,
+    cam: &Camera,
+    s: &BackProjectSettings,
+    map: &WorldMap,
+) -> Result<(PointCloud, Option<Vec<V3>>), NodeError> {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let pts = point_image(fr, cam, s);
+    let normals = depth_normals(&pts, w, h, s.max_edge);
+    let mut cloud = PointCloud::default();
+    for (i, p) in pts.iter().enumerate() {
+        if valid(p) {
+            let (pw, nw) = map.apply(*p, normals[i]);
+            if !(crate::load_mesh::sane_position(p) && crate::load_mesh::sane_position(&pw)) {
+                return Err(NodeError::invalid(format!(
+                    "frame {f}, pixel ({}, {}) at depth {} m back-projects to ({:e}, {:e}, \
+                     {:e}): not finite or beyond ±{:e}; check the camera's intrinsics (fx {} fy {} cx {} \
+                     cy {}) and cam_to_world",
+                    i % w,
+                    i / w,
+                    fr.depth[i],
+                    pw.x,
+                    pw.y,
+                    pw.z,
+                    crate::load_mesh::MAX_COORDINATE,
+                    cam.fx,
+                    cam.fy,
+                    cam.cx,
+                    cam.cy
+                )));
             }
-            Ok((cloud, (f == s.source_frame).then_some(pts)))
-        })
-        .collect::<Result<_, NodeError>>()?;
-    let mut frames = Vec::with_capacity(clouds.len());
-    let mut source_points = None;
-    for (c, p) in clouds {
-        frames.push(c);
-        if p.is_some() {
-            source_points = p;
+            cloud.points.push(pw);
+            cloud.normals.push(nw);
+            cloud.pixel.push(i as u32);
         }
     }
-    let points = source_points.unwrap_or_default();
+    Ok((cloud, (f == s.source_frame).then_some(pts)))
+}
 
-    let grid = depth_to_mesh(&points, w, h, s.max_edge);
+/// The incomplete mesh of the source frame's point image (camera space): pixel grid triangles, eroded, isolated
+/// vertices dropped, normals toward the camera. `object_pixels` (the frame's point count) is for the error.
+fn source_mesh(
+    points: &[V3],
+    w: usize,
+    h: usize,
+    s: &BackProjectSettings,
+    object_pixels: usize,
+) -> Result<Mesh, NodeError> {
+    let grid = depth_to_mesh(points, w, h, s.max_edge);
     if grid.triangles.is_empty() {
         return Err(NodeError::invalid(format!(
             "source frame {} has no triangles ({} object pixels; check the mask, near/far and \
              max_edge)",
-            s.source_frame,
-            frames[s.source_frame].points.len()
+            s.source_frame, object_pixels
         )));
     }
     let faces = erode_faces(
@@ -400,17 +447,7 @@ pub fn back_project(
         .zip(&mesh.positions)
         .map(|(n, p)| toward_camera(n, p))
         .collect();
-    for (p, n) in mesh.positions.iter_mut().zip(mesh.normals.iter_mut()) {
-        (*p, *n) = to_world(*p, *n);
-    }
-    Ok((
-        mesh,
-        PointClouds {
-            frames,
-            fps: video.fps,
-            camera: Some(cam.clone()),
-        },
-    ))
+    Ok(mesh)
 }
 
 t4d_runtime::params! {

@@ -39,6 +39,46 @@ pub fn build_deform_graph(
     neighbors: usize,
     max_weights: usize,
 ) -> Result<DeformGraph, NodeError> {
+    check_graph_input(mesh, node_coverage, neighbors, max_weights)?;
+    let sigma = node_coverage;
+    let adj = mesh_adjacency(mesh);
+
+    // 1. Greedy node sampling (no two nodes within σ).
+    let node_vertex = sample_nodes(&mesh.positions, sigma);
+    let nodes: Vec<V3> = node_vertex
+        .iter()
+        .map(|&v| mesh.positions[v as usize])
+        .collect();
+
+    // 2. Per-node Dijkstra over the mesh: geodesic neighbour nodes and node-to-vertex distances.
+    let per_node = geodesic_reach(&adj, &node_vertex, mesh.positions.len(), neighbors, sigma);
+
+    // Euclidean kd-tree over the nodes for the fallbacks.
+    let tree = NodeTree::new(&nodes)?;
+
+    // 3. Edges.
+    let edges = node_edges(&nodes, &per_node, &tree, neighbors, sigma);
+
+    // 4. Vertex weights (Eq. 3).
+    let vertex_weights = vertex_weights(mesh, &per_node, &tree, max_weights, sigma);
+
+    Ok(DeformGraph {
+        nodes,
+        node_vertex,
+        edges,
+        links: Vec::new(),
+        vertex_weights,
+        sigma,
+    })
+}
+
+/// Check the mesh (vertices, finite, triangles in range) and the params of [`build_deform_graph`].
+fn check_graph_input(
+    mesh: &Mesh,
+    node_coverage: f64,
+    neighbors: usize,
+    max_weights: usize,
+) -> Result<(), NodeError> {
     let n = mesh.positions.len();
     if n == 0 {
         return Err(NodeError::invalid("the mesh has no vertices"));
@@ -72,31 +112,31 @@ pub fn build_deform_graph(
             "triangle {t} refers to a vertex beyond the {n} vertices"
         )));
     }
-    let sigma = node_coverage;
-    let adj = mesh_adjacency(mesh);
+    Ok(())
+}
 
-    // 1. Greedy node sampling (no two nodes within σ).
-    let node_vertex = sample_nodes(&mesh.positions, sigma);
-    let nodes: Vec<V3> = node_vertex
-        .iter()
-        .map(|&v| mesh.positions[v as usize])
-        .collect();
-    let n_nodes = nodes.len();
+/// Step 2: per node, a Dijkstra over the mesh from its vertex: its geodesic neighbour nodes (at least
+/// `neighbors`, then up to 2σ) and the vertices it reaches, with their distances.
+fn geodesic_reach(
+    adj: &Adjacency,
+    node_vertex: &[u32],
+    n: usize,
+    neighbors: usize,
+    sigma: f64,
+) -> Vec<(Reached, Reached)> {
     let mut vertex_node = vec![u32::MAX; n];
     for (k, &v) in node_vertex.iter().enumerate() {
         vertex_node[v as usize] = k as u32;
     }
-
-    // 2. Per-node Dijkstra over the mesh: geodesic neighbour nodes and node-to-vertex distances.
     let reach = 2.0 * sigma;
-    let per_node: Vec<(Reached, Reached)> = node_vertex
+    node_vertex
         .par_iter()
         .enumerate()
         .map_init(
             || DijkstraScratch::new(n),
             |scratch, (k, &src)| {
                 scratch.run(
-                    &adj,
+                    adj,
                     src,
                     |v, d, found| {
                         let other = vertex_node[v as usize];
@@ -108,76 +148,106 @@ pub fn build_deform_graph(
                 )
             },
         )
-        .collect();
+        .collect()
+}
 
-    // Euclidean kd-tree over the nodes for the fallbacks.
-    let node_pts: Vec<[f64; 3]> = nodes.iter().map(|p| [p.x, p.y, p.z]).collect();
-    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&node_pts)
-        .map_err(|e| NodeError::Other(format!("kd-tree over nodes: {e:?}")))?;
-    let knn = |p: &V3, k: usize| -> Vec<(u32, f64)> {
-        let Some(k) = NonZeroUsize::new(k.min(n_nodes)) else {
+/// Euclidean kd-tree over the graph nodes, for the fallbacks of steps 3 and 4.
+struct NodeTree {
+    tree: ImmutableKdTree<f64, 3>,
+    n_nodes: usize,
+}
+
+impl NodeTree {
+    fn new(nodes: &[V3]) -> Result<Self, NodeError> {
+        let node_pts: Vec<[f64; 3]> = nodes.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&node_pts)
+            .map_err(|e| NodeError::Other(format!("kd-tree over nodes: {e:?}")))?;
+        Ok(NodeTree {
+            tree,
+            n_nodes: nodes.len(),
+        })
+    }
+
+    /// The `k` nearest nodes of `p` with their distances.
+    fn knn(&self, p: &V3, k: usize) -> Vec<(u32, f64)> {
+        let Some(k) = NonZeroUsize::new(k.min(self.n_nodes)) else {
             return vec![];
         };
-        tree.query(&[p.x, p.y, p.z])
+        self.tree
+            .query(&[p.x, p.y, p.z])
             .nearest_n::<SquaredEuclidean<f64>>(k)
             .execute()
             .into_iter()
             .map(|r| (r.item, r.distance.max(0.0).sqrt()))
             .collect()
-    };
-    let gauss = |d: f64| (-(d * d) / (2.0 * sigma * sigma)).exp();
+    }
+}
 
-    // 3. Edges.
+/// The edge weight exp(−d²/2σ²).
+fn gauss(d: f64, sigma: f64) -> f64 {
+    (-(d * d) / (2.0 * sigma * sigma)).exp()
+}
+
+/// Step 3: each node's edges to its geodesic neighbours; a node with fewer than 2 of them is linked to its
+/// Euclidean nearest nodes instead.
+fn node_edges(
+    nodes: &[V3],
+    per_node: &[(Reached, Reached)],
+    tree: &NodeTree,
+    neighbors: usize,
+    sigma: f64,
+) -> Vec<Vec<(u32, f64)>> {
+    let n_nodes = nodes.len();
     let want = neighbors.min(n_nodes.saturating_sub(1));
-    let edges: Vec<Vec<(u32, f64)>> = (0..n_nodes)
+    (0..n_nodes)
         .into_par_iter()
         .map(|k| {
             let geo = &per_node[k].0;
-            let mut e: Vec<(u32, f64)> = geo.iter().map(|&(m, d)| (m, gauss(d))).collect();
+            let mut e: Vec<(u32, f64)> = geo.iter().map(|&(m, d)| (m, gauss(d, sigma))).collect();
             if geo.len() < 2 && want > geo.len() {
                 // Small component: link to the Euclidean nearest nodes (weight floored so that the ARAP term
                 // still ties the component to the rest of the graph).
-                for (m, d) in knn(&nodes[k], want + 1) {
+                for (m, d) in tree.knn(&nodes[k], want + 1) {
                     if e.len() >= want {
                         break;
                     }
                     if m as usize != k && !e.iter().any(|&(o, _)| o == m) {
-                        e.push((m, gauss(d).max(1e-2)));
+                        e.push((m, gauss(d, sigma).max(1e-2)));
                     }
                 }
             }
             e
         })
-        .collect();
+        .collect()
+}
 
-    // 4. Vertex weights (Eq. 3): invert the node → vertex distances.
-    let mut per_vertex: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n];
+/// Step 4 (Eq. 3): invert the node → vertex distances; each vertex is bound to its ≤ `max_weights` nearest
+/// nodes (Euclidean when no node reaches it along the mesh).
+fn vertex_weights(
+    mesh: &Mesh,
+    per_node: &[(Reached, Reached)],
+    tree: &NodeTree,
+    max_weights: usize,
+    sigma: f64,
+) -> Vec<Vec<(u32, f64)>> {
+    let mut per_vertex: Vec<Vec<(u32, f64)>> = vec![Vec::new(); mesh.positions.len()];
     for (k, (_, reached)) in per_node.iter().enumerate() {
         for &(v, d) in reached {
             per_vertex[v as usize].push((k as u32, d));
         }
     }
-    let vertex_weights: Vec<Vec<(u32, f64)>> = per_vertex
+    per_vertex
         .into_par_iter()
         .enumerate()
         .map(|(v, mut cands)| {
             if cands.is_empty() {
-                cands = knn(&mesh.positions[v], max_weights);
+                cands = tree.knn(&mesh.positions[v], max_weights);
             }
             cands.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
             cands.truncate(max_weights);
             normalised_weights(&cands, sigma)
         })
-        .collect();
-
-    Ok(DeformGraph {
-        nodes,
-        node_vertex,
-        edges,
-        links: Vec::new(),
-        vertex_weights,
-        sigma,
-    })
+        .collect()
 }
 
 /// Link the components of the node graph (see the module docs): every node of each component other than the

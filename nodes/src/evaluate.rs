@@ -36,7 +36,7 @@ use t4d_runtime::prelude::*;
 
 use crate::distortion::{self, StrainSummary};
 use crate::geom;
-use crate::types::{Animation, MeshSequence, Metrics, MotionSkeleton, V3};
+use crate::types::{Animation, MeshSequence, Metrics, MotionSkeleton, Rig, V3};
 
 /// Result of [`evaluate`]; distances in the normalised scale (truth frame 0 has bbox diagonal 2).
 #[derive(Clone, Debug, PartialEq)]
@@ -148,6 +148,54 @@ pub fn evaluate(
     skel: &MotionSkeleton,
     procrustes_scale: bool,
 ) -> Result<EvalReport, NodeError> {
+    let nv = check_sequences(anim, truth, skel)?;
+    let diag = geom::bbox_diagonal(&truth.frames[0]);
+    if !(diag.is_finite() && diag > 0.0) {
+        return Err(NodeError::invalid(format!(
+            "truth frame 0 has a degenerate bounding box (diagonal {diag})"
+        )));
+    }
+    let s = 2.0 / diag;
+    let pairs = frame_pairs(anim.vertices.len(), anim.fps, truth.frames.len(), truth.fps);
+    if pairs.is_empty() {
+        return Err(NodeError::invalid("no frames to compare"));
+    }
+    let per = frame_errors(anim, truth, &pairs, s, procrustes_scale)?;
+    let mean_sq = |i: usize| -> f64 {
+        (per.iter().map(|p| p[i].powi(2)).sum::<f64>() / per.len() as f64).sqrt()
+    };
+    let column = |i: usize| -> Vec<f64> { per.iter().map(|p| p[i]).collect() };
+    let (re, lpe, re_static, lpe_static) = (mean_sq(0), mean_sq(1), mean_sq(2), mean_sq(3));
+    let (strain, truth_strain) = strains(anim, truth, nv)?;
+    let joints_embedded = embedded_joints(&anim.rig);
+    let joints_source = skel.joints.len();
+    Ok(EvalReport {
+        pje: joints_embedded as f64 / joints_source as f64,
+        re,
+        lpe,
+        frames: per.len(),
+        joints_source,
+        joints_embedded,
+        per_frame_re: column(0),
+        per_frame_lpe: column(1),
+        re_static,
+        lpe_static,
+        per_frame_re_static: column(2),
+        per_frame_lpe_static: column(3),
+        re_ratio: ratio(re, re_static),
+        lpe_ratio: ratio(lpe, lpe_static),
+        strain,
+        truth_strain,
+    })
+}
+
+/// Check that the animation, the truth and the skeleton are not empty and that every frame has the truth's
+/// vertex count, which is returned.
+fn check_sequences(
+    anim: &Animation,
+    truth: &MeshSequence,
+    skel: &MotionSkeleton,
+) -> Result<usize, NodeError> {
     if anim.vertices.is_empty() {
         return Err(NodeError::invalid("animation has no frames"));
     }
@@ -177,18 +225,18 @@ pub fn evaluate(
             )));
         }
     }
-    let diag = geom::bbox_diagonal(&truth.frames[0]);
-    if !(diag.is_finite() && diag > 0.0) {
-        return Err(NodeError::invalid(format!(
-            "truth frame 0 has a degenerate bounding box (diagonal {diag})"
-        )));
-    }
-    let s = 2.0 / diag;
-    let pairs = frame_pairs(anim.vertices.len(), anim.fps, truth.frames.len(), truth.fps);
-    if pairs.is_empty() {
-        return Err(NodeError::invalid("no frames to compare"));
-    }
-    // Per compared frame: (RE, LPE) of the animation, then of the frozen frame-0 pose.
+    Ok(nv)
+}
+
+/// Per compared frame (`pairs` of [`frame_pairs`]), scaled by `s`: (RE, LPE) of the animation, then of the
+/// frozen frame-0 pose (the floors); an error when any is not finite.
+fn frame_errors(
+    anim: &Animation,
+    truth: &MeshSequence,
+    pairs: &[(usize, usize, f64)],
+    s: f64,
+    procrustes_scale: bool,
+) -> Result<Vec<[f64; 4]>, NodeError> {
     let frozen = &truth.frames[0];
     let per: Vec<[f64; 4]> = pairs
         .par_iter()
@@ -224,12 +272,15 @@ pub fn evaluate(
             "animation frame {k} has non-finite vertices"
         )));
     }
-    let mean_sq = |i: usize| -> f64 {
-        (per.iter().map(|p| p[i].powi(2)).sum::<f64>() / per.len() as f64).sqrt()
-    };
-    let column = |i: usize| -> Vec<f64> { per.iter().map(|p| p[i]).collect() };
-    let (re, lpe, re_static, lpe_static) = (mean_sq(0), mean_sq(1), mean_sq(2), mean_sq(3));
-    // Edge strain of the animation and of the truth (module docs).
+    Ok(per)
+}
+
+/// The edge strain of the animation and of the truth.
+type Strains = (Option<StrainSummary>, Option<StrainSummary>);
+
+/// Edge strain of the animation and of the truth (module docs); the truth uses its own triangles, or the rig
+/// mesh's when it has none and the vertex counts match (`nv`).
+fn strains(anim: &Animation, truth: &MeshSequence, nv: usize) -> Result<Strains, NodeError> {
     let strain = distortion::sequence_strain(
         &anim.vertices,
         &anim.rig.mesh.triangles,
@@ -246,34 +297,19 @@ pub fn evaluate(
     let truth_strain =
         distortion::sequence_strain(&truth.frames, truth_triangles, distortion::WELD_TOL)
             .map_err(|e| NodeError::invalid(format!("strain of the truth: {e}")))?;
-    let rig = &anim.rig;
-    let joints_embedded = if rig.embedded.is_empty() {
+    Ok((strain, truth_strain))
+}
+
+/// PJE's numerator: the rig's embedded joints (its distinct source joints when it does not say).
+fn embedded_joints(rig: &Rig) -> usize {
+    if rig.embedded.is_empty() {
         let mut s: Vec<u32> = rig.source_joint.clone();
         s.sort_unstable();
         s.dedup();
         s.len()
     } else {
         rig.embedded.iter().filter(|e| **e).count()
-    };
-    let joints_source = skel.joints.len();
-    Ok(EvalReport {
-        pje: joints_embedded as f64 / joints_source as f64,
-        re,
-        lpe,
-        frames: per.len(),
-        joints_source,
-        joints_embedded,
-        per_frame_re: column(0),
-        per_frame_lpe: column(1),
-        re_static,
-        lpe_static,
-        per_frame_re_static: column(2),
-        per_frame_lpe_static: column(3),
-        re_ratio: ratio(re, re_static),
-        lpe_ratio: ratio(lpe, lpe_static),
-        strain,
-        truth_strain,
-    })
+    }
 }
 
 impl EvalReport {
