@@ -17,88 +17,22 @@ pub(super) fn link_components(
     link_points: &LinkSpace,
     o: &SkeletonOptions,
 ) -> usize {
-    let k = s.pos.len();
     let (comp, ncomp) = s.components();
     if ncomp < 2 {
         return 0;
     }
-    // Node motion J_j(t) = x_j + mean displacement of its vertices.
-    let frames = traj.positions.len();
-    let mut disp = vec![vec![V3::zeros(); k]; frames];
-    let mut cnt = vec![0.0f64; k];
-    for &l in labels {
-        if (l as usize) < k {
-            cnt[l as usize] += 1.0;
-        }
-    }
-    #[allow(clippy::needless_range_loop)] // t indexes disp and traj.positions together
-    for t in 0..frames {
-        for (v, &l) in labels.iter().enumerate() {
-            if (l as usize) < k {
-                disp[t][l as usize] += traj.positions[t][v] - traj.positions[0][v];
-            }
-        }
-        for j in 0..k {
-            if cnt[j] > 0.0 {
-                disp[t][j] /= cnt[j];
-            }
-        }
-        for j in 0..k {
-            if cnt[j] == 0.0 {
-                let nb: Vec<u32> = s.adj[j]
-                    .iter()
-                    .copied()
-                    .filter(|&b| cnt[b as usize] > 0.0)
-                    .collect();
-                if !nb.is_empty() {
-                    disp[t][j] =
-                        nb.iter().map(|&b| disp[t][b as usize]).sum::<V3>() / nb.len() as f64;
-                }
-            }
-        }
-    }
+    let disp = node_displacements(s, labels, traj);
     let variation = |a: usize, b: usize| {
         let (mut mn, mut mx) = (f64::INFINITY, 0.0f64);
-        for dt in &disp[..frames] {
+        for dt in &disp[..] {
             let d = ((s.pos[a] + dt[a]) - (s.pos[b] + dt[b])).norm();
             mn = mn.min(d);
             mx = mx.max(d);
         }
         mx / (1e-6 + mn)
     };
-    // Boundary candidates from k-NN of vertices.
-    let nn = match link_points {
-        LinkSpace::Pixel(p) => knn(p, p, o.link_neighbours + 1),
-        LinkSpace::Space(p) => knn(p, p, o.link_neighbours + 1),
-    };
-    let mut boundary: HashSet<(u32, u32)> = HashSet::new();
-    for (v, list) in nn.iter().enumerate() {
-        let a = labels[v];
-        if a as usize >= k {
-            continue;
-        }
-        for &u in list {
-            let b = labels[u as usize];
-            if (b as usize) < k && comp[a as usize] != comp[b as usize] {
-                boundary.insert((a.min(b), a.max(b)));
-            }
-        }
-    }
-    // Fallback candidates: the 8 nearest nodes of other pieces.
-    let mut fallback: HashSet<(u32, u32)> = HashSet::new();
-    let live: Vec<u32> = (0..k as u32).filter(|&j| s.alive[j as usize]).collect();
-    for &a in &live {
-        let mut d: Vec<(f64, u32)> = live
-            .iter()
-            .copied()
-            .filter(|&b| comp[b as usize] != comp[a as usize])
-            .map(|b| ((s.pos[a as usize] - s.pos[b as usize]).norm_squared(), b))
-            .collect();
-        d.sort_by(|x, y| x.0.total_cmp(&y.0));
-        for &(_, b) in d.iter().take(8) {
-            fallback.insert((a.min(b), a.max(b)));
-        }
-    }
+    let boundary = boundary_candidates(s.pos.len(), labels, link_points, &comp, o);
+    let fallback = fallback_candidates(s, &comp);
     let mut uf: Vec<usize> = (0..ncomp).collect();
     fn find(p: &mut [usize], mut x: usize) -> usize {
         while p[x] != x {
@@ -136,6 +70,96 @@ pub(super) fn link_components(
         }
     }
     added
+}
+
+/// Node motion J_j(t) = x_j + `disp[t][j]`, the mean displacement of its vertices (of its neighbours with
+/// vertices, for a node without).
+fn node_displacements(s: &Skel, labels: &[u32], traj: &Trajectory) -> Vec<Vec<V3>> {
+    let k = s.pos.len();
+    let frames = traj.positions.len();
+    let mut disp = vec![vec![V3::zeros(); k]; frames];
+    let mut cnt = vec![0.0f64; k];
+    for &l in labels {
+        if (l as usize) < k {
+            cnt[l as usize] += 1.0;
+        }
+    }
+    #[allow(clippy::needless_range_loop)] // t indexes disp and traj.positions together
+    for t in 0..frames {
+        for (v, &l) in labels.iter().enumerate() {
+            if (l as usize) < k {
+                disp[t][l as usize] += traj.positions[t][v] - traj.positions[0][v];
+            }
+        }
+        for j in 0..k {
+            if cnt[j] > 0.0 {
+                disp[t][j] /= cnt[j];
+            }
+        }
+        for j in 0..k {
+            if cnt[j] == 0.0 {
+                let nb: Vec<u32> = s.adj[j]
+                    .iter()
+                    .copied()
+                    .filter(|&b| cnt[b as usize] > 0.0)
+                    .collect();
+                if !nb.is_empty() {
+                    disp[t][j] =
+                        nb.iter().map(|&b| disp[t][b as usize]).sum::<V3>() / nb.len() as f64;
+                }
+            }
+        }
+    }
+    disp
+}
+
+/// Boundary candidates: the node pairs of different pieces (`comp`) whose vertices are among each other's
+/// `link_neighbours` nearest in the link space.
+fn boundary_candidates(
+    k: usize,
+    labels: &[u32],
+    link_points: &LinkSpace,
+    comp: &[u32],
+    o: &SkeletonOptions,
+) -> HashSet<(u32, u32)> {
+    let nn = match link_points {
+        LinkSpace::Pixel(p) => knn(p, p, o.link_neighbours + 1),
+        LinkSpace::Space(p) => knn(p, p, o.link_neighbours + 1),
+    };
+    let mut boundary: HashSet<(u32, u32)> = HashSet::new();
+    for (v, list) in nn.iter().enumerate() {
+        let a = labels[v];
+        if a as usize >= k {
+            continue;
+        }
+        for &u in list {
+            let b = labels[u as usize];
+            if (b as usize) < k && comp[a as usize] != comp[b as usize] {
+                boundary.insert((a.min(b), a.max(b)));
+            }
+        }
+    }
+    boundary
+}
+
+/// Fallback candidates: each live node with the 8 nearest nodes of other pieces.
+fn fallback_candidates(s: &Skel, comp: &[u32]) -> HashSet<(u32, u32)> {
+    let k = s.pos.len();
+    let mut fallback: HashSet<(u32, u32)> = HashSet::new();
+    let live: Vec<u32> = (0..k as u32).filter(|&j| s.alive[j as usize]).collect();
+    for &a in &live {
+        let mut d: Vec<(f64, u32)> = live
+            .iter()
+            .copied()
+            .filter(|&b| comp[b as usize] != comp[a as usize])
+            .map(|b| ((s.pos[a as usize] - s.pos[b as usize]).norm_squared(), b))
+            .collect();
+        d.sort_by(|x, y| x.0.total_cmp(&y.0));
+        for &(_, b) in d.iter().take(8) {
+            fallback.insert((a.min(b), a.max(b)));
+        }
+    }
+    fallback
 }
 
 /// Points used for link candidates.

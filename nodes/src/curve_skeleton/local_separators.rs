@@ -16,7 +16,7 @@
 //! parallel with rayon; the "touched" counts are updated between batches.
 
 use std::cmp::Ordering;
-use std::collections::{BinaryHeap, HashMap};
+use std::collections::{BTreeSet, BinaryHeap, HashMap};
 
 use rayon::prelude::*;
 
@@ -502,6 +502,32 @@ pub struct SetSkeleton {
 /// sets, and every 3-clique (merged with cliques sharing an edge) replaced by a branch node joined to its
 /// members.
 pub fn skeleton_from_separators(g: &PosGraph, seps: &[Separator]) -> SetSkeleton {
+    let node_of = nearest_separator(g, seps);
+    let k = seps.len();
+    let (mut nodes, mut weight) = set_nodes(g, &node_of, k);
+    let mut adj = set_adjacency(g, &node_of, k);
+    for members in clique_groups(&adj, k) {
+        add_branch_node(members, &mut nodes, &mut weight, &mut adj);
+    }
+    let mut edges = Vec::new();
+    for (a, l) in adj.iter().enumerate() {
+        for &b in l {
+            if (a as u32) < b {
+                edges.push([a as u32, b]);
+            }
+        }
+    }
+    SetSkeleton {
+        nodes,
+        weight,
+        edges,
+        node_of,
+    }
+}
+
+/// The multi-source Dijkstra of [`skeleton_from_separators`]: per graph node, the separator nearest along the
+/// graph's edges (`u32::MAX` if none reaches it).
+fn nearest_separator(g: &PosGraph, seps: &[Separator]) -> Vec<u32> {
     let n = g.len();
     let mut node_of = vec![u32::MAX; n];
     let mut dist = vec![f64::INFINITY; n];
@@ -526,21 +552,29 @@ pub fn skeleton_from_separators(g: &PosGraph, seps: &[Separator]) -> SetSkeleton
             }
         }
     }
-    let k = seps.len();
+    node_of
+}
+
+/// One skeleton node per set: its position (the mean of its graph nodes) and weight (their count).
+fn set_nodes(g: &PosGraph, node_of: &[u32], k: usize) -> (Vec<V3>, Vec<f64>) {
     let mut sum = vec![V3::zeros(); k];
     let mut cnt = vec![0.0f64; k];
     #[allow(clippy::needless_range_loop)] // v indexes node_of and g.pos together
-    for v in 0..n {
+    for v in 0..g.len() {
         let c = node_of[v];
         if c != u32::MAX {
             sum[c as usize] += g.pos[v];
             cnt[c as usize] += 1.0;
         }
     }
-    let mut nodes: Vec<V3> = (0..k).map(|i| sum[i] / cnt[i].max(1.0)).collect();
-    let mut weight = cnt;
-    let mut adj: Vec<std::collections::BTreeSet<u32>> = vec![Default::default(); k];
-    for v in 0..n as u32 {
+    let nodes: Vec<V3> = (0..k).map(|i| sum[i] / cnt[i].max(1.0)).collect();
+    (nodes, cnt)
+}
+
+/// The sets adjacent to each set (joined by a graph edge).
+fn set_adjacency(g: &PosGraph, node_of: &[u32], k: usize) -> Vec<BTreeSet<u32>> {
+    let mut adj: Vec<BTreeSet<u32>> = vec![Default::default(); k];
+    for v in 0..g.len() as u32 {
         let a = node_of[v as usize];
         if a == u32::MAX {
             continue;
@@ -553,7 +587,12 @@ pub fn skeleton_from_separators(g: &PosGraph, seps: &[Separator]) -> SetSkeleton
             }
         }
     }
-    // 3-cliques, grouped when they share an edge.
+    adj
+}
+
+/// The 3-cliques of the set graph, grouped when they share an edge: per group the members of its cliques (with
+/// repeats), the groups sorted.
+fn clique_groups(adj: &[BTreeSet<u32>], k: usize) -> Vec<Vec<u32>> {
     let mut cliques: Vec<[u32; 3]> = Vec::new();
     for s0 in 0..k as u32 {
         for &s1 in adj[s0 as usize].range(s0 + 1..) {
@@ -564,76 +603,72 @@ pub fn skeleton_from_separators(g: &PosGraph, seps: &[Separator]) -> SetSkeleton
             }
         }
     }
-    if !cliques.is_empty() {
-        let mut parent: Vec<usize> = (0..cliques.len()).collect();
-        fn find(p: &mut [usize], mut x: usize) -> usize {
-            while p[x] != x {
-                p[x] = p[p[x]];
-                x = p[x];
-            }
-            x
+    if cliques.is_empty() {
+        return Vec::new();
+    }
+    let mut parent: Vec<usize> = (0..cliques.len()).collect();
+    fn find(p: &mut [usize], mut x: usize) -> usize {
+        while p[x] != x {
+            p[x] = p[p[x]];
+            x = p[x];
         }
-        let mut by_edge: HashMap<(u32, u32), usize> = HashMap::new();
-        for (ci, c) in cliques.iter().enumerate() {
-            for (a, b) in [(c[0], c[1]), (c[0], c[2]), (c[1], c[2])] {
-                if let Some(&o) = by_edge.get(&(a, b)) {
-                    let (ra, rb) = (find(&mut parent, ci), find(&mut parent, o));
-                    if ra != rb {
-                        parent[ra] = rb;
-                    }
-                } else {
-                    by_edge.insert((a, b), ci);
+        x
+    }
+    let mut by_edge: HashMap<(u32, u32), usize> = HashMap::new();
+    for (ci, c) in cliques.iter().enumerate() {
+        for (a, b) in [(c[0], c[1]), (c[0], c[2]), (c[1], c[2])] {
+            if let Some(&o) = by_edge.get(&(a, b)) {
+                let (ra, rb) = (find(&mut parent, ci), find(&mut parent, o));
+                if ra != rb {
+                    parent[ra] = rb;
                 }
-            }
-        }
-        let mut groups: HashMap<usize, Vec<u32>> = HashMap::new();
-        for (ci, c) in cliques.iter().enumerate() {
-            let r = find(&mut parent, ci);
-            groups.entry(r).or_default().extend_from_slice(c);
-        }
-        let mut groups: Vec<Vec<u32>> = groups.into_values().collect();
-        groups.sort();
-        for mut members in groups {
-            members.sort_unstable();
-            members.dedup();
-            let wsum: f64 = members.iter().map(|&m| weight[m as usize]).sum();
-            let pos = if wsum > 0.0 {
-                members
-                    .iter()
-                    .map(|&m| nodes[m as usize] * weight[m as usize])
-                    .sum::<V3>()
-                    / wsum
             } else {
-                members.iter().map(|&m| nodes[m as usize]).sum::<V3>() / members.len() as f64
-            };
-            let b = nodes.len() as u32;
-            nodes.push(pos);
-            weight.push(wsum / members.len() as f64);
-            adj.push(Default::default());
-            for &a in &members {
-                for &c in &members {
-                    adj[a as usize].remove(&c);
-                }
-            }
-            for &a in &members {
-                adj[a as usize].insert(b);
-                adj[b as usize].insert(a);
+                by_edge.insert((a, b), ci);
             }
         }
     }
-    let mut edges = Vec::new();
-    for (a, l) in adj.iter().enumerate() {
-        for &b in l {
-            if (a as u32) < b {
-                edges.push([a as u32, b]);
-            }
+    let mut groups: HashMap<usize, Vec<u32>> = HashMap::new();
+    for (ci, c) in cliques.iter().enumerate() {
+        let r = find(&mut parent, ci);
+        groups.entry(r).or_default().extend_from_slice(c);
+    }
+    let mut groups: Vec<Vec<u32>> = groups.into_values().collect();
+    groups.sort();
+    groups
+}
+
+/// Replace a clique group by a branch node at its members' weighted mean, joined to each member; the edges
+/// among the members are removed.
+fn add_branch_node(
+    mut members: Vec<u32>,
+    nodes: &mut Vec<V3>,
+    weight: &mut Vec<f64>,
+    adj: &mut Vec<BTreeSet<u32>>,
+) {
+    members.sort_unstable();
+    members.dedup();
+    let wsum: f64 = members.iter().map(|&m| weight[m as usize]).sum();
+    let pos = if wsum > 0.0 {
+        members
+            .iter()
+            .map(|&m| nodes[m as usize] * weight[m as usize])
+            .sum::<V3>()
+            / wsum
+    } else {
+        members.iter().map(|&m| nodes[m as usize]).sum::<V3>() / members.len() as f64
+    };
+    let b = nodes.len() as u32;
+    nodes.push(pos);
+    weight.push(wsum / members.len() as f64);
+    adj.push(Default::default());
+    for &a in &members {
+        for &c in &members {
+            adj[a as usize].remove(&c);
         }
     }
-    SetSkeleton {
-        nodes,
-        weight,
-        edges,
-        node_of,
+    for &a in &members {
+        adj[a as usize].insert(b);
+        adj[b as usize].insert(a);
     }
 }
 
