@@ -189,75 +189,16 @@ pub fn refine_skeleton(
     } else {
         skel.rest_vertices.clone()
     };
-    if rest.len() != n {
-        return Err(NodeError::invalid(format!(
-            "{who}: skeleton has {} rest vertices but the trajectory has {n}",
-            rest.len()
-        )));
-    }
+    check_skeleton(skel, curve, rest.len(), n, who)?;
     let nb = skel.bones.len();
     let nj = skel.joints.len();
-    if nb == 0 || nj < 2 {
-        return Err(NodeError::invalid(format!(
-            "{who}: input skeleton has no bones"
-        )));
-    }
-    if skel.bones.iter().flatten().any(|&j| j as usize >= nj) {
-        return Err(NodeError::invalid(format!(
-            "{who}: skeleton bone refers to a missing joint"
-        )));
-    }
-    if skel.weights.len() != n {
-        return Err(NodeError::invalid(format!(
-            "{who}: skeleton has weights for {} vertices, expected {n}",
-            skel.weights.len()
-        )));
-    }
-    if let Some(c) = curve {
-        if c.vertex_node.len() != n {
-            return Err(NodeError::invalid(format!(
-                "{who}: curve partition covers {} vertices, expected {n}",
-                c.vertex_node.len()
-            )));
-        }
-    }
     let mut weights = skel.weights.clone();
     for w in &mut weights {
         w.retain(|x| (x.0 as usize) < nb);
         normalise(w);
     }
-    let transforms: Vec<Vec<Rt>> = if skel.bone_transforms.len() == frames.len()
-        && skel.bone_transforms.iter().all(|f| f.len() == nb)
-    {
-        skel.bone_transforms
-            .iter()
-            .map(|f| f.iter().map(Rt::from_iso).collect())
-            .collect()
-    } else {
-        let labels: Vec<u32> = weights
-            .iter()
-            .map(|w| w.first().map_or(u32::MAX, |x| x.0))
-            .collect();
-        cluster_transforms(&rest, frames, &labels, nb, who)?
-    };
-    // Vertices without weights: give them the bone of the nearest weighted vertex.
-    if weights.iter().any(Vec::is_empty) {
-        let ok: Vec<usize> = (0..n).filter(|&i| !weights[i].is_empty()).collect();
-        if ok.is_empty() {
-            return Err(NodeError::invalid(format!(
-                "{who}: skeleton has no skinning weights"
-            )));
-        }
-        let pts: Vec<V3> = ok.iter().map(|&i| rest[i]).collect();
-        let tree = kd_tree(&pts)?;
-        for i in 0..n {
-            if weights[i].is_empty() {
-                if let Some(&(k, _)) = nearest_n(&tree, &rest[i], 1).first() {
-                    weights[i] = weights[ok[k as usize]].clone();
-                }
-            }
-        }
-    }
+    let transforms = initial_transforms(skel, frames, &rest, &weights, who)?;
+    fill_missing_weights(&mut weights, &rest, who)?;
     let nbrs = bone_neighbours(&skel.bones);
     let res = ssdr(
         &rest,
@@ -297,6 +238,104 @@ pub fn refine_skeleton(
         fps: if traj.fps > 0.0 { traj.fps } else { skel.fps },
     };
     Ok((out, res.rmse))
+}
+
+/// Check the input skeleton (and curve) of [`refine_skeleton`] against the trajectory's `n` vertices: as many
+/// rest vertices (`n_rest`) and weights, at least one bone, bones on existing joints, a matching curve partition.
+fn check_skeleton(
+    skel: &MotionSkeleton,
+    curve: Option<&CurveSkeleton>,
+    n_rest: usize,
+    n: usize,
+    who: &str,
+) -> Result<(), NodeError> {
+    if n_rest != n {
+        return Err(NodeError::invalid(format!(
+            "{who}: skeleton has {n_rest} rest vertices but the trajectory has {n}"
+        )));
+    }
+    let nb = skel.bones.len();
+    let nj = skel.joints.len();
+    if nb == 0 || nj < 2 {
+        return Err(NodeError::invalid(format!(
+            "{who}: input skeleton has no bones"
+        )));
+    }
+    if skel.bones.iter().flatten().any(|&j| j as usize >= nj) {
+        return Err(NodeError::invalid(format!(
+            "{who}: skeleton bone refers to a missing joint"
+        )));
+    }
+    if skel.weights.len() != n {
+        return Err(NodeError::invalid(format!(
+            "{who}: skeleton has weights for {} vertices, expected {n}",
+            skel.weights.len()
+        )));
+    }
+    if let Some(c) = curve {
+        if c.vertex_node.len() != n {
+            return Err(NodeError::invalid(format!(
+                "{who}: curve partition covers {} vertices, expected {n}",
+                c.vertex_node.len()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The initial bone transforms: the skeleton's own when it has one per frame and bone, else the per-frame Kabsch
+/// fits of the clusters of the vertices' largest weights.
+fn initial_transforms(
+    skel: &MotionSkeleton,
+    frames: &[Vec<V3>],
+    rest: &[V3],
+    weights: &SparseWeights,
+    who: &str,
+) -> Result<Vec<Vec<Rt>>, NodeError> {
+    let nb = skel.bones.len();
+    Ok(
+        if skel.bone_transforms.len() == frames.len()
+            && skel.bone_transforms.iter().all(|f| f.len() == nb)
+        {
+            skel.bone_transforms
+                .iter()
+                .map(|f| f.iter().map(Rt::from_iso).collect())
+                .collect()
+        } else {
+            let labels: Vec<u32> = weights
+                .iter()
+                .map(|w| w.first().map_or(u32::MAX, |x| x.0))
+                .collect();
+            cluster_transforms(rest, frames, &labels, nb, who)?
+        },
+    )
+}
+
+/// Vertices without weights: give them the weights of the nearest weighted vertex.
+fn fill_missing_weights(
+    weights: &mut SparseWeights,
+    rest: &[V3],
+    who: &str,
+) -> Result<(), NodeError> {
+    let n = rest.len();
+    if weights.iter().any(Vec::is_empty) {
+        let ok: Vec<usize> = (0..n).filter(|&i| !weights[i].is_empty()).collect();
+        if ok.is_empty() {
+            return Err(NodeError::invalid(format!(
+                "{who}: skeleton has no skinning weights"
+            )));
+        }
+        let pts: Vec<V3> = ok.iter().map(|&i| rest[i]).collect();
+        let tree = kd_tree(&pts)?;
+        for i in 0..n {
+            if weights[i].is_empty() {
+                if let Some(&(k, _)) = nearest_n(&tree, &rest[i], 1).first() {
+                    weights[i] = weights[ok[k as usize]].clone();
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------------------------

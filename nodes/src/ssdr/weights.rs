@@ -288,9 +288,17 @@ pub fn update_weights(
 ) -> SparseWeights {
     let nf = frames.len();
     let ms = model_size(rest).max(1e-12);
-    let reg_scale = ms * ms * nf as f64;
-    let lambda = opt.weights_smooth;
-    let gram = BoneGram::new(transforms, n_bones);
+    let solver = VertexSolver {
+        rest,
+        frames,
+        transforms,
+        neighbours,
+        n_bones,
+        opt,
+        reg_scale: ms * ms * nf as f64,
+        lambda: opt.weights_smooth,
+        gram: BoneGram::new(transforms, n_bones),
+    };
     // c_a(i) = Σ_t (M_a^t u_i)·v_i^t costs O(frames) and does not change across the weights rounds: computed once
     // per (vertex, candidate bone) and kept.
     let mut c_cache: Vec<Vec<(usize, f64)>> = vec![Vec::new(); rest.len()];
@@ -312,95 +320,140 @@ pub fn update_weights(
         w = c_cache
             .par_iter_mut()
             .enumerate()
-            .map(|(i, c_known)| {
-                // Candidate bones.
-                let dom = w[i]
-                    .first()
-                    .map(|x| x.0 as usize)
-                    .unwrap_or_else(|| argmax(&ws[i]));
-                let mut cand: Vec<usize> = match neighbours {
-                    Some(nb) => {
-                        let mut c = vec![dom];
-                        if let Some(list) = nb.get(dom) {
-                            c.extend(list.iter().map(|&b| b as usize));
-                        }
-                        c.extend(w[i].iter().map(|x| x.0 as usize));
-                        c
-                    }
-                    None => (0..n_bones)
-                        .filter(|&j| ws[i][j] > 1e-12 || j == dom)
-                        .collect(),
-                };
-                cand.sort_unstable();
-                cand.dedup();
-                cand.sort_by(|&a, &b| ws[i][b].total_cmp(&ws[i][a]).then(a.cmp(&b)));
-                if let Some(p) = cand.iter().position(|&b| b == dom) {
-                    cand.remove(p);
-                    cand.insert(0, dom);
-                }
-                cand.truncate(opt.nnz.max(1));
-                let u = rest[i];
-                for &a in &cand {
-                    if !c_known.iter().any(|x| x.0 == a) {
-                        let v: f64 = transforms
-                            .iter()
-                            .zip(frames)
-                            .map(|(f, v)| f[a].apply(&u).dot(&v[i]))
-                            .sum();
-                        c_known.push((a, v));
-                    }
-                }
-                let c_of = |a: usize| c_known.iter().find(|x| x.0 == a).map_or(0.0, |x| x.1);
-                let solve = |cand: &[usize]| -> DVector<f64> {
-                    let m = cand.len();
-                    // Q_ab = Σ_t (M_a^t u)·(M_b^t u) from the bone-pair moments; c_a = Σ_t (M_a^t u)·v^t.
-                    let mut q = DMatrix::zeros(m, m);
-                    let mut c = DVector::zeros(m);
-                    for a in 0..m {
-                        for b in a..m {
-                            let v = gram.get(cand[a], cand[b]).quadratic(&u);
-                            q[(a, b)] = v / reg_scale;
-                            q[(b, a)] = v / reg_scale;
-                        }
-                        q[(a, a)] += lambda;
-                        c[a] = c_of(cand[a]) / reg_scale + lambda * ws[i][cand[a]];
-                    }
-                    let x0 = DVector::from_iterator(
-                        m,
-                        cand.iter()
-                            .map(|&j| w[i].iter().find(|x| x.0 as usize == j).map_or(0.0, |x| x.1)),
-                    );
-                    simplex_qp(&q, &c, &x0)
-                };
-                let x = solve(&cand);
-                let mut out: Vec<(u32, f64)> = cand
-                    .iter()
-                    .zip(x.iter())
-                    .filter(|(_, v)| **v > 1e-9)
-                    .map(|(&j, &v)| (j as u32, v))
-                    .collect();
-                out.sort_by(|a, b| b.1.total_cmp(&a.1));
-                if out.len() > opt.max_influences.max(1) {
-                    out.truncate(opt.max_influences.max(1));
-                    let keep: Vec<usize> = out.iter().map(|x| x.0 as usize).collect();
-                    let x = solve(&keep);
-                    out = keep
-                        .iter()
-                        .zip(x.iter())
-                        .filter(|(_, v)| **v > 1e-9)
-                        .map(|(&j, &v)| (j as u32, v))
-                        .collect();
-                    out.sort_by(|a, b| b.1.total_cmp(&a.1));
-                }
-                normalise(&mut out);
-                if out.is_empty() {
-                    out.push((dom as u32, 1.0));
-                }
-                out
-            })
+            .map(|(i, c_known)| solver.vertex(i, &w[i], &ws[i], c_known))
             .collect();
     }
     w
+}
+
+/// The weights above 1e-9 of a QP solution `x` on the bones `bones`, largest first.
+fn nonzero_weights(bones: &[usize], x: &DVector<f64>) -> Vec<(u32, f64)> {
+    let mut out: Vec<(u32, f64)> = bones
+        .iter()
+        .zip(x.iter())
+        .filter(|(_, v)| **v > 1e-9)
+        .map(|(&j, &v)| (j as u32, v))
+        .collect();
+    out.sort_by(|a, b| b.1.total_cmp(&a.1));
+    out
+}
+
+/// The per-vertex step of [`update_weights`] (Eq. 12–13), with what it reads.
+struct VertexSolver<'a> {
+    rest: &'a [V3],
+    frames: &'a [Vec<V3>],
+    transforms: &'a [Vec<Rt>],
+    neighbours: Option<&'a [Vec<u32>]>,
+    n_bones: usize,
+    opt: &'a SsdrOptions,
+    /// ‖model‖² · frames: the scale of the data term.
+    reg_scale: f64,
+    /// The weight of the smoothness regulariser.
+    lambda: f64,
+    gram: BoneGram,
+}
+
+impl VertexSolver<'_> {
+    /// The new weights of vertex `i` from its weights `wi` and smoothed weights `wsi`: the QP on its candidate
+    /// bones, re-solved on the `max_influences` largest when it keeps more. `c_known` caches its c_a.
+    fn vertex(
+        &self,
+        i: usize,
+        wi: &[(u32, f64)],
+        wsi: &[f64],
+        c_known: &mut Vec<(usize, f64)>,
+    ) -> Vec<(u32, f64)> {
+        let opt = self.opt;
+        let (dom, cand) = self.candidates(wi, wsi);
+        let u = self.rest[i];
+        for &a in &cand {
+            if !c_known.iter().any(|x| x.0 == a) {
+                let v: f64 = self
+                    .transforms
+                    .iter()
+                    .zip(self.frames)
+                    .map(|(f, v)| f[a].apply(&u).dot(&v[i]))
+                    .sum();
+                c_known.push((a, v));
+            }
+        }
+        let c_known = &*c_known;
+        let solve = |cand: &[usize]| self.solve(&u, cand, wi, wsi, c_known);
+        let mut out = nonzero_weights(&cand, &solve(&cand));
+        if out.len() > opt.max_influences.max(1) {
+            out.truncate(opt.max_influences.max(1));
+            let keep: Vec<usize> = out.iter().map(|x| x.0 as usize).collect();
+            out = nonzero_weights(&keep, &solve(&keep));
+        }
+        normalise(&mut out);
+        if out.is_empty() {
+            out.push((dom as u32, 1.0));
+        }
+        out
+    }
+
+    /// The dominant bone of a vertex (its largest weight, else the largest smoothed weight) and its candidate
+    /// bones, dominant first, then by decreasing smoothed weight, at most `nnz`.
+    fn candidates(&self, wi: &[(u32, f64)], wsi: &[f64]) -> (usize, Vec<usize>) {
+        let dom = wi
+            .first()
+            .map(|x| x.0 as usize)
+            .unwrap_or_else(|| argmax(wsi));
+        let mut cand: Vec<usize> = match self.neighbours {
+            Some(nb) => {
+                let mut c = vec![dom];
+                if let Some(list) = nb.get(dom) {
+                    c.extend(list.iter().map(|&b| b as usize));
+                }
+                c.extend(wi.iter().map(|x| x.0 as usize));
+                c
+            }
+            None => (0..self.n_bones)
+                .filter(|&j| wsi[j] > 1e-12 || j == dom)
+                .collect(),
+        };
+        cand.sort_unstable();
+        cand.dedup();
+        cand.sort_by(|&a, &b| wsi[b].total_cmp(&wsi[a]).then(a.cmp(&b)));
+        if let Some(p) = cand.iter().position(|&b| b == dom) {
+            cand.remove(p);
+            cand.insert(0, dom);
+        }
+        cand.truncate(self.opt.nnz.max(1));
+        (dom, cand)
+    }
+
+    /// The QP of Eq. 12–13 for rest vertex `u` on the bones `cand`, started from its current weights `wi`.
+    fn solve(
+        &self,
+        u: &V3,
+        cand: &[usize],
+        wi: &[(u32, f64)],
+        wsi: &[f64],
+        c_known: &[(usize, f64)],
+    ) -> DVector<f64> {
+        let (reg_scale, lambda) = (self.reg_scale, self.lambda);
+        let c_of = |a: usize| c_known.iter().find(|x| x.0 == a).map_or(0.0, |x| x.1);
+        let m = cand.len();
+        // Q_ab = Σ_t (M_a^t u)·(M_b^t u) from the bone-pair moments; c_a = Σ_t (M_a^t u)·v^t.
+        let mut q = DMatrix::zeros(m, m);
+        let mut c = DVector::zeros(m);
+        for a in 0..m {
+            for b in a..m {
+                let v = self.gram.get(cand[a], cand[b]).quadratic(u);
+                q[(a, b)] = v / reg_scale;
+                q[(b, a)] = v / reg_scale;
+            }
+            q[(a, a)] += lambda;
+            c[a] = c_of(cand[a]) / reg_scale + lambda * wsi[cand[a]];
+        }
+        let x0 = DVector::from_iterator(
+            m,
+            cand.iter()
+                .map(|&j| wi.iter().find(|x| x.0 as usize == j).map_or(0.0, |x| x.1)),
+        );
+        simplex_qp(&q, &c, &x0)
+    }
 }
 
 fn argmax(v: &[f64]) -> usize {
