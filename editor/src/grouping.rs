@@ -177,6 +177,37 @@ pub fn group_nodes(
         }
     }
     check_nested(&inner.nodes, &graph.base_dir, group_dir)?;
+    let b = boundary(graph, registry, &sel, &mut inner);
+    if !inner.interface.is_group() {
+        return Err("group: the selection has no wire in or out and no output to expose".into());
+    }
+    inner.refresh_groups();
+    let outer = outer_graph(graph, &sel, group_id, type_name, &b)?;
+    Ok(Grouped { outer, inner })
+}
+
+/// The wires crossing the selection's boundary, as the group's interface: its inputs (each outside source and
+/// the inner ports it feeds) and outputs (each inside source and the outer ports it feeds).
+struct Boundary {
+    /// The outside sources feeding the selection, and the group input of each.
+    sources: Vec<PortRef>,
+    in_names: Vec<String>,
+    /// The inside sources exposed as outputs, and the group output of each.
+    out_srcs: Vec<PortRef>,
+    out_names: Vec<String>,
+    /// Per inside source: the outer ports it feeds.
+    outgoing: BTreeMap<PortRef, Vec<PortRef>>,
+}
+
+/// Sort the wires of `graph` by the selection `sel`: those inside go into `inner`, those crossing its boundary
+/// make the group's inputs and outputs (written into `inner`'s interface). When nothing leaves the selection,
+/// the outputs nothing inside uses are exposed, so the group still has a result.
+fn boundary(
+    graph: &Graph,
+    registry: &Registry,
+    sel: &BTreeSet<String>,
+    inner: &mut Graph,
+) -> Boundary {
     let mut incoming: BTreeMap<PortRef, Vec<PortRef>> = BTreeMap::new();
     let mut outgoing: BTreeMap<PortRef, Vec<PortRef>> = BTreeMap::new();
     for w in &graph.wires {
@@ -247,18 +278,31 @@ pub fn group_nodes(
     for (name, src) in out_names.iter().zip(&out_srcs) {
         inner.interface.outputs.insert(name.clone(), src.clone());
     }
-    if !inner.interface.is_group() {
-        return Err("group: the selection has no wire in or out and no output to expose".into());
+    Boundary {
+        sources,
+        in_names,
+        out_srcs,
+        out_names,
+        outgoing,
     }
-    inner.refresh_groups();
-    // The outer graph.
+}
+
+/// The outer graph: the selection replaced by the group node `group_id` (at the mean of the selection's
+/// positions), wired as the boundary `b` says; an error when that makes a cycle.
+fn outer_graph(
+    graph: &Graph,
+    sel: &BTreeSet<String>,
+    group_id: &str,
+    type_name: &str,
+    b: &Boundary,
+) -> Result<Graph, String> {
     let mut outer = graph.clone();
     let pos: Vec<[f32; 2]> = sel
         .iter()
         .filter_map(|id| graph.layout.get(id))
         .copied()
         .collect();
-    for id in &sel {
+    for id in sel {
         outer.nodes.remove(id);
         outer.layout.remove(id);
     }
@@ -280,7 +324,7 @@ pub fn group_nodes(
             .fold([0.0, 0.0], |a, p| [a[0] + p[0] / n, a[1] + p[1] / n]);
         outer.layout.insert(group_id.to_string(), c);
     }
-    for (name, src) in in_names.iter().zip(&sources) {
+    for (name, src) in b.in_names.iter().zip(&b.sources) {
         outer.wires.push(Wire {
             from: src.clone(),
             to: PortRef {
@@ -289,8 +333,8 @@ pub fn group_nodes(
             },
         });
     }
-    for (name, src) in out_names.iter().zip(&out_srcs) {
-        for dst in outgoing.get(src).into_iter().flatten() {
+    for (name, src) in b.out_names.iter().zip(&b.out_srcs) {
+        for dst in b.outgoing.get(src).into_iter().flatten() {
             outer.wires.push(Wire {
                 from: PortRef {
                     node: group_id.to_string(),
@@ -311,7 +355,7 @@ pub fn group_nodes(
                 .join(", ")
         ));
     }
-    Ok(Grouped { outer, inner })
+    Ok(outer)
 }
 
 /// Replace the group node `id` of `graph` by the nodes of its group graph `inner` (ids `<id>_<inner id>`, made

@@ -456,7 +456,59 @@ impl Viewport {
             ui.label(format!("`{node}` has no output to show yet."));
             return;
         }
-        // Which port.
+        let port = self.port_picker(ui, outputs);
+        self.port = Some(port.clone());
+        let Some(v) = outputs.get(&port) else {
+            return;
+        };
+        ui.label(egui::RichText::new(v.summary()).small());
+        let preview = Preview::of(v);
+        let key = (node.to_string(), port.clone(), v.digest());
+        if self.framed.as_ref() != Some(&key) {
+            self.frame_on(&preview);
+            self.framed = Some(key);
+            self.frame = self.frame.min(preview.frames() - 1);
+        }
+        let n = preview.frames();
+        if n > 1 {
+            self.timeline(ui, n, preview.fps());
+        }
+        match &preview {
+            Preview::Text(t) => {
+                ui.label(t);
+                return;
+            }
+            Preview::Metrics(m) => {
+                egui::Grid::new("metrics").striped(true).show(ui, |ui| {
+                    for (k, x) in &m.values {
+                        ui.label(k);
+                        ui.label(format!("{x:.6}"));
+                        ui.end_row();
+                    }
+                    for (k, s) in &m.series {
+                        ui.label(k);
+                        ui.label(format!("{} values", s.len()));
+                        ui.end_row();
+                    }
+                });
+                return;
+            }
+            Preview::Depth(d) => {
+                self.show_depth(ui, d, v.digest());
+                return;
+            }
+            _ => {}
+        }
+        self.show_3d(ui, &preview, surface.as_deref(), n);
+    }
+
+    /// The output picker (the remembered port, else the most viewable one), the "frame" button and the flip
+    /// checkbox; returns the port to show.
+    fn port_picker(
+        &mut self,
+        ui: &mut Ui,
+        outputs: &std::collections::BTreeMap<String, Value>,
+    ) -> String {
         let mut port = self
             .port
             .clone()
@@ -488,81 +540,49 @@ impl Viewport {
             ui.checkbox(&mut self.flip_y, "flip")
                 .on_hover_text("turn the data 180° about x (for y-down camera coordinates)");
         });
-        self.port = Some(port.clone());
-        let Some(v) = outputs.get(&port) else {
-            return;
-        };
-        ui.label(egui::RichText::new(v.summary()).small());
-        let preview = Preview::of(v);
-        let key = (node.to_string(), port.clone(), v.digest());
-        if self.framed.as_ref() != Some(&key) {
-            self.frame_on(&preview);
-            self.framed = Some(key);
-            self.frame = self.frame.min(preview.frames() - 1);
-        }
-        let n = preview.frames();
-        // Timeline.
-        if n > 1 {
-            ui.horizontal(|ui| {
-                if ui
-                    .button(if self.playing { "⏸" } else { "▶" })
-                    .on_hover_text("play / pause")
-                    .clicked()
-                {
-                    self.playing = !self.playing;
-                }
-                ui.checkbox(&mut self.looping, "loop");
-                let mut f = self.frame;
-                if ui
-                    .add(egui::Slider::new(&mut f, 0..=n - 1).text("frame"))
-                    .changed()
-                {
-                    self.frame = f;
-                    self.clock = f as f64;
+        port
+    }
+
+    /// The timeline of `n` frames (play / pause, loop, frame slider) and the playback clock at `fps`.
+    fn timeline(&mut self, ui: &mut Ui, n: usize, fps: f64) {
+        ui.horizontal(|ui| {
+            if ui
+                .button(if self.playing { "⏸" } else { "▶" })
+                .on_hover_text("play / pause")
+                .clicked()
+            {
+                self.playing = !self.playing;
+            }
+            ui.checkbox(&mut self.looping, "loop");
+            let mut f = self.frame;
+            if ui
+                .add(egui::Slider::new(&mut f, 0..=n - 1).text("frame"))
+                .changed()
+            {
+                self.frame = f;
+                self.clock = f as f64;
+                self.playing = false;
+            }
+        });
+        if self.playing {
+            let dt = ui.input(|i| i.stable_dt).min(0.1) as f64;
+            self.clock += dt * fps;
+            if self.clock >= n as f64 {
+                if self.looping {
+                    self.clock %= n as f64;
+                } else {
+                    self.clock = (n - 1) as f64;
                     self.playing = false;
                 }
-            });
-            if self.playing {
-                let dt = ui.input(|i| i.stable_dt).min(0.1) as f64;
-                self.clock += dt * preview.fps();
-                if self.clock >= n as f64 {
-                    if self.looping {
-                        self.clock %= n as f64;
-                    } else {
-                        self.clock = (n - 1) as f64;
-                        self.playing = false;
-                    }
-                }
-                self.frame = (self.clock as usize).min(n - 1);
-                ui.ctx().request_repaint();
             }
+            self.frame = (self.clock as usize).min(n - 1);
+            ui.ctx().request_repaint();
         }
-        match &preview {
-            Preview::Text(t) => {
-                ui.label(t);
-                return;
-            }
-            Preview::Metrics(m) => {
-                egui::Grid::new("metrics").striped(true).show(ui, |ui| {
-                    for (k, x) in &m.values {
-                        ui.label(k);
-                        ui.label(format!("{x:.6}"));
-                        ui.end_row();
-                    }
-                    for (k, s) in &m.series {
-                        ui.label(k);
-                        ui.label(format!("{} values", s.len()));
-                        ui.end_row();
-                    }
-                });
-                return;
-            }
-            Preview::Depth(d) => {
-                self.show_depth(ui, d, v.digest());
-                return;
-            }
-            _ => {}
-        }
+    }
+
+    /// The 3D view of the current frame of `preview` (of `n` frames): orbit by dragging, zoom by scrolling,
+    /// re-frame by double-clicking.
+    fn show_3d(&mut self, ui: &mut Ui, preview: &Preview, surface: Option<&TMesh>, n: usize) {
         let size = ui.available_size().max(Vec2::new(100.0, 100.0));
         let (rect, resp) = ui.allocate_exact_size(size, Sense::click_and_drag());
         if resp.dragged() {
@@ -581,25 +601,27 @@ impl Viewport {
         }
         let painter = ui.painter_at(rect);
         painter.rect_filled(rect, 4.0, Color32::from_gray(28));
-        let mut fr = preview.frame(self.frame, surface.as_deref());
+        let mut fr = preview.frame(self.frame, surface);
         if self.flip_y {
-            let f = |p: &mut P3| {
-                p[1] = -p[1];
-                p[2] = -p[2];
-            };
-            for t in &mut fr.triangles {
-                t.iter_mut().for_each(f);
-            }
-            for l in &mut fr.lines {
-                f(&mut l.0);
-                f(&mut l.1);
-            }
-            for p in &mut fr.points {
-                f(&mut p.0);
-            }
+            flip(&mut fr);
         }
-        // Surfaces go through a CPU z-buffer into one texture (cheap for any GL, exact occlusion); lines and
-        // points are painted over it.
+        self.paint_surface(ui, &painter, rect, &mut fr);
+        let view = View::new(&self.orbit, rect);
+        paint(&painter, &view, &fr);
+        if n > 1 {
+            painter.text(
+                rect.left_top() + Vec2::new(6.0, 4.0),
+                egui::Align2::LEFT_TOP,
+                format!("frame {} / {}", self.frame, n - 1),
+                egui::FontId::monospace(12.0),
+                Color32::from_gray(200),
+            );
+        }
+    }
+
+    /// Surfaces go through a CPU z-buffer into one texture (cheap for any GL, exact occlusion), painted into
+    /// `rect`; the frame's triangles are then cleared, so that its lines and points are painted over it.
+    fn paint_surface(&mut self, ui: &Ui, painter: &egui::Painter, rect: Rect, fr: &mut Frame3) {
         let ppp = ui.ctx().pixels_per_point();
         let (w, h) = (
             (rect.width() * ppp).round().max(1.0) as usize,
@@ -610,7 +632,7 @@ impl Viewport {
                 &self.orbit,
                 Rect::from_min_size(Pos2::ZERO, Vec2::new(w as f32, h as f32)),
             );
-            let img = rasterize(&pix_view, w, h, &fr);
+            let img = rasterize(&pix_view, w, h, fr);
             match &mut self.surface_tex {
                 Some(t) => t.set(img, egui::TextureOptions::LINEAR),
                 None => {
@@ -630,17 +652,6 @@ impl Viewport {
                 );
             }
             fr.triangles.clear();
-        }
-        let view = View::new(&self.orbit, rect);
-        paint(&painter, &view, &fr);
-        if n > 1 {
-            painter.text(
-                rect.left_top() + Vec2::new(6.0, 4.0),
-                egui::Align2::LEFT_TOP,
-                format!("frame {} / {}", self.frame, n - 1),
-                egui::FontId::monospace(12.0),
-                Color32::from_gray(200),
-            );
         }
     }
 
@@ -681,6 +692,24 @@ impl Viewport {
             let s = (avail.x / w as f32).min(avail.y / h as f32).max(0.05);
             ui.image((t.id(), Vec2::new(w as f32 * s, h as f32 * s)));
         }
+    }
+}
+
+/// Turn a frame 180° about x (the viewport's "flip", for y-down camera coordinates).
+fn flip(fr: &mut Frame3) {
+    let f = |p: &mut P3| {
+        p[1] = -p[1];
+        p[2] = -p[2];
+    };
+    for t in &mut fr.triangles {
+        t.iter_mut().for_each(f);
+    }
+    for l in &mut fr.lines {
+        f(&mut l.0);
+        f(&mut l.1);
+    }
+    for p in &mut fr.points {
+        f(&mut p.0);
     }
 }
 
