@@ -409,95 +409,39 @@ fn run_local(m: &Manifest, args: &BatchArgs, cache_dir: Option<&Path>) -> Result
     };
     pb.enable_steady_tick(Duration::from_millis(250));
     pending.reverse();
+    let spawner = Spawner {
+        m,
+        exe: &exe,
+        logs: &logs,
+        cache_dir,
+        threads,
+    };
     let mut running: Vec<Running> = Vec::new();
-    let (mut done, mut failed, mut failed_transient) = (0usize, 0usize, 0usize);
+    let mut tally = Tally::default();
     while !pending.is_empty() || !running.is_empty() {
         while running.len() < jobs {
             let Some(i) = pending.pop() else { break };
-            let case = &m.cases[i];
-            let log = logs.join(format!("{}.log", case.id));
-            let f = std::fs::File::create(&log).map_err(|e| transient(log.display(), e))?;
-            let f2 = f.try_clone().map_err(|e| transient(log.display(), e))?;
-            let mut cmd = Command::new(&exe);
-            cmd.arg("batch")
-                .arg(&m.path)
-                .arg("--index")
-                .arg(i.to_string())
-                .arg("--out")
-                .arg(&m.out);
-            match cache_dir {
-                Some(d) => cmd.arg("--cache-dir").arg(d),
-                None => cmd.arg("--no-cache"),
-            };
-            if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-                cmd.env("RAYON_NUM_THREADS", threads.to_string());
-            }
-            let child = cmd
-                .stdin(Stdio::null())
-                .stdout(f)
-                .stderr(f2)
-                .spawn()
-                .map_err(|e| transient(format!("starting {}", exe.display()), e))?;
-            running.push(Running {
-                index: i,
-                child,
-                log,
-            });
+            running.push(spawner.spawn(i)?);
         }
         let ids: Vec<&str> = running
             .iter()
             .map(|r| m.cases[r.index].id.as_str())
             .collect();
         pb.set_message(format!(
-            "{failed} failed, {} running: {}",
+            "{} failed, {} running: {}",
+            tally.failed,
             running.len(),
             ids.join(", ")
         ));
         std::thread::sleep(Duration::from_millis(50));
-        let mut k = 0;
-        while k < running.len() {
-            let status = running[k]
-                .child
-                .try_wait()
-                .map_err(|e| transient("waiting for a case", e))?;
-            let Some(status) = status else {
-                k += 1;
-                continue;
-            };
-            let r = running.swap_remove(k);
-            let case = &m.cases[r.index];
-            done += 1;
-            pb.inc(1);
-            if status.success() {
-                continue;
-            }
-            failed += 1;
-            let code = status.code();
-            let transient_exit = code.is_none_or(|c| c == EXIT_TRANSIENT);
-            failed_transient += transient_exit as usize;
-            let why = std::fs::read_to_string(case.dir.join(REPORT))
-                .ok()
-                .and_then(|t| serde_json::from_str::<CaseReport>(&t).ok())
-                .and_then(|rep| rep.error)
-                .unwrap_or_else(|| match code {
-                    Some(c) => last_error(&r.log).unwrap_or_else(|| format!("exit code {c}")),
-                    None => "killed by a signal".into(),
-                });
-            let kind = if transient_exit {
-                "transient"
-            } else {
-                "permanent"
-            };
-            pb.suspend(|| {
-                eprintln!(
-                    "error: {}failed ({kind}): {why} (log: {})",
-                    m.at(case),
-                    r.log.display()
-                )
-            });
-        }
+        reap(m, &mut running, &pb, &mut tally)?;
     }
     pb.finish_and_clear();
+    let Tally {
+        done,
+        failed,
+        failed_transient,
+    } = tally;
     let s = summary::collect(m);
     let changed = s.write(m)?;
     if !args.quiet {
@@ -518,6 +462,112 @@ fn run_local(m: &Manifest, args: &BatchArgs, cache_dir: Option<&Path>) -> Result
     } else {
         EXIT_FAILED
     })
+}
+
+/// The cases run so far by [`run_local`]: finished, failed, and failed with a transient exit.
+#[derive(Default)]
+struct Tally {
+    done: usize,
+    failed: usize,
+    failed_transient: usize,
+}
+
+/// What [`run_local`] starts each case's child process with.
+struct Spawner<'a> {
+    m: &'a Manifest,
+    exe: &'a Path,
+    logs: &'a Path,
+    cache_dir: Option<&'a Path>,
+    threads: usize,
+}
+
+impl Spawner<'_> {
+    /// Start case `i` as `batch MANIFEST --index I`, its output going to its log.
+    fn spawn(&self, i: usize) -> Result<Running> {
+        let (m, exe) = (self.m, self.exe);
+        let case = &m.cases[i];
+        let log = self.logs.join(format!("{}.log", case.id));
+        let f = std::fs::File::create(&log).map_err(|e| transient(log.display(), e))?;
+        let f2 = f.try_clone().map_err(|e| transient(log.display(), e))?;
+        let mut cmd = Command::new(exe);
+        cmd.arg("batch")
+            .arg(&m.path)
+            .arg("--index")
+            .arg(i.to_string())
+            .arg("--out")
+            .arg(&m.out);
+        match self.cache_dir {
+            Some(d) => cmd.arg("--cache-dir").arg(d),
+            None => cmd.arg("--no-cache"),
+        };
+        if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+            cmd.env("RAYON_NUM_THREADS", self.threads.to_string());
+        }
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(f)
+            .stderr(f2)
+            .spawn()
+            .map_err(|e| transient(format!("starting {}", exe.display()), e))?;
+        Ok(Running {
+            index: i,
+            child,
+            log,
+        })
+    }
+}
+
+/// Collect the cases of `running` that have exited: count them, and print why each failed one failed (its
+/// report's error, else the last error of its log) and whether that is transient.
+fn reap(
+    m: &Manifest,
+    running: &mut Vec<Running>,
+    pb: &indicatif::ProgressBar,
+    tally: &mut Tally,
+) -> Result<()> {
+    let mut k = 0;
+    while k < running.len() {
+        let status = running[k]
+            .child
+            .try_wait()
+            .map_err(|e| transient("waiting for a case", e))?;
+        let Some(status) = status else {
+            k += 1;
+            continue;
+        };
+        let r = running.swap_remove(k);
+        let case = &m.cases[r.index];
+        tally.done += 1;
+        pb.inc(1);
+        if status.success() {
+            continue;
+        }
+        tally.failed += 1;
+        let code = status.code();
+        let transient_exit = code.is_none_or(|c| c == EXIT_TRANSIENT);
+        tally.failed_transient += transient_exit as usize;
+        let why = std::fs::read_to_string(case.dir.join(REPORT))
+            .ok()
+            .and_then(|t| serde_json::from_str::<CaseReport>(&t).ok())
+            .and_then(|rep| rep.error)
+            .unwrap_or_else(|| match code {
+                Some(c) => last_error(&r.log).unwrap_or_else(|| format!("exit code {c}")),
+                None => "killed by a signal".into(),
+            });
+        let kind = if transient_exit {
+            "transient"
+        } else {
+            "permanent"
+        };
+        pb.suspend(|| {
+            eprintln!(
+                "error: {}failed ({kind}): {why} (log: {})",
+                m.at(case),
+                r.log.display()
+            )
+        });
+    }
+    Ok(())
 }
 
 /// The last `error:` line of a log.

@@ -39,11 +39,6 @@ const PER_METHOD: [(&str, &str, usize); 4] = [
 /// mean over the half, and how often the first method beats all others on both RE and LPE.
 pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
     let methods = methods_run(file, rows);
-    let get = |case: &str, method: &str, key: &str| -> Option<f64> {
-        rows.iter()
-            .find(|r| r.case == case && r.method == method && r.ok)
-            .and_then(|r| r.values.get(key).copied())
-    };
     let mut s = String::new();
     for half in [Half::Tuning, Half::Check] {
         let cases: Vec<&Case> = file
@@ -55,120 +50,151 @@ pub fn markdown(file: &SuiteFile, rows: &[Row]) -> String {
             continue;
         }
         s += &format!("\n### {} half ({} cases)\n\n", half.name(), cases.len());
-        s += "| case | track mean / worst / p90 % |";
-        for m in &methods {
-            for (_, h, _) in PER_METHOD {
-                s += &format!(" {m} {h} |");
-            }
-        }
-        s += " time s |\n|---|---|";
-        for _ in &methods {
-            s += &"---|".repeat(PER_METHOD.len());
-        }
-        s += "---|\n";
-        let first = methods.first().copied().unwrap_or("");
+        s += &table_header(&methods);
         for c in &cases {
-            let track = rows
-                .iter()
-                .find(|r| r.case == c.id && r.values.contains_key("track_mean_pct"))
-                .map(|r| {
-                    format!(
-                        "{} / {} / {}",
-                        fmt(r.values.get("track_mean_pct").copied(), 2),
-                        fmt(r.values.get("track_worst_pct").copied(), 2),
-                        fmt(r.values.get("track_p90_pct").copied(), 2)
-                    )
-                })
-                .unwrap_or_else(|| "–".into());
-            s += &format!("| {} | {track} |", c.id);
-            for m in &methods {
-                for (k, _, d) in PER_METHOD {
-                    s += &format!(" {} |", fmt(get(&c.id, m, k), d));
-                }
-            }
-            let secs: f64 = rows
-                .iter()
-                .filter(|r| r.case == c.id)
-                .map(|r| r.ms)
-                .sum::<f64>()
-                / 1e3;
-            s += &format!(" {secs:.1} |\n");
+            s += &case_row(rows, &methods, c);
         }
-        // mean row
-        let track_mean = mean(
-            cases
-                .iter()
-                .filter_map(|c| get(&c.id, first, "track_mean_pct")),
-        );
-        let track_worst = cases
-            .iter()
-            .filter_map(|c| get(&c.id, first, "track_worst_pct"))
-            .fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b))));
-        let track_p90 = mean(
-            cases
-                .iter()
-                .filter_map(|c| get(&c.id, first, "track_p90_pct")),
-        );
-        s += &format!(
-            "| **mean** (track: mean / max of worst / mean p90) | {} / {} / {} |",
-            fmt(track_mean, 2),
-            fmt(track_worst, 2),
-            fmt(track_p90, 2)
-        );
-        for m in &methods {
-            for (k, _, d) in PER_METHOD {
-                s += &format!(
-                    " **{}** |",
-                    fmt(mean(cases.iter().filter_map(|c| get(&c.id, m, k))), d)
-                );
-            }
+        s += &mean_row(rows, &methods, &cases);
+        s += &half_summary(rows, &methods, &cases);
+    }
+    s
+}
+
+/// Metric `key` of the successful row of `case` and `method`.
+fn get(rows: &[Row], case: &str, method: &str, key: &str) -> Option<f64> {
+    rows.iter()
+        .find(|r| r.case == case && r.method == method && r.ok)
+        .and_then(|r| r.values.get(key).copied())
+}
+
+/// The total time of `rows` in seconds.
+fn seconds<'r>(rows: impl Iterator<Item = &'r Row>) -> f64 {
+    rows.map(|r| r.ms).sum::<f64>() / 1e3
+}
+
+/// The header and separator lines of a half's table.
+fn table_header(methods: &[&str]) -> String {
+    let mut s = String::from("| case | track mean / worst / p90 % |");
+    for m in methods {
+        for (_, h, _) in PER_METHOD {
+            s += &format!(" {m} {h} |");
         }
-        let secs: f64 = rows
+    }
+    s += " time s |\n|---|---|";
+    for _ in methods {
+        s += &"---|".repeat(PER_METHOD.len());
+    }
+    s += "---|\n";
+    s
+}
+
+/// A case's line: its tracking error, the per-method metrics and the time of all its rows.
+fn case_row(rows: &[Row], methods: &[&str], c: &Case) -> String {
+    let track = rows
+        .iter()
+        .find(|r| r.case == c.id && r.values.contains_key("track_mean_pct"))
+        .map(|r| {
+            format!(
+                "{} / {} / {}",
+                fmt(r.values.get("track_mean_pct").copied(), 2),
+                fmt(r.values.get("track_worst_pct").copied(), 2),
+                fmt(r.values.get("track_p90_pct").copied(), 2)
+            )
+        })
+        .unwrap_or_else(|| "–".into());
+    let mut s = format!("| {} | {track} |", c.id);
+    for m in methods {
+        for (k, _, d) in PER_METHOD {
+            s += &format!(" {} |", fmt(get(rows, &c.id, m, k), d));
+        }
+    }
+    let secs = seconds(rows.iter().filter(|r| r.case == c.id));
+    s += &format!(" {secs:.1} |\n");
+    s
+}
+
+/// The half's mean line: the first method's tracking (mean / max of worst / mean p90), the per-method means
+/// and the total time.
+fn mean_row(rows: &[Row], methods: &[&str], cases: &[&Case]) -> String {
+    let first = methods.first().copied().unwrap_or("");
+    let track_mean = mean(
+        cases
             .iter()
-            .filter(|r| cases.iter().any(|c| c.id == r.case))
-            .map(|r| r.ms)
-            .sum::<f64>()
-            / 1e3;
-        s += &format!(" {secs:.0} |\n");
-        let failed: Vec<String> = rows
+            .filter_map(|c| get(rows, &c.id, first, "track_mean_pct")),
+    );
+    let track_worst = cases
+        .iter()
+        .filter_map(|c| get(rows, &c.id, first, "track_worst_pct"))
+        .fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b))));
+    let track_p90 = mean(
+        cases
             .iter()
-            .filter(|r| !r.ok && cases.iter().any(|c| c.id == r.case))
-            .map(|r| format!("{}/{}", r.case, r.method))
-            .collect();
-        if methods.len() > 1 {
-            let wins = cases
-                .iter()
-                .filter(|c| {
-                    let (Some(re), Some(lpe)) = (get(&c.id, first, "re"), get(&c.id, first, "lpe"))
-                    else {
-                        return false;
-                    };
-                    methods[1..].iter().all(|m| {
-                        get(&c.id, m, "re").is_none_or(|x| re < x)
-                            && get(&c.id, m, "lpe").is_none_or(|x| lpe < x)
-                    })
-                })
-                .count();
+            .filter_map(|c| get(rows, &c.id, first, "track_p90_pct")),
+    );
+    let mut s = format!(
+        "| **mean** (track: mean / max of worst / mean p90) | {} / {} / {} |",
+        fmt(track_mean, 2),
+        fmt(track_worst, 2),
+        fmt(track_p90, 2)
+    );
+    for m in methods {
+        for (k, _, d) in PER_METHOD {
             s += &format!(
-                "\n{first} beats {} on both RE and LPE in {wins} of {} cases ({:.0} %).",
-                methods[1..].join(" and "),
-                cases.len(),
-                100.0 * wins as f64 / cases.len() as f64
+                " **{}** |",
+                fmt(mean(cases.iter().filter_map(|c| get(rows, &c.id, m, k))), d)
             );
         }
-        let track_ok = cases
+    }
+    let secs = seconds(rows.iter().filter(|r| cases.iter().any(|c| c.id == r.case)));
+    s += &format!(" {secs:.0} |\n");
+    s
+}
+
+/// The line under a half's table: how often the first method beats all others on both RE and LPE, how often
+/// tracking stays within 1.5 %, and the failed rows.
+fn half_summary(rows: &[Row], methods: &[&str], cases: &[&Case]) -> String {
+    let first = methods.first().copied().unwrap_or("");
+    let mut s = String::new();
+    let failed: Vec<String> = rows
+        .iter()
+        .filter(|r| !r.ok && cases.iter().any(|c| c.id == r.case))
+        .map(|r| format!("{}/{}", r.case, r.method))
+        .collect();
+    if methods.len() > 1 {
+        let wins = cases
             .iter()
-            .filter(|c| get(&c.id, first, "track_worst_pct").is_some_and(|w| w <= 1.5))
+            .filter(|c| {
+                let (Some(re), Some(lpe)) = (
+                    get(rows, &c.id, first, "re"),
+                    get(rows, &c.id, first, "lpe"),
+                ) else {
+                    return false;
+                };
+                methods[1..].iter().all(|m| {
+                    get(rows, &c.id, m, "re").is_none_or(|x| re < x)
+                        && get(rows, &c.id, m, "lpe").is_none_or(|x| lpe < x)
+                })
+            })
             .count();
         s += &format!(
-            " Tracking ≤ 1.5 % at every frame in {track_ok} of {} cases.",
-            cases.len()
+            "\n{first} beats {} on both RE and LPE in {wins} of {} cases ({:.0} %).",
+            methods[1..].join(" and "),
+            cases.len(),
+            100.0 * wins as f64 / cases.len() as f64
         );
-        if !failed.is_empty() {
-            s += &format!(" Failed: {}.", failed.join(", "));
-        }
-        s += "\n";
     }
+    let track_ok = cases
+        .iter()
+        .filter(|c| get(rows, &c.id, first, "track_worst_pct").is_some_and(|w| w <= 1.5))
+        .count();
+    s += &format!(
+        " Tracking ≤ 1.5 % at every frame in {track_ok} of {} cases.",
+        cases.len()
+    );
+    if !failed.is_empty() {
+        s += &format!(" Failed: {}.", failed.join(", "));
+    }
+    s += "\n";
     s
 }
 
