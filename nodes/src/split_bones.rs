@@ -217,16 +217,22 @@ pub fn split_bones(
     let frames = &traj.positions;
     let rest = &frames[0];
     check_curve(curve, n, who)?;
+    // 1. Curves between key nodes.
     let curves = decompose_curves(curve.nodes.len(), &curve.edges);
     if curves.is_empty() {
         return Err(NodeError::invalid(format!(
             "{who}: the curve skeleton has no edges"
         )));
     }
+    // 2. The vertex units of every curve.
     let units = curve_units(curve, &curves, rest);
+    // 3. Reconstruction cost (Eq. 8) of any range of units.
     let costs = CurveCosts::new(&units, frames, rest, opt.min_cluster_size);
+    // 4. Splits (Eq. 9), then the merge pass.
     let (pieces, report) = split_pieces(&curves, &costs, opt);
+    // 5. Joints, root and bone tree.
     let tree = bone_tree(curve, &curves, &pieces, rest);
+    // 6. Hard weights, bone transforms, joint motion (Eq. 14).
     let label = hard_labels(&tree, &pieces, &units, rest);
     let mut transforms = cluster_transforms(rest, frames, &label, tree.bones.len(), who)?;
     borrow_parent_motion(&mut transforms, &label, &tree);
