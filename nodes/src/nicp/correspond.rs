@@ -8,6 +8,7 @@ use nalgebra::SymmetricEigen;
 use rayon::prelude::*;
 use t4d_runtime::prelude::*;
 
+use super::normal_search::NormalSearch;
 use super::{validate_cloud, visibility, NicpParams, NodeTransforms, Problem};
 use crate::types::{Camera, PointCloud, M3, V3};
 
@@ -18,8 +19,8 @@ pub struct Target<'a> {
     /// Whether the normals have a consistent orientation (given, or estimated and turned to the camera).
     oriented: bool,
     tree: ImmutableKdTree<f64, 3>,
-    /// Position + κ·normal tree for the normal-augmented search (oriented normals and κ > 0 only), with κ.
-    tree6: Option<(ImmutableKdTree<f32, 6>, f64)>,
+    /// The normal-augmented search (oriented normals and κ > 0 only).
+    normal_search: Option<NormalSearch>,
     /// The frame's depth image (occlusion gate, free-space term); see [`Target::with_view`].
     view: Option<visibility::DepthView>,
 }
@@ -40,20 +41,12 @@ impl<'a> Target<'a> {
         } else {
             estimate_normals(&cloud.points, &tree, camera_center)
         };
-        let tree6 = if oriented && normal_search > 0.0 {
-            // f32: twice as fast to search; the distance is recomputed in f64.
-            let pts6: Vec<[f32; 6]> = cloud
-                .points
-                .iter()
-                .zip(&normals)
-                .map(|(p, n)| {
-                    let n = n.try_normalize(1e-12).unwrap_or_else(V3::zeros) * normal_search;
-                    [p.x, p.y, p.z, n.x, n.y, n.z].map(|c| c as f32)
-                })
-                .collect();
-            let t6 = ImmutableKdTree::new_from_slice(&pts6)
-                .map_err(|e| NodeError::invalid(format!("6-D kd-tree of frame {frame}: {e:?}")))?;
-            Some((t6, normal_search))
+        let normal_search = if oriented && normal_search > 0.0 {
+            Some(
+                NormalSearch::new(&cloud.points, &normals, normal_search).map_err(|e| {
+                    NodeError::invalid(format!("6-D kd-tree of frame {frame}: {e:?}"))
+                })?,
+            )
         } else {
             None
         };
@@ -62,7 +55,7 @@ impl<'a> Target<'a> {
             normals,
             oriented,
             tree,
-            tree6,
+            normal_search,
             view: None,
         })
     }
@@ -74,20 +67,20 @@ impl<'a> Target<'a> {
         self
     }
 
-    /// Closest point in position + κ·normal space to `p` with (target-oriented) normal `n`; plain closest point
-    /// without the 6-D tree or a normal.
-    pub(super) fn nearest_with_normal(&self, p: &V3, n: Option<V3>) -> (usize, f64) {
-        match (&self.tree6, n) {
-            (Some((t6, k)), Some(n)) if n.norm_squared() > 0.0 => {
-                let q = [p.x, p.y, p.z, k * n.x, k * n.y, k * n.z].map(|c| c as f32);
-                let r = t6
-                    .query(&q)
-                    .nearest_one::<SquaredEuclidean<f32>>()
-                    .execute();
-                let i = r.item as usize;
-                (i, (self.points[i] - p).norm())
-            }
-            _ => self.nearest(p),
+    /// Closest point in position + κ·normal space to `p` with (target-oriented) normal `n` ([`NormalSearch`]);
+    /// plain closest point without the normal search or a normal. None when it is farther than `gate`.
+    pub(super) fn nearest_with_normal(
+        &self,
+        p: &V3,
+        n: Option<V3>,
+        gate: f64,
+    ) -> Option<(usize, f64)> {
+        match (&self.normal_search, n) {
+            (Some(s), Some(n)) if n.norm_squared() > 0.0 => s.nearest(self.points, p, &n, gate),
+            _ => match self.nearest(p) {
+                (_, d) if d > gate => None,
+                c => Some(c),
+            },
         }
     }
 
@@ -209,10 +202,7 @@ impl<'a> Problem<'a> {
                 if view.is_some_and(|view| view.hides(v, p.visibility_margin)) {
                     return None;
                 }
-                let (i, d) = target.nearest_with_normal(v, sign.map(|s| s * n));
-                if d > p.max_distance {
-                    return None;
-                }
+                let (i, d) = target.nearest_with_normal(v, sign.map(|s| s * n), p.max_distance)?;
                 gate.corr(target.points[i], target.normals[i], n, d, p.huber)
             })
             .collect()

@@ -22,9 +22,9 @@
 //!   `w_arap_unseen` (a node whose samples found no correspondence) by (1 − the less-seen node's data
 //!   support)², so parts hidden in a frame keep their shape while seen parts may bend freely;
 //! - **normal-augmented closest points** (`normal_search` κ): a sample's correspondence is its nearest frame
-//!   point in position + κ·normal space (a 6-D kd-tree), so that on curved surfaces it matches where the normals
-//!   agree; plain closest points let the tracked surface slide around its curvature, which on the Fox was most
-//!   of the remaining error;
+//!   point in position + κ·normal space (the point a 6-D kd-tree finds, searched in 3-D: `normal_search.rs`),
+//!   so that on curved surfaces it matches where the normals agree; plain closest points let the tracked surface
+//!   slide around its curvature, which on the Fox was most of the remaining error;
 //! - **island anchors** (`w_island_body`, `island_visibility`; on since NICP v7): a part of the deformation graph
 //!   that frame 0 shows detached from the body (a far leg) and that a frame neither matches nor shows in its
 //!   depth image is pulled along with the body's rigid motion, so it keeps its frame-0 pose relative to the body
@@ -52,6 +52,7 @@
 mod correspond;
 mod energy;
 mod memo;
+mod normal_search;
 mod problem;
 mod register;
 mod rigid;

@@ -460,22 +460,140 @@ fn normal_augmented_search_matches_where_normals_agree() {
     let p = V3::new(0.02, 0.004, 0.02);
     let n = Some(V3::new(0.0, 1.0, 0.0));
     let plain = Target::new(&cloud, None, 0, 0.0).unwrap();
-    let (i, d) = plain.nearest_with_normal(&p, n);
+    let (i, d) = plain.nearest_with_normal(&p, n, f64::INFINITY).unwrap();
     assert!(
         cloud.points[i].y == 0.0 && (d - 0.004).abs() < 1e-9,
         "{:?} {d}",
         cloud.points[i]
     );
     let aug = Target::new(&cloud, None, 0, 0.02).unwrap();
-    let (i, d) = aug.nearest_with_normal(&p, n);
+    let (i, d) = aug.nearest_with_normal(&p, n, f64::INFINITY).unwrap();
     assert!(
         cloud.points[i].y == 0.01 && (d - 0.006).abs() < 1e-9,
         "{:?} {d}",
         cloud.points[i]
     );
     // Without a normal the search is by position.
-    let (i, _) = aug.nearest_with_normal(&p, None);
+    let (i, _) = aug.nearest_with_normal(&p, None, f64::INFINITY).unwrap();
     assert_eq!(cloud.points[i].y, 0.0);
+}
+
+/// The normal-augmented search as it was (one 6-D kiddo tree, f32, then the gate on the f64 distance by position):
+/// the reference [`Target::nearest_with_normal`] must reproduce exactly.
+fn nearest_by_6d_tree(
+    tree: &kiddo::ImmutableKdTree<f32, 6>,
+    points: &[V3],
+    kappa: f64,
+    p: &V3,
+    n: &V3,
+    gate: f64,
+) -> Option<(usize, f64)> {
+    let q = [p.x, p.y, p.z, kappa * n.x, kappa * n.y, kappa * n.z].map(|c| c as f32);
+    let i = tree
+        .query(&q)
+        .nearest_one::<kiddo::SquaredEuclidean<f32>>()
+        .execute()
+        .item as usize;
+    let d = (points[i] - p).norm();
+    (d <= gate).then_some((i, d))
+}
+
+#[test]
+fn normal_search_is_the_6d_trees_and_the_brute_force_nearest() {
+    // A bumpy sheet with noisy normals, 1 in 50 points duplicated (same normal: exact ties) and 1 in 50 repeated
+    // with another normal; queries off the sheet, some exactly near the gate of a point.
+    let mut state = 0x2545_f491_4f6c_dd1d_u64;
+    let mut rnd = move || {
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let unit = |r: &mut dyn FnMut() -> f64| {
+        V3::new(r() - 0.5, r() - 0.5, r() - 0.5)
+            .try_normalize(1e-9)
+            .unwrap_or_else(V3::y)
+    };
+    let mut cloud = PointCloud::default();
+    for i in 0..6000 {
+        let (x, z) = (rnd() * 0.4, rnd() * 0.4);
+        let y = 0.03 * (20.0 * x).sin() * (15.0 * z).cos() + 0.002 * rnd();
+        let n = (V3::y() + 0.3 * unit(&mut rnd)).normalize();
+        cloud
+            .points
+            .push(V3::new(x, y, z) + V3::new(0.1, 1.5, -0.3));
+        cloud.normals.push(n);
+        if i % 50 == 0 {
+            cloud.points.push(*cloud.points.last().unwrap());
+            cloud.normals.push(n);
+        }
+        if i % 50 == 25 {
+            cloud.points.push(*cloud.points.last().unwrap());
+            cloud.normals.push(unit(&mut rnd));
+        }
+    }
+    let kappa = 0.02;
+    let target = Target::new(&cloud, None, 0, kappa).unwrap();
+    let pts6: Vec<[f32; 6]> = cloud
+        .points
+        .iter()
+        .zip(&cloud.normals)
+        .map(|(p, n)| {
+            let n = n.normalize() * kappa;
+            [p.x, p.y, p.z, n.x, n.y, n.z].map(|c| c as f32)
+        })
+        .collect();
+    let tree6 = kiddo::ImmutableKdTree::new_from_slice(&pts6).unwrap();
+    let (mut found, mut gated, mut unique) = (0, 0, 0);
+    for j in 0..20000 {
+        let gate = [0.01, 0.05, 0.15][j % 3];
+        let (p, n) = if j % 4 == 0 {
+            // At the gate (just inside or just outside) of a point, with a normal near its own.
+            let i = (rnd() * cloud.points.len() as f64) as usize % cloud.points.len();
+            let s = 1.0 + (rnd() - 0.5) * 1e-6;
+            let p = cloud.points[i] + unit(&mut rnd) * gate * s;
+            (p, (cloud.normals[i] + 0.2 * unit(&mut rnd)).normalize())
+        } else {
+            let p = V3::new(rnd() * 0.5 - 0.05, 0.1 * rnd() - 0.05, rnd() * 0.5 - 0.05);
+            (p + V3::new(0.1, 1.5, -0.3), unit(&mut rnd))
+        };
+        let got = target.nearest_with_normal(&p, Some(n), gate);
+        let want = nearest_by_6d_tree(&tree6, &cloud.points, kappa, &p, &n, gate);
+        assert_eq!(got, want, "query {j}: {p:?} {n:?} gate {gate}");
+        // The brute-force 6-D minimum, where it is unique.
+        let q = [p.x, p.y, p.z, kappa * n.x, kappa * n.y, kappa * n.z].map(|c| c as f32);
+        let d6 = |c: &[f32; 6]| {
+            c.iter()
+                .zip(&q)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f32>()
+        };
+        let (mut first, mut second) = ((f32::INFINITY, 0), f32::INFINITY);
+        for (i, c) in pts6.iter().enumerate() {
+            let d = d6(c);
+            if d < first.0 {
+                second = first.0;
+                first = (d, i);
+            } else if d < second {
+                second = d;
+            }
+        }
+        if first.0 < second {
+            unique += 1;
+            let i = first.1;
+            let d = (cloud.points[i] - p).norm();
+            assert_eq!(got, (d <= gate).then_some((i, d)), "query {j}: brute force");
+        }
+        match got {
+            Some(_) => found += 1,
+            None => gated += 1,
+        }
+    }
+    assert!(
+        found > 5000 && gated > 3000 && unique > 15000,
+        "{found} {gated} {unique}"
+    );
 }
 
 /// The 64 × 64 px pinhole camera at the origin, looking along +z, of the patch scenes.
