@@ -562,9 +562,8 @@ pub fn embed_seen_from(
         .collect();
     let medial_pts: Vec<V3> = samples.iter().map(|s| s.center).collect();
     let mut refiner = refine::Refiner::new(&df, medial_pts, bones, &o.given)?;
-    let extent = crate::geom::bbox(&sph.iter().map(|s| s.center).collect::<Vec<_>>())
-        .map_or(1.0, |(a, b)| (b - a).max())
-        .max(1e-12);
+    // The medial extent (the sphere centres' largest side), the unit of the search's priors too.
+    let extent = cside;
     if p.refine_radius > 0.0 {
         refiner.radius = p.refine_radius * extent;
     }
