@@ -14,7 +14,9 @@
 //!
 //! Vertex normals are area-weighted ([`geom::vertex_normals`](crate::geom::vertex_normals)); cloud normals come
 //! from the depth image's 4-neighbours (central differences, one-sided at gaps, never across a jump larger than
-//! `max_edge`); both are oriented toward the camera. Where no tangent exists (an isolated pixel) the cloud normal is
+//! `max_edge`); both are oriented toward the camera. With `normal_window` k > 1, both come from the neighbours k
+//! pixels away instead (the nearest valid one within the jump limit where that one is not): sensor noise tilts
+//! tangents that span k pixels k times less (off by default; docs/quality.md, session 37). Where no tangent exists (an isolated pixel) the cloud normal is
 //! the direction to the camera.
 //!
 //! With `world_frame`, points and normals are mapped by the camera's `cam_to_world` (normals by its inverse
@@ -42,6 +44,8 @@ pub struct BackProjectSettings {
     pub erosion_min_neighbors: u32,
     /// Map points and normals by `camera.cam_to_world`.
     pub world_frame: bool,
+    /// Normals from the neighbours this many pixels away (1 = the 4-neighbours).
+    pub normal_window: u32,
 }
 
 impl Default for BackProjectSettings {
@@ -55,6 +59,7 @@ impl Default for BackProjectSettings {
             erosion_iterations: 1,
             erosion_min_neighbors: 3,
             world_frame: true,
+            normal_window: 1,
         }
     }
 }
@@ -201,10 +206,29 @@ fn toward_camera(n: V3, p: &V3) -> V3 {
 
 /// Normals of a point image from its 4-neighbours (camera frame, facing the camera); pixels without a valid point
 /// get a zero vector, pixels without any tangent the direction to the camera.
-pub fn depth_normals(points: &[V3], width: usize, height: usize, max_edge: f64) -> Vec<V3> {
-    let near = |p: &V3, j: Option<usize>| -> Option<V3> {
-        let q = points[j?];
-        (valid(&q) && (q - p).norm() <= max_edge).then_some(q)
+///
+/// With `window` k > 1 the neighbours are taken k pixels away (the nearest valid one within the jump limit when
+/// that one is not), so that the tangents span k pixels and sensor noise tilts them k times less.
+pub fn depth_normals(
+    points: &[V3],
+    width: usize,
+    height: usize,
+    max_edge: f64,
+    window: u32,
+) -> Vec<V3> {
+    let k = window.max(1) as usize;
+    // The neighbour `o` pixels along (dx, dy) from pixel i, for the largest o ≤ k that is valid and within the
+    // jump limit.
+    let near = |p: &V3, i: usize, dx: isize, dy: isize| -> Option<V3> {
+        let (x, y) = ((i % width) as isize, (i / width) as isize);
+        (1..=k as isize).rev().find_map(|o| {
+            let (xx, yy) = (x + dx * o, y + dy * o);
+            if xx < 0 || yy < 0 || xx >= width as isize || yy >= height as isize {
+                return None;
+            }
+            let q = points[yy as usize * width + xx as usize];
+            (valid(&q) && (q - p).norm() <= max_edge).then_some(q)
+        })
     };
     (0..points.len())
         .map(|i| {
@@ -212,11 +236,10 @@ pub fn depth_normals(points: &[V3], width: usize, height: usize, max_edge: f64) 
             if !valid(&p) {
                 return V3::zeros();
             }
-            let (x, y) = (i % width, i / width);
-            let l = near(&p, (x > 0).then(|| i - 1));
-            let r = near(&p, (x + 1 < width).then_some(i + 1));
-            let u = near(&p, (y > 0).then(|| i - width));
-            let d = near(&p, (y + 1 < height).then_some(i + width));
+            let l = near(&p, i, -1, 0);
+            let r = near(&p, i, 1, 0);
+            let u = near(&p, i, 0, -1);
+            let d = near(&p, i, 0, 1);
             let tangent = |a: Option<V3>, b: Option<V3>| match (a, b) {
                 (None, None) => None,
                 (a, b) => Some(b.unwrap_or(p) - a.unwrap_or(p)),
@@ -375,7 +398,7 @@ fn frame_cloud(
 ) -> Result<(PointCloud, Option<Vec<V3>>), NodeError> {
     let (w, h) = (cam.width as usize, cam.height as usize);
     let pts = point_image(fr, cam, s);
-    let normals = depth_normals(&pts, w, h, s.max_edge);
+    let normals = depth_normals(&pts, w, h, s.max_edge, s.normal_window);
     let mut cloud = PointCloud::default();
     for (i, p) in pts.iter().enumerate() {
         if valid(p) {
@@ -442,11 +465,17 @@ fn source_mesh(
         triangles: faces,
         ..grid
     });
-    mesh.normals = crate::geom::vertex_normals(&mesh)
-        .into_iter()
-        .zip(&mesh.positions)
-        .map(|(n, p)| toward_camera(n, p))
-        .collect();
+    mesh.normals = if s.normal_window > 1 && mesh.pixel.len() == mesh.positions.len() {
+        // The wider window's depth normals at the vertices' pixels (area-weighted face normals span one pixel).
+        let image = depth_normals(points, w, h, s.max_edge, s.normal_window);
+        mesh.pixel.iter().map(|&i| image[i as usize]).collect()
+    } else {
+        crate::geom::vertex_normals(&mesh)
+            .into_iter()
+            .zip(&mesh.positions)
+            .map(|(n, p)| toward_camera(n, p))
+            .collect()
+    };
     Ok(mesh)
 }
 
@@ -461,6 +490,7 @@ t4d_runtime::params! {
         erosion_iterations: u32 = 1, "boundary erosion iterations of the source mesh", range(0.0, 100.0);
         erosion_min_neighbors: u32 = 3, "a face survives an erosion iteration when each of its vertices lies in at least this many faces", range(0.0, 12.0);
         world_frame: bool = true, "map points and normals by the camera's cam_to_world (renders: scaled model frame, +Y up)";
+        normal_window: u32 = 1, "normals (of the clouds and the source mesh) from the neighbours this many pixels away: wider tangents tilt less under sensor noise (1 = the 4-neighbours for the clouds, area-weighted faces for the mesh)", range(1.0, 16.0);
     }
 }
 
@@ -501,6 +531,7 @@ impl Node for BackProjectNode {
             erosion_iterations: p.erosion_iterations,
             erosion_min_neighbors: p.erosion_min_neighbors,
             world_frame: p.world_frame,
+            normal_window: p.normal_window,
         };
         ctx.progress(
             0.0,
@@ -586,6 +617,59 @@ mod tests {
         let (eroded, _) = back_project(&v, &BackProjectSettings::default()).unwrap();
         assert!(eroded.triangles.len() < mesh.triangles.len());
         assert!(eroded.triangles.len() >= mesh.triangles.len() - 20);
+    }
+
+    #[test]
+    fn wider_normal_window_is_exact_on_a_plane_and_steadier_under_noise() {
+        let cam = small_camera(40, 30);
+        let plane = |i: usize| 1.0 / (1.0 - 0.3 * ((i % 40) as f64 - 20.0) / 50.0);
+        let plane_n = V3::new(0.3, 0.0, -1.0).normalize();
+        // A wider window on a plane: the same exact normals, for the clouds and the mesh.
+        let depth: Vec<f32> = (0..40 * 30).map(|i| plane(i) as f32).collect();
+        let s2 = BackProjectSettings {
+            erosion_iterations: 0,
+            normal_window: 2,
+            ..Default::default()
+        };
+        let (mesh, clouds) = back_project(&video(cam.clone(), depth, None), &s2).unwrap();
+        assert!(clouds.frames[0]
+            .normals
+            .iter()
+            .chain(&mesh.normals)
+            .all(|n| (n - plane_n).norm() < 1e-5));
+        // Depth noise of half the pixel spacing (0.02 at depth 1): the mean normal error falls with the window.
+        let mut seed = 12345u64;
+        let depth: Vec<f32> = (0..40 * 30)
+            .map(|i| {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let u = (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                (plane(i) + 0.02 * u) as f32
+            })
+            .collect();
+        let v = video(cam, depth, None);
+        let err = |k: u32| {
+            let s = BackProjectSettings {
+                erosion_iterations: 0,
+                normal_window: k,
+                ..Default::default()
+            };
+            let (mesh, clouds) = back_project(&v, &s).unwrap();
+            let mean = |ns: &[V3]| {
+                ns.iter()
+                    .map(|n| n.dot(&plane_n).clamp(-1.0, 1.0).acos())
+                    .sum::<f64>()
+                    / ns.len() as f64
+            };
+            (mean(&clouds.frames[0].normals), mean(&mesh.normals))
+        };
+        let (c1, m1) = err(1);
+        let (c2, m2) = err(2);
+        assert!(
+            c2 < 0.7 * c1 && m2 < 0.7 * m1,
+            "clouds {c1} → {c2}, mesh {m1} → {m2}"
+        );
     }
 
     #[test]
