@@ -29,21 +29,67 @@ fn ratio(pred: &[Vec<V3>], truth: &[Vec<V3>], s: f64) -> (f64, f64) {
     ((e / n as f64).sqrt(), (e / f.max(1e-300)).sqrt())
 }
 
+/// What the chain produced: the graph's outputs, the error scale `s` (2 / the truth's diagonal) and the render's
+/// world frame: (model − cc) / dd over the clip (object_size_m = 1).
+struct Chain {
+    anim: Animation,
+    skel: MotionSkeleton,
+    rig: Rig,
+    truth: MeshSequence,
+    traj: Trajectory,
+    s: f64,
+    nf: usize,
+    cc: V3,
+    dd: f64,
+}
+
+impl Chain {
+    fn to_s(&self, p: &V3) -> V3 {
+        (p - self.cc) / self.dd
+    }
+    fn to_t(&self, x: V3) -> V3 {
+        x * self.dd + self.cc
+    }
+    /// The SSDR LBS of source vertex i (rest `u`) at frame t.
+    fn lbs(&self, t: usize, i: usize, u: &V3) -> V3 {
+        let skel = &self.skel;
+        skel.weights[i]
+            .iter()
+            .map(|&(b, w)| {
+                w * {
+                    let m = &skel.bone_transforms[t][b as usize];
+                    m.rotation * u + m.translation.vector
+                }
+            })
+            .sum()
+    }
+}
+
 #[test]
 #[ignore]
 fn chain_decomposition() {
     let traj_node = std::env::var("TRAJ").unwrap_or_else(|_| "oracle".into());
+    let (g, ev, c) = evaluate_chain(&traj_node);
+    if std::env::var("ORACLE").is_ok() {
+        print_tracking_error(&g, &ev, &c.traj);
+    }
+    let recon = ssdr_reconstruction(&c);
+    let (nearest, near) = nearest_source(&c);
+    seen_split(&c, &nearest, &near, &recon);
+    let jb = rigid_via_rig(&c, &nearest, &near);
+    retarget_variants(&c);
+    heads_vs_bones(&c, &jb);
+    pivots(&c);
+    root_motion_error(&c, &jb);
+}
+
+/// Evaluate the graph (`GRAPH`, default `graphs/eval_oracle.ron`) up to the retarget, the tracker `traj_node`.
+fn evaluate_chain(traj_node: &str) -> (t4d_runtime::Graph, t4d_runtime::Evaluator, Chain) {
     let (g, ev) = t4d_tests::diag_graph("graphs/eval_oracle.ron");
-    let targets: Vec<String> = [
-        "retarget",
-        "skeleton",
-        "embed",
-        "target",
-        traj_node.as_str(),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let targets: Vec<String> = ["retarget", "skeleton", "embed", "target", traj_node]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     let r = ev.evaluate(&g, &targets).unwrap_or_else(|e| panic!("{e}"));
     for (id, n) in &r.nodes {
         assert!(n.status.ok(), "node `{id}`: {:?}", n.status);
@@ -73,81 +119,107 @@ fn chain_decomposition() {
         .cloned()
         .expect("the output's type");
     let traj = ev
-        .value(&r, &traj_node, "trajectory")
+        .value(&r, traj_node, "trajectory")
         .unwrap_or_else(|e| panic!("{e}"))
         .get::<Trajectory>()
         .cloned()
         .expect("the output's type");
     let s = 2.0 / geom::bbox_diagonal(&truth.frames[0]);
-    if std::env::var("ORACLE").is_ok() {
-        // Per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the
-        // tracker), in % of the capture's diagonal: the mean hides lost limbs, the upper quantiles show them.
-        let mut g2 = g.clone();
-        g2.nodes.insert(
-            "chain_diag_truth".into(),
-            t4d_runtime::graph::NodeDecl {
-                type_name: "TrueTrajectory".into(),
-                params: Default::default(),
-                bypass: false,
-            },
-        );
-        for (from, to) in [
-            ("backproject.mesh", "chain_diag_truth.mesh"),
-            ("render.video", "chain_diag_truth.video"),
-            ("source.sequence", "chain_diag_truth.truth"),
-        ] {
-            g2.wires.push(t4d_runtime::graph::Wire {
-                from: t4d_runtime::graph::PortRef::parse(from).unwrap(),
-                to: t4d_runtime::graph::PortRef::parse(to).unwrap(),
-            });
-        }
-        let r2 = ev
-            .evaluate(&g2, &["chain_diag_truth".to_string()])
-            .unwrap_or_else(|e| panic!("{e}"));
-        let orc = r2
-            .output("chain_diag_truth", "trajectory")
-            .and_then(|v| v.get::<Trajectory>())
-            .cloned()
-            .unwrap();
-        let d = geom::bbox_diagonal(&orc.positions[0]);
-        let mut all = Vec::new();
-        for t in 0..orc.positions.len().min(traj.positions.len()) {
-            let mut e: Vec<f64> = orc.positions[t]
-                .iter()
-                .zip(&traj.positions[t])
-                .map(|(a, b)| 100.0 * (a - b).norm() / d)
-                .collect();
-            e.sort_by(f64::total_cmp);
-            let q = |f: f64| e[((e.len() - 1) as f64 * f) as usize];
-            if t % 5 == 0 {
-                println!("   tracking frame {t}: mean {:.2} p50 {:.2} p90 {:.2} p99 {:.2} % of the diagonal", e.iter().sum::<f64>() / e.len() as f64, q(0.5), q(0.9), q(0.99));
-            }
-            all.extend(e);
-        }
-        all.sort_by(f64::total_cmp);
-        let q = |f: f64| all[((all.len() - 1) as f64 * f) as usize];
-        println!(
-            "0. tracking over all frames: p50 {:.2} p90 {:.2} p95 {:.2} p99 {:.2} %",
-            q(0.5),
-            q(0.9),
-            q(0.95),
-            q(0.99)
-        );
-    }
     let nf = skel.frames().min(truth.frames.len());
-
-    // 1. SSDR reconstruction of the source trajectory.
-    let lbs = |t: usize, i: usize, u: &V3| -> V3 {
-        skel.weights[i]
-            .iter()
-            .map(|&(b, w)| {
-                w * {
-                    let m = &skel.bone_transforms[t][b as usize];
-                    m.rotation * u + m.translation.vector
-                }
-            })
-            .sum()
+    // The render's world frame: (model − c) / diag over the clip (object_size_m = 1).
+    let all: Vec<V3> = truth.frames.iter().flatten().copied().collect();
+    let (lo, hi) = geom::bbox(&all).unwrap();
+    let (cc, dd) = ((lo + hi) / 2.0, geom::bbox_diagonal(&all));
+    let c = Chain {
+        anim,
+        skel,
+        rig,
+        truth,
+        traj,
+        s,
+        nf,
+        cc,
+        dd,
     };
+    (g, ev, c)
+}
+
+/// 0. Per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the tracker).
+fn print_tracking_error(g: &t4d_runtime::Graph, ev: &t4d_runtime::Evaluator, traj: &Trajectory) {
+    // Per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the
+    // tracker), in % of the capture's diagonal: the mean hides lost limbs, the upper quantiles show them.
+    let mut g2 = g.clone();
+    g2.nodes.insert(
+        "chain_diag_truth".into(),
+        t4d_runtime::graph::NodeDecl {
+            type_name: "TrueTrajectory".into(),
+            params: Default::default(),
+            bypass: false,
+        },
+    );
+    for (from, to) in [
+        ("backproject.mesh", "chain_diag_truth.mesh"),
+        ("render.video", "chain_diag_truth.video"),
+        ("source.sequence", "chain_diag_truth.truth"),
+    ] {
+        g2.wires.push(t4d_runtime::graph::Wire {
+            from: t4d_runtime::graph::PortRef::parse(from).unwrap(),
+            to: t4d_runtime::graph::PortRef::parse(to).unwrap(),
+        });
+    }
+    let r2 = ev
+        .evaluate(&g2, &["chain_diag_truth".to_string()])
+        .unwrap_or_else(|e| panic!("{e}"));
+    let orc = r2
+        .output("chain_diag_truth", "trajectory")
+        .and_then(|v| v.get::<Trajectory>())
+        .cloned()
+        .unwrap();
+    let d = geom::bbox_diagonal(&orc.positions[0]);
+    let mut all = Vec::new();
+    for t in 0..orc.positions.len().min(traj.positions.len()) {
+        let mut e: Vec<f64> = orc.positions[t]
+            .iter()
+            .zip(&traj.positions[t])
+            .map(|(a, b)| 100.0 * (a - b).norm() / d)
+            .collect();
+        e.sort_by(f64::total_cmp);
+        let q = |f: f64| e[((e.len() - 1) as f64 * f) as usize];
+        if t % 5 == 0 {
+            println!(
+                "   tracking frame {t}: mean {:.2} p50 {:.2} p90 {:.2} p99 {:.2} % of the diagonal",
+                e.iter().sum::<f64>() / e.len() as f64,
+                q(0.5),
+                q(0.9),
+                q(0.99)
+            );
+        }
+        all.extend(e);
+    }
+    all.sort_by(f64::total_cmp);
+    let q = |f: f64| all[((all.len() - 1) as f64 * f) as usize];
+    println!(
+        "0. tracking over all frames: p50 {:.2} p90 {:.2} p95 {:.2} p99 {:.2} %",
+        q(0.5),
+        q(0.9),
+        q(0.95),
+        q(0.99)
+    );
+}
+
+/// 1. SSDR reconstruction of the source trajectory.
+fn ssdr_reconstruction(c: &Chain) -> Vec<Vec<V3>> {
+    let Chain {
+        anim,
+        skel,
+        rig,
+        truth,
+        traj,
+        ..
+    } = c;
+    let (s, nf) = (c.s, c.nf);
+    // 1. SSDR reconstruction of the source trajectory.
+    let lbs = |t: usize, i: usize, u: &V3| c.lbs(t, i, u);
     let recon: Vec<Vec<V3>> = (0..nf)
         .map(|t| {
             skel.rest_vertices
@@ -164,12 +236,23 @@ fn chain_decomposition() {
         skel.joints.len()
     );
 
-    // The render's world frame: (model − c) / diag over the clip (object_size_m = 1).
-    let all: Vec<V3> = truth.frames.iter().flatten().copied().collect();
-    let (lo, hi) = geom::bbox(&all).unwrap();
-    let (cc, dd) = ((lo + hi) / 2.0, geom::bbox_diagonal(&all));
-    let to_s = |p: &V3| (p - cc) / dd;
-    let to_t = |x: V3| x * dd + cc;
+    recon
+}
+
+/// 2. Nearest source vertex transfer: per target vertex its nearest source rest vertex, and the target moved by
+/// their LBS.
+fn nearest_source(c: &Chain) -> (Vec<usize>, Vec<Vec<V3>>) {
+    let Chain {
+        anim,
+        skel,
+        rig,
+        truth,
+        traj,
+        ..
+    } = c;
+    let (s, nf) = (c.s, c.nf);
+    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
+    let lbs = |t: usize, i: usize, u: &V3| c.lbs(t, i, u);
     // 2. nearest source vertex transfer.
     let tgt0: Vec<V3> = truth.frames[0].iter().map(to_s).collect();
     let tgt0 = &tgt0;
@@ -195,6 +278,22 @@ fn chain_decomposition() {
         .collect();
     let (re, rr) = ratio(&near, &truth.frames[..nf], s);
     println!("2. nearest-source LBS:       RE {re:.4}  ratio {rr:.3}");
+    (nearest, near)
+}
+
+fn seen_split(c: &Chain, nearest: &[usize], near: &[Vec<V3>], recon: &[Vec<V3>]) {
+    let Chain {
+        anim,
+        skel,
+        rig,
+        truth,
+        traj,
+        ..
+    } = c;
+    let (s, nf) = (c.s, c.nf);
+    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
+    let tgt0: Vec<V3> = truth.frames[0].iter().map(to_s).collect();
+    let tgt0 = &tgt0;
     // 2b. The same split by whether the target vertex was seen (its nearest captured rest vertex within
     //     `gap` of it): the seen part's error, and the hidden part moved like its nearest source vertex, kept
     //     static, or moved rigidly with the root's bones.
@@ -303,7 +402,20 @@ fn chain_decomposition() {
         let (re, rr) = ratio(&mixed, &truth.frames[..nf], s);
         println!("2c. seen nearest, hidden {name}: RE {re:.4}  ratio {rr:.3}");
     }
+}
 
+/// 3. Rigid transforms through the rig mapping; returns each rig joint's source bone.
+fn rigid_via_rig(c: &Chain, nearest: &[usize], near: &[Vec<V3>]) -> Vec<Option<usize>> {
+    let Chain {
+        anim,
+        skel,
+        rig,
+        truth,
+        traj,
+        ..
+    } = c;
+    let (s, nf) = (c.s, c.nf);
+    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
     // 3. rigid transforms through the rig mapping.
     let bone_of = |j: usize| -> Option<usize> {
         let c = rig.source_joint[j] as usize;
@@ -396,6 +508,20 @@ fn chain_decomposition() {
         jb.iter().filter(|b| b.is_none()).count()
     );
 
+    jb
+}
+
+/// 4. Retarget variants.
+fn retarget_variants(c: &Chain) {
+    let Chain {
+        anim,
+        skel,
+        rig,
+        truth,
+        traj,
+        ..
+    } = c;
+    let (s, nf) = (c.s, c.nf);
     // 4. Retarget variants.
     let (re, rr) = ratio(&anim.vertices, &truth.frames[..nf], s);
     println!("4. retarget (graph):         RE {re:.4}  ratio {rr:.3}");
@@ -444,6 +570,19 @@ fn chain_decomposition() {
         let (re, rr) = ratio(&an.vertices, &truth.frames[..nf], s);
         println!("   {name:9}                 RE {re:.4}  ratio {rr:.3}");
     }
+}
+
+fn heads_vs_bones(c: &Chain, jb: &[Option<usize>]) {
+    let Chain {
+        anim,
+        skel,
+        rig,
+        truth,
+        traj,
+        ..
+    } = c;
+    let (s, nf) = (c.s, c.nf);
+    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
     // Per rig joint: FK head position vs the head moved by the joint's own source bone (stage 3).
     #[allow(clippy::needless_range_loop)] // j indexes jb, rig.parents and rig.joints together
     for j in 0..rig.joints.len() {
@@ -479,6 +618,22 @@ fn chain_decomposition() {
         };
         println!("   head {j}: FK vs own bone RMS {:.4}, tail {:.4}, bone len {hl:.3}, max angle {ang:.0}°, bone verts {}", (e / nf as f64).sqrt(), (et / nf as f64).sqrt(), skel.weights.iter().filter(|w| w.iter().any(|&(bb, x)| bb as usize == b && x > 0.5)).count());
     }
+}
+
+/// Pivots: the source rest joints, and fitted to the bone motions.
+fn pivots(c: &Chain) {
+    let Chain {
+        anim,
+        skel,
+        rig,
+        truth,
+        traj,
+        ..
+    } = c;
+    let (s, nf) = (c.s, c.nf);
+    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
+    let rest = &skel.joint_positions[0];
+    let dd = c.dd;
     // Pivots: the rig's joints replaced by the source rest joints (render frame → target frame).
     let mut rig2 = rig.clone();
     for j in 0..rig2.joints.len() {
@@ -588,6 +743,20 @@ fn chain_decomposition() {
         let (re, rr) = ratio(&an.vertices, &truth.frames[..nf], s);
         println!("   {name:26} RE {re:.4}  ratio {rr:.3}");
     }
+}
+
+fn root_motion_error(c: &Chain, jb: &[Option<usize>]) {
+    let Chain {
+        anim,
+        skel,
+        rig,
+        truth,
+        traj,
+        ..
+    } = c;
+    let (s, nf) = (c.s, c.nf);
+    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
+    let rest = &skel.joint_positions[0];
     // Root motion: truth centroid vs animation centroid.
     let c = |f: &[V3]| f.iter().sum::<V3>() / f.len() as f64;
     let mut dc = 0.0;

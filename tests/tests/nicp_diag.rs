@@ -12,7 +12,7 @@ use std::sync::Arc;
 
 use t4d_nodes::render_depth::{transform_point, truth_point};
 use t4d_nodes::types::{DepthVideo, Mesh, MeshSequence, Metrics, Trajectory, V3};
-use t4d_runtime::{Cache, Evaluator, Graph};
+use t4d_runtime::{Cache, EvalResult, Evaluator, Graph};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -21,6 +21,22 @@ fn repo() -> PathBuf {
 #[test]
 #[ignore]
 fn nicp_diag() {
+    let (g, r) = evaluate_diag();
+    let fr = summarise(&r);
+    print_components(&r);
+    let f = frame_errors(&r, fr);
+    print_mean_error_vector(&f);
+    print_visibility_split(&f);
+    if std::env::var("ORACLE").is_ok() {
+        oracle_fit(&g, &r, &f);
+    }
+    print_height_bands(&f.bins);
+    draw_pictures(&r, &f);
+}
+
+/// The diagnostic graph (source → render → back-projection → deformation graph → NICP → tracking error),
+/// built from the environment, and its evaluation.
+fn evaluate_diag() -> (Graph, EvalResult) {
     let np = std::env::var("NICP_PARAMS").unwrap_or_default();
     let gp = std::env::var("GRAPH_PARAMS").unwrap_or_default();
     let rp = std::env::var("RENDER_PARAMS").unwrap_or_default();
@@ -62,6 +78,11 @@ fn nicp_diag() {
         assert!(n.status.ok(), "node {id}: {:?}", n.status);
     }
     eprintln!("eval {:.2} s", t0.elapsed().as_secs_f64());
+    (g, r)
+}
+
+/// The per-frame error, iterations and camera; returns the frame to analyse (`FRAME`, default the worst).
+fn summarise(r: &EvalResult) -> usize {
     let m = r
         .output("err", "metrics")
         .and_then(|v| v.get::<Metrics>())
@@ -100,36 +121,73 @@ fn nicp_diag() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(worst);
-    {
-        let graph = r
-            .output("graph", "graph")
-            .and_then(|v| v.get::<t4d_nodes::types::DeformGraph>())
-            .unwrap();
-        let n = graph.nodes.len();
-        let mut comp: Vec<usize> = (0..n).collect();
-        fn find(c: &mut [usize], i: usize) -> usize {
-            let mut i = i;
-            while c[i] != i {
-                c[i] = c[c[i]];
-                i = c[i];
-            }
-            i
+    fr
+}
+
+/// The deformation graph's components (of its edges) by node count.
+fn print_components(r: &EvalResult) {
+    let graph = r
+        .output("graph", "graph")
+        .and_then(|v| v.get::<t4d_nodes::types::DeformGraph>())
+        .unwrap();
+    let n = graph.nodes.len();
+    let mut comp: Vec<usize> = (0..n).collect();
+    fn find(c: &mut [usize], i: usize) -> usize {
+        let mut i = i;
+        while c[i] != i {
+            c[i] = c[c[i]];
+            i = c[i];
         }
-        for (j, e) in graph.edges.iter().enumerate() {
-            for &(k, _) in e {
-                let (a, b) = (find(&mut comp, j), find(&mut comp, k as usize));
-                comp[a] = b;
-            }
-        }
-        let mut sizes = std::collections::HashMap::new();
-        for i in 0..n {
-            let r = find(&mut comp, i);
-            *sizes.entry(r).or_insert(0usize) += 1;
-        }
-        let mut sz: Vec<usize> = sizes.values().copied().collect();
-        sz.sort_unstable_by(|a, b| b.cmp(a));
-        eprintln!("graph: {n} nodes, components by node count {sz:?}");
+        i
     }
+    for (j, e) in graph.edges.iter().enumerate() {
+        for &(k, _) in e {
+            let (a, b) = (find(&mut comp, j), find(&mut comp, k as usize));
+            comp[a] = b;
+        }
+    }
+    let mut sizes = std::collections::HashMap::new();
+    for i in 0..n {
+        let r = find(&mut comp, i);
+        *sizes.entry(r).or_insert(0usize) += 1;
+    }
+    let mut sz: Vec<usize> = sizes.values().copied().collect();
+    sz.sort_unstable_by(|a, b| b.cmp(a));
+    eprintln!("graph: {n} nodes, components by node count {sz:?}");
+}
+
+/// The analysed frame: per mesh vertex its true position and error (NaN where there is no truth), the mesh's
+/// bbox, and the error by height band (6) and side of x (2).
+struct FrameErrors<'a> {
+    mesh: &'a Mesh,
+    video: &'a DepthVideo,
+    traj: &'a Trajectory,
+    fr: usize,
+    errs: Vec<f64>,
+    truths: Vec<V3>,
+    lo: V3,
+    hi: V3,
+    bins: [(f64, usize); 12],
+}
+
+fn frame_errors(r: &EvalResult, fr: usize) -> FrameErrors<'_> {
+    let traj = r
+        .output("nicp", "trajectory")
+        .and_then(|v| v.get::<Trajectory>())
+        .unwrap();
+    let mesh = r
+        .output("bp", "mesh")
+        .and_then(|v| v.get::<Mesh>())
+        .unwrap();
+    let video = r
+        .output("render", "video")
+        .and_then(|v| v.get::<DepthVideo>())
+        .unwrap();
+    let seq = r
+        .output("source", "sequence")
+        .and_then(|v| v.get::<MeshSequence>())
+        .unwrap();
+    let truth = video.truth.as_ref().unwrap();
     let (lo, hi) = t4d_nodes::geom::bbox(&mesh.positions).unwrap();
     eprintln!("bbox lo {lo:?} hi {hi:?}");
     // bands: height (y) quartiles x depth (x: near = larger x?) halves
@@ -150,110 +208,155 @@ fn nicp_diag() {
         bins[hb * 2 + db].0 += d;
         bins[hb * 2 + db].1 += 1;
     }
-    {
-        let (mut me, mut md, mut n) = (V3::zeros(), V3::zeros(), 0.0);
-        for v in 0..mesh.positions.len() {
-            if errs[v].is_nan() {
-                continue;
-            }
-            me += truths[v] - traj.positions[fr][v];
-            md += truths[v] - mesh.positions[v];
-            n += 1.0;
+    FrameErrors {
+        mesh,
+        video,
+        traj,
+        fr,
+        errs,
+        truths,
+        lo,
+        hi,
+        bins,
+    }
+}
+
+fn print_mean_error_vector(f: &FrameErrors) {
+    let FrameErrors {
+        mesh,
+        traj,
+        fr,
+        errs,
+        truths,
+        ..
+    } = f;
+    let fr = *fr;
+    let (mut me, mut md, mut n) = (V3::zeros(), V3::zeros(), 0.0);
+    for v in 0..mesh.positions.len() {
+        if errs[v].is_nan() {
+            continue;
         }
+        me += truths[v] - traj.positions[fr][v];
+        md += truths[v] - mesh.positions[v];
+        n += 1.0;
+    }
+    eprintln!(
+        "mean error vector {:?}, mean true displacement {:?}",
+        me / n,
+        md / n
+    );
+}
+
+/// Visible at this frame (the true point is what its pixel sees) or occluded; error split along the camera ray
+/// (depth) and across it.
+fn print_visibility_split(f: &FrameErrors) {
+    let FrameErrors {
+        mesh,
+        video,
+        traj,
+        fr,
+        errs,
+        truths,
+        ..
+    } = f;
+    let fr = *fr;
+    let cam = &video.camera;
+    let c2w = cam.cam_to_world;
+    let rot = c2w.fixed_view::<3, 3>(0, 0).into_owned();
+    let org = V3::new(c2w[(0, 3)], c2w[(1, 3)], c2w[(2, 3)]);
+    let depth = &video.frames[fr].depth;
+    let mut acc = [(0.0f64, 0.0f64, 0.0f64, 0usize); 2];
+    for v in 0..mesh.positions.len() {
+        if errs[v].is_nan() {
+            continue;
+        }
+        let pc = rot.transpose() * (truths[v] - org);
+        let (u, w) = (cam.fx * pc.x / pc.z + cam.cx, cam.fy * pc.y / pc.z + cam.cy);
+        let (ui, wi) = (u.floor() as i64, w.floor() as i64);
+        let vis = ui >= 0 && wi >= 0 && (ui as u32) < cam.width && (wi as u32) < cam.height && {
+            let d = depth[wi as usize * cam.width as usize + ui as usize] as f64;
+            d.is_finite() && d > 0.0 && (d - pc.z).abs() < 0.01
+        };
+        let e = traj.positions[fr][v] - truths[v];
+        let ray = (truths[v] - org).normalize();
+        let along = e.dot(&ray).abs();
+        let across = (e - e.dot(&ray) * ray).norm();
+        let a = &mut acc[vis as usize];
+        a.0 += errs[v];
+        a.1 += along;
+        a.2 += across;
+        a.3 += 1;
+    }
+    for (name, a) in ["occluded", "visible"].iter().zip(acc) {
+        let n = a.3.max(1) as f64;
         eprintln!(
-            "mean error vector {:?}, mean true displacement {:?}",
-            me / n,
-            md / n
+            "{name}: {} vertices, mean error {:.4} m (along ray {:.4}, across {:.4}), share of the total {:.4} m",
+            a.3,
+            a.0 / n,
+            a.1 / n,
+            a.2 / n,
+            a.0 / (acc[0].3 + acc[1].3).max(1) as f64
         );
     }
-    // Visible at this frame (the true point is what its pixel sees) or occluded; error split along the camera ray
-    // (depth) and across it.
-    {
-        let cam = &video.camera;
-        let c2w = cam.cam_to_world;
-        let rot = c2w.fixed_view::<3, 3>(0, 0).into_owned();
-        let org = V3::new(c2w[(0, 3)], c2w[(1, 3)], c2w[(2, 3)]);
-        let depth = &video.frames[fr].depth;
-        let mut acc = [(0.0f64, 0.0f64, 0.0f64, 0usize); 2];
+}
+
+/// Representation floor: fit the deformation graph to the true positions themselves (known correspondences),
+/// starting from the tracked result, and compare Eq. 4 (with the tracker's own params) at both poses.
+fn oracle_fit(g: &Graph, r: &EvalResult, f: &FrameErrors) {
+    let FrameErrors {
+        mesh,
+        video,
+        traj,
+        fr,
+        errs,
+        truths,
+        ..
+    } = f;
+    let (mesh, fr) = (*mesh, *fr);
+    use t4d_nodes::nicp::{NicpParams, NodeTransforms, Problem, Target};
+    use t4d_runtime::Params;
+    let graph = r
+        .output("graph", "graph")
+        .and_then(|v| v.get::<t4d_nodes::types::DeformGraph>())
+        .unwrap();
+    let clouds = r
+        .output("bp", "clouds")
+        .and_then(|v| v.get::<t4d_nodes::types::PointClouds>())
+        .unwrap();
+    let np = NicpParams::from_map(&g.nodes["nicp"].params).unwrap();
+    let c2w = video.camera.cam_to_world;
+    let cc = V3::new(c2w[(0, 3)], c2w[(1, 3)], c2w[(2, 3)]);
+    let mut pr = Problem::new(mesh, graph, np.samples).unwrap();
+    let t0 = Target::new(&clouds.frames[0], Some(cc), 0, 0.0).unwrap();
+    pr.orient_normals(&t0, np.max_distance);
+    let tg = Target::new(&clouds.frames[fr], Some(cc), fr, np.normal_search).unwrap();
+    let targets: Vec<Option<V3>> = (0..mesh.positions.len())
+        .map(|v| (!errs[v].is_nan()).then_some(truths[v]))
+        .collect();
+    let x0 = NodeTransforms {
+        rotations: traj.node_rotations[fr].clone(),
+        translations: traj.node_translations[fr].clone(),
+    };
+    let e_tracked = pr.icp_energy(&tg, &x0, &np);
+    for w_arap in [0.01, 0.001] {
+        let x = pr.fit_known(&x0, &targets, w_arap, 30);
+        let pos = pr.deform_all(&x);
+        let (mut s, mut n) = (0.0, 0.0);
         for v in 0..mesh.positions.len() {
-            if errs[v].is_nan() {
-                continue;
+            if !errs[v].is_nan() {
+                s += (pos[v] - truths[v]).norm();
+                n += 1.0;
             }
-            let pc = rot.transpose() * (truths[v] - org);
-            let (u, w) = (cam.fx * pc.x / pc.z + cam.cx, cam.fy * pc.y / pc.z + cam.cy);
-            let (ui, wi) = (u.floor() as i64, w.floor() as i64);
-            let vis =
-                ui >= 0 && wi >= 0 && (ui as u32) < cam.width && (wi as u32) < cam.height && {
-                    let d = depth[wi as usize * cam.width as usize + ui as usize] as f64;
-                    d.is_finite() && d > 0.0 && (d - pc.z).abs() < 0.01
-                };
-            let e = traj.positions[fr][v] - truths[v];
-            let ray = (truths[v] - org).normalize();
-            let along = e.dot(&ray).abs();
-            let across = (e - e.dot(&ray) * ray).norm();
-            let a = &mut acc[vis as usize];
-            a.0 += errs[v];
-            a.1 += along;
-            a.2 += across;
-            a.3 += 1;
         }
-        for (name, a) in ["occluded", "visible"].iter().zip(acc) {
-            let n = a.3.max(1) as f64;
-            eprintln!(
-                "{name}: {} vertices, mean error {:.4} m (along ray {:.4}, across {:.4}), share of the total {:.4} m",
-                a.3,
-                a.0 / n,
-                a.1 / n,
-                a.2 / n,
-                a.0 / (acc[0].3 + acc[1].3).max(1) as f64
-            );
-        }
+        eprintln!(
+            "oracle fit (w_arap {w_arap}): mean error {:.4} m; Eq. 4 energy at the tracked pose {e_tracked:.4e}, at the oracle pose {:.4e}",
+            s / n,
+            pr.icp_energy(&tg, &x, &np)
+        );
     }
-    // Representation floor: fit the deformation graph to the true positions themselves (known correspondences),
-    // starting from the tracked result, and compare Eq. 4 (with the tracker's own params) at both poses.
-    if std::env::var("ORACLE").is_ok() {
-        use t4d_nodes::nicp::{NicpParams, NodeTransforms, Problem, Target};
-        use t4d_runtime::Params;
-        let graph = r
-            .output("graph", "graph")
-            .and_then(|v| v.get::<t4d_nodes::types::DeformGraph>())
-            .unwrap();
-        let clouds = r
-            .output("bp", "clouds")
-            .and_then(|v| v.get::<t4d_nodes::types::PointClouds>())
-            .unwrap();
-        let np = NicpParams::from_map(&g.nodes["nicp"].params).unwrap();
-        let c2w = video.camera.cam_to_world;
-        let cc = V3::new(c2w[(0, 3)], c2w[(1, 3)], c2w[(2, 3)]);
-        let mut pr = Problem::new(mesh, graph, np.samples).unwrap();
-        let t0 = Target::new(&clouds.frames[0], Some(cc), 0, 0.0).unwrap();
-        pr.orient_normals(&t0, np.max_distance);
-        let tg = Target::new(&clouds.frames[fr], Some(cc), fr, np.normal_search).unwrap();
-        let targets: Vec<Option<V3>> = (0..mesh.positions.len())
-            .map(|v| (!errs[v].is_nan()).then_some(truths[v]))
-            .collect();
-        let x0 = NodeTransforms {
-            rotations: traj.node_rotations[fr].clone(),
-            translations: traj.node_translations[fr].clone(),
-        };
-        let e_tracked = pr.icp_energy(&tg, &x0, &np);
-        for w_arap in [0.01, 0.001] {
-            let x = pr.fit_known(&x0, &targets, w_arap, 30);
-            let pos = pr.deform_all(&x);
-            let (mut s, mut n) = (0.0, 0.0);
-            for v in 0..mesh.positions.len() {
-                if !errs[v].is_nan() {
-                    s += (pos[v] - truths[v]).norm();
-                    n += 1.0;
-                }
-            }
-            eprintln!(
-                "oracle fit (w_arap {w_arap}): mean error {:.4} m; Eq. 4 energy at the tracked pose {e_tracked:.4e}, at the oracle pose {:.4e}",
-                s / n,
-                pr.icp_energy(&tg, &x, &np)
-            );
-        }
-    }
+}
+
+fn print_height_bands(bins: &[(f64, usize); 12]) {
     for hb in 0..6 {
         eprintln!(
             "height band {hb}: low-x {:.3} m ({}), high-x {:.3} m ({})",
@@ -263,6 +366,22 @@ fn nicp_diag() {
             bins[hb * 2 + 1].1
         );
     }
+}
+
+/// Pictures: a side view (z right, y up) of the truth and the tracked vertices, and the observed cloud of the
+/// frame with the vertices off by > 3 cm.
+fn draw_pictures(r: &EvalResult, f: &FrameErrors) {
+    let FrameErrors {
+        mesh,
+        traj,
+        fr,
+        errs,
+        truths,
+        lo,
+        hi,
+        ..
+    } = f;
+    let fr = *fr;
     // picture: side view (z right, y up): target cloud gray, tracked colored by error, truth of worst in blue
     let (w, h) = (900usize, 700usize);
     let mut img = vec![255u8; w * h * 3];

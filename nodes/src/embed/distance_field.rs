@@ -124,7 +124,7 @@ impl DistanceField {
         let origin = lo - V3::new(2.0173, 2.0319, 2.0241) * h;
         let ext = hi - origin;
         let dims = [0, 1, 2].map(|a| (ext[a] / h).ceil() as usize + 3);
-        let total = dims[0] * dims[1] * dims[2];
+        let grid = Grid { origin, h, dims };
         let tris: Vec<[V3; 3]> = triangles
             .iter()
             .map(|t| t.map(|i| positions[i as usize]))
@@ -132,247 +132,15 @@ impl DistanceField {
         let (vcomp, ncomp) = crate::geom::components(n, triangles);
         let tcomp: Vec<u32> = triangles.iter().map(|t| vcomp[t[0] as usize]).collect();
 
-        // --- Inside/outside by ray parity along each axis, majority of the consistent axes.
-        let mut inside_votes = vec![0u8; total];
-        let mut valid_votes = vec![0u8; total];
-        let stride = [1, dims[0], dims[0] * dims[1]];
-        for a in 0..3 {
-            let (b, c) = ((a + 1) % 3, (a + 2) % 3);
-            let nb = dims[b];
-            let nc = dims[c];
-            let mut lines: Vec<Vec<(f64, u32)>> = vec![Vec::new(); nb * nc];
-            for (t, &tc) in tris.iter().zip(&tcomp) {
-                let (mut bmin, mut bmax) = (f64::MAX, f64::MIN);
-                let (mut cmin, mut cmax) = (f64::MAX, f64::MIN);
-                for v in t {
-                    bmin = bmin.min(v[b]);
-                    bmax = bmax.max(v[b]);
-                    cmin = cmin.min(v[c]);
-                    cmax = cmax.max(v[c]);
-                }
-                let jb0 = ((bmin - origin[b]) / h).ceil().max(0.0) as usize;
-                let jb1 = (((bmax - origin[b]) / h).floor() as usize).min(nb - 1);
-                let jc0 = ((cmin - origin[c]) / h).ceil().max(0.0) as usize;
-                let jc1 = (((cmax - origin[c]) / h).floor() as usize).min(nc - 1);
-                for jc in jc0..=jc1 {
-                    let qc = origin[c] + jc as f64 * h;
-                    for jb in jb0..=jb1 {
-                        let qb = origin[b] + jb as f64 * h;
-                        // 2D barycentrics in the (b, c) plane.
-                        let (x0, y0) = (t[0][b], t[0][c]);
-                        let (x1, y1) = (t[1][b], t[1][c]);
-                        let (x2, y2) = (t[2][b], t[2][c]);
-                        let det = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0);
-                        if det.abs() < 1e-300 {
-                            continue;
-                        }
-                        let l1 = ((qb - x0) * (y2 - y0) - (x2 - x0) * (qc - y0)) / det;
-                        let l2 = ((x1 - x0) * (qc - y0) - (qb - x0) * (y1 - y0)) / det;
-                        let l0 = 1.0 - l1 - l2;
-                        if l0 < 0.0 || l1 < 0.0 || l2 < 0.0 {
-                            continue;
-                        }
-                        let xa = l0 * t[0][a] + l1 * t[1][a] + l2 * t[2][a];
-                        lines[jb + jc * nb].push((xa, tc));
-                    }
-                }
-            }
-            let mut odd = vec![false; ncomp];
-            for jc in 0..nc {
-                for jb in 0..nb {
-                    let xs = &mut lines[jb + jc * nb];
-                    if ncomp == 1 && xs.len() % 2 == 1 {
-                        continue; // the line went through a hole: no vote
-                    }
-                    xs.sort_by(|p, q| p.0.total_cmp(&q.0));
-                    // Components crossed an odd number of times (through a hole): their crossings are dropped
-                    // and the stretch between their first and last crossing gets no vote from this line.
-                    let mut spoilt: Vec<(f64, f64)> = Vec::new();
-                    if ncomp > 1 {
-                        for &(_, cc) in xs.iter() {
-                            odd[cc as usize] ^= true;
-                        }
-                        let mut bad: Vec<u32> = xs
-                            .iter()
-                            .filter(|&&(_, cc)| odd[cc as usize])
-                            .map(|&(_, cc)| cc)
-                            .collect();
-                        bad.sort_unstable();
-                        bad.dedup();
-                        for &cc in &bad {
-                            let (lo_x, hi_x) = xs
-                                .iter()
-                                .filter(|&&(_, c2)| c2 == cc)
-                                .fold((f64::MAX, f64::MIN), |(l, u), &(x, _)| (l.min(x), u.max(x)));
-                            spoilt.push((lo_x, hi_x));
-                        }
-                        for &(_, cc) in xs.iter() {
-                            odd[cc as usize] = false;
-                        }
-                        if !bad.is_empty() {
-                            xs.retain(|&(_, cc)| !bad.contains(&cc));
-                        }
-                    }
-                    // Sweep: per-component parity; inside while any component is entered an odd number of times.
-                    let mut k = 0;
-                    let mut open = 0usize;
-                    for ja in 0..dims[a] {
-                        let x = origin[a] + ja as f64 * h;
-                        while k < xs.len() && xs[k].0 < x {
-                            let cc = xs[k].1 as usize;
-                            odd[cc] ^= true;
-                            if odd[cc] {
-                                open += 1;
-                            } else {
-                                open -= 1;
-                            }
-                            k += 1;
-                        }
-                        if spoilt.iter().any(|&(l, u)| x >= l && x <= u) {
-                            continue;
-                        }
-                        let idx = ja * stride[a] + jb * stride[b] + jc * stride[c];
-                        valid_votes[idx] += 1;
-                        if open > 0 {
-                            inside_votes[idx] += 1;
-                        }
-                    }
-                    for &(_, cc) in xs.iter() {
-                        odd[cc as usize] = false;
-                    }
-                }
-            }
-        }
-        let inside: Vec<bool> = (0..total)
-            .map(|i| valid_votes[i] > 0 && 2 * inside_votes[i] > valid_votes[i])
-            .collect();
-
-        // --- Exact distances in a narrow band (every grid point within 1.5 h of a triangle's bounding box),
-        // then closest-triangle propagation into the interior in order of increasing distance.
-        let mut best = vec![f64::INFINITY; total];
-        let mut closest = vec![u32::MAX; total];
-        let pad = 1.5 * h;
-        // Several pieces: a triangle with the union's inside one cell away on both sides is inside another
-        // piece, not on the union's surface.
-        let inside_at = |p: &V3| -> bool {
-            let u = (p - origin) / h;
-            let g = [0, 1, 2].map(|a| u[a].round());
-            if (0..3).any(|a| !(g[a] >= 0.0 && g[a] < dims[a] as f64)) {
-                return false;
-            }
-            inside[g[0] as usize + dims[0] * (g[1] as usize + dims[1] * g[2] as usize)]
-        };
-        let internal: Vec<bool> = tris
-            .iter()
-            .map(|t| {
-                if ncomp == 1 {
-                    return false;
-                }
-                let nrm = (t[1] - t[0]).cross(&(t[2] - t[0]));
-                let l = nrm.norm();
-                if l <= 0.0 || !l.is_finite() {
-                    return false;
-                }
-                let c = (t[0] + t[1] + t[2]) / 3.0;
-                let off = nrm * (h / l);
-                inside_at(&(c + off)) && inside_at(&(c - off))
-            })
-            .collect();
-        for (ti, t) in tris.iter().enumerate() {
-            if internal[ti] {
-                continue;
-            }
-            let tlo = t[0].inf(&t[1]).inf(&t[2]);
-            let thi = t[0].sup(&t[1]).sup(&t[2]);
-            let r: [(usize, usize); 3] = [0, 1, 2].map(|a| {
-                let a0 = ((tlo[a] - pad - origin[a]) / h).ceil().max(0.0) as usize;
-                let a1 =
-                    (((thi[a] + pad - origin[a]) / h).floor().max(0.0) as usize).min(dims[a] - 1);
-                (a0, a1)
-            });
-            for l in r[2].0..=r[2].1 {
-                for j in r[1].0..=r[1].1 {
-                    for i in r[0].0..=r[0].1 {
-                        let p = origin + V3::new(i as f64, j as f64, l as f64) * h;
-                        let q = closest_point_triangle(&p, &t[0], &t[1], &t[2]);
-                        let d = (q - p).norm();
-                        let id = i + dims[0] * (j + dims[1] * l);
-                        if d < best[id] {
-                            best[id] = d;
-                            closest[id] = ti as u32;
-                        }
-                    }
-                }
-            }
-        }
+        let inside = inside_by_parity(&grid, &tris, &tcomp, ncomp);
+        let internal = internal_triangles(&grid, &tris, ncomp, &inside);
+        let (mut best, mut closest) = narrow_band(&grid, &tris, &internal);
         log::debug!(
             "distance field: band at {:.3} s",
             t0.elapsed().as_secs_f64()
         );
-        let mut heap: BinaryHeap<Entry> = (0..total)
-            .filter(|&id| closest[id] != u32::MAX)
-            .map(|id| Entry(best[id], id))
-            .collect();
-        let mut done = vec![false; total];
-        while let Some(Entry(d, id)) = heap.pop() {
-            if done[id] || d > best[id] {
-                continue;
-            }
-            done[id] = true;
-            let t = &tris[closest[id] as usize];
-            let (i, j, l) = (
-                id % dims[0],
-                (id / dims[0]) % dims[1],
-                id / (dims[0] * dims[1]),
-            );
-            let mut visit = |ni: usize, nj: usize, nl: usize| {
-                let nid = ni + dims[0] * (nj + dims[1] * nl);
-                if done[nid] || !inside[nid] {
-                    return;
-                }
-                let p = origin + V3::new(ni as f64, nj as f64, nl as f64) * h;
-                let q = closest_point_triangle(&p, &t[0], &t[1], &t[2]);
-                let nd = (q - p).norm();
-                if nd < best[nid] {
-                    best[nid] = nd;
-                    closest[nid] = closest[id];
-                    heap.push(Entry(nd, nid));
-                }
-            };
-            if i > 0 {
-                visit(i - 1, j, l);
-            }
-            if i + 1 < dims[0] {
-                visit(i + 1, j, l);
-            }
-            if j > 0 {
-                visit(i, j - 1, l);
-            }
-            if j + 1 < dims[1] {
-                visit(i, j + 1, l);
-            }
-            if l > 0 {
-                visit(i, j, l - 1);
-            }
-            if l + 1 < dims[2] {
-                visit(i, j, l + 1);
-            }
-        }
-        let depth: Vec<f64> = (0..total)
-            .map(|id| {
-                if inside[id] {
-                    if best[id].is_finite() {
-                        best[id]
-                    } else {
-                        h
-                    }
-                } else if best[id].is_finite() {
-                    -best[id]
-                } else {
-                    -2.0 * h
-                }
-            })
-            .collect();
+        propagate_inward(&grid, &tris, &inside, &mut best, &mut closest);
+        let depth = signed_depth(&grid, &inside, &best);
         log::debug!(
             "distance field: distances at {:.3} s",
             t0.elapsed().as_secs_f64()
@@ -427,6 +195,329 @@ impl DistanceField {
         let n = (((b - a).norm() / (0.5 * self.h)).ceil() as usize).clamp(1, 1000);
         (0..=n).all(|k| self.eval(&(a + (b - a) * (k as f64 / n as f64))) >= min_depth)
     }
+}
+
+/// The grid of a field being built: grid point (i, j, k) is at `origin + (i, j, k) · h`, x fastest.
+struct Grid {
+    origin: V3,
+    h: f64,
+    dims: [usize; 3],
+}
+
+impl Grid {
+    fn total(&self) -> usize {
+        self.dims[0] * self.dims[1] * self.dims[2]
+    }
+}
+
+/// Inside/outside by ray parity along each axis, majority of the consistent axes.
+fn inside_by_parity(grid: &Grid, tris: &[[V3; 3]], tcomp: &[u32], ncomp: usize) -> Vec<bool> {
+    let (dims, total) = (grid.dims, grid.total());
+    let mut inside_votes = vec![0u8; total];
+    let mut valid_votes = vec![0u8; total];
+    for a in 0..3 {
+        let mut lines = axis_crossings(grid, tris, tcomp, a);
+        let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+        let nb = dims[b];
+        let nc = dims[c];
+        let mut odd = vec![false; ncomp];
+        for jc in 0..nc {
+            for jb in 0..nb {
+                let xs = &mut lines[jb + jc * nb];
+                let line = Line { a, jb, jc };
+                vote_line(
+                    grid,
+                    line,
+                    xs,
+                    ncomp,
+                    &mut odd,
+                    &mut inside_votes,
+                    &mut valid_votes,
+                );
+            }
+        }
+    }
+    (0..total)
+        .map(|i| valid_votes[i] > 0 && 2 * inside_votes[i] > valid_votes[i])
+        .collect()
+}
+
+/// The crossings of the grid lines along axis `a` with the triangles: per line (index `jb + jc · nb` over the
+/// other two axes b, c), the crossings' coordinates along `a` and their triangles' components.
+fn axis_crossings(grid: &Grid, tris: &[[V3; 3]], tcomp: &[u32], a: usize) -> Vec<Vec<(f64, u32)>> {
+    let (origin, h, dims) = (grid.origin, grid.h, grid.dims);
+    let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+    let nb = dims[b];
+    let nc = dims[c];
+    let mut lines: Vec<Vec<(f64, u32)>> = vec![Vec::new(); nb * nc];
+    for (t, &tc) in tris.iter().zip(tcomp) {
+        let (mut bmin, mut bmax) = (f64::MAX, f64::MIN);
+        let (mut cmin, mut cmax) = (f64::MAX, f64::MIN);
+        for v in t {
+            bmin = bmin.min(v[b]);
+            bmax = bmax.max(v[b]);
+            cmin = cmin.min(v[c]);
+            cmax = cmax.max(v[c]);
+        }
+        let jb0 = ((bmin - origin[b]) / h).ceil().max(0.0) as usize;
+        let jb1 = (((bmax - origin[b]) / h).floor() as usize).min(nb - 1);
+        let jc0 = ((cmin - origin[c]) / h).ceil().max(0.0) as usize;
+        let jc1 = (((cmax - origin[c]) / h).floor() as usize).min(nc - 1);
+        for jc in jc0..=jc1 {
+            let qc = origin[c] + jc as f64 * h;
+            for jb in jb0..=jb1 {
+                let qb = origin[b] + jb as f64 * h;
+                // 2D barycentrics in the (b, c) plane.
+                let (x0, y0) = (t[0][b], t[0][c]);
+                let (x1, y1) = (t[1][b], t[1][c]);
+                let (x2, y2) = (t[2][b], t[2][c]);
+                let det = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0);
+                if det.abs() < 1e-300 {
+                    continue;
+                }
+                let l1 = ((qb - x0) * (y2 - y0) - (x2 - x0) * (qc - y0)) / det;
+                let l2 = ((x1 - x0) * (qc - y0) - (qb - x0) * (y1 - y0)) / det;
+                let l0 = 1.0 - l1 - l2;
+                if l0 < 0.0 || l1 < 0.0 || l2 < 0.0 {
+                    continue;
+                }
+                let xa = l0 * t[0][a] + l1 * t[1][a] + l2 * t[2][a];
+                lines[jb + jc * nb].push((xa, tc));
+            }
+        }
+    }
+    lines
+}
+
+/// A grid line along axis `a`, at (jb, jc) on the other two axes.
+#[derive(Clone, Copy)]
+struct Line {
+    a: usize,
+    jb: usize,
+    jc: usize,
+}
+
+/// The votes of one grid line: its crossings `xs` sorted, then swept with per-component parity. `odd` is
+/// all false on entry and on return (scratch of `ncomp` flags).
+fn vote_line(
+    grid: &Grid,
+    line: Line,
+    xs: &mut Vec<(f64, u32)>,
+    ncomp: usize,
+    odd: &mut [bool],
+    inside_votes: &mut [u8],
+    valid_votes: &mut [u8],
+) {
+    let (origin, h, dims) = (grid.origin, grid.h, grid.dims);
+    let stride = [1, dims[0], dims[0] * dims[1]];
+    let Line { a, jb, jc } = line;
+    let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+    if ncomp == 1 && xs.len() % 2 == 1 {
+        return; // the line went through a hole: no vote
+    }
+    xs.sort_by(|p, q| p.0.total_cmp(&q.0));
+    // Components crossed an odd number of times (through a hole): their crossings are dropped
+    // and the stretch between their first and last crossing gets no vote from this line.
+    let mut spoilt: Vec<(f64, f64)> = Vec::new();
+    if ncomp > 1 {
+        for &(_, cc) in xs.iter() {
+            odd[cc as usize] ^= true;
+        }
+        let mut bad: Vec<u32> = xs
+            .iter()
+            .filter(|&&(_, cc)| odd[cc as usize])
+            .map(|&(_, cc)| cc)
+            .collect();
+        bad.sort_unstable();
+        bad.dedup();
+        for &cc in &bad {
+            let (lo_x, hi_x) = xs
+                .iter()
+                .filter(|&&(_, c2)| c2 == cc)
+                .fold((f64::MAX, f64::MIN), |(l, u), &(x, _)| (l.min(x), u.max(x)));
+            spoilt.push((lo_x, hi_x));
+        }
+        for &(_, cc) in xs.iter() {
+            odd[cc as usize] = false;
+        }
+        if !bad.is_empty() {
+            xs.retain(|&(_, cc)| !bad.contains(&cc));
+        }
+    }
+    // Sweep: per-component parity; inside while any component is entered an odd number of times.
+    let mut k = 0;
+    let mut open = 0usize;
+    for ja in 0..dims[a] {
+        let x = origin[a] + ja as f64 * h;
+        while k < xs.len() && xs[k].0 < x {
+            let cc = xs[k].1 as usize;
+            odd[cc] ^= true;
+            if odd[cc] {
+                open += 1;
+            } else {
+                open -= 1;
+            }
+            k += 1;
+        }
+        if spoilt.iter().any(|&(l, u)| x >= l && x <= u) {
+            continue;
+        }
+        let idx = ja * stride[a] + jb * stride[b] + jc * stride[c];
+        valid_votes[idx] += 1;
+        if open > 0 {
+            inside_votes[idx] += 1;
+        }
+    }
+    for &(_, cc) in xs.iter() {
+        odd[cc as usize] = false;
+    }
+}
+
+/// Several pieces: a triangle with the union's inside one cell away on both sides is inside another piece, not
+/// on the union's surface.
+fn internal_triangles(grid: &Grid, tris: &[[V3; 3]], ncomp: usize, inside: &[bool]) -> Vec<bool> {
+    let (origin, h, dims) = (grid.origin, grid.h, grid.dims);
+    let inside_at = |p: &V3| -> bool {
+        let u = (p - origin) / h;
+        let g = [0, 1, 2].map(|a| u[a].round());
+        if (0..3).any(|a| !(g[a] >= 0.0 && g[a] < dims[a] as f64)) {
+            return false;
+        }
+        inside[g[0] as usize + dims[0] * (g[1] as usize + dims[1] * g[2] as usize)]
+    };
+    tris.iter()
+        .map(|t| {
+            if ncomp == 1 {
+                return false;
+            }
+            let nrm = (t[1] - t[0]).cross(&(t[2] - t[0]));
+            let l = nrm.norm();
+            if l <= 0.0 || !l.is_finite() {
+                return false;
+            }
+            let c = (t[0] + t[1] + t[2]) / 3.0;
+            let off = nrm * (h / l);
+            inside_at(&(c + off)) && inside_at(&(c - off))
+        })
+        .collect()
+}
+
+/// Exact distances in a narrow band (every grid point within 1.5 h of a triangle's bounding box): per grid
+/// point, the distance to its closest triangle and that triangle (`u32::MAX` outside the band).
+fn narrow_band(grid: &Grid, tris: &[[V3; 3]], internal: &[bool]) -> (Vec<f64>, Vec<u32>) {
+    let (origin, h, dims, total) = (grid.origin, grid.h, grid.dims, grid.total());
+    let mut best = vec![f64::INFINITY; total];
+    let mut closest = vec![u32::MAX; total];
+    let pad = 1.5 * h;
+    for (ti, t) in tris.iter().enumerate() {
+        if internal[ti] {
+            continue;
+        }
+        let tlo = t[0].inf(&t[1]).inf(&t[2]);
+        let thi = t[0].sup(&t[1]).sup(&t[2]);
+        let r: [(usize, usize); 3] = [0, 1, 2].map(|a| {
+            let a0 = ((tlo[a] - pad - origin[a]) / h).ceil().max(0.0) as usize;
+            let a1 = (((thi[a] + pad - origin[a]) / h).floor().max(0.0) as usize).min(dims[a] - 1);
+            (a0, a1)
+        });
+        for l in r[2].0..=r[2].1 {
+            for j in r[1].0..=r[1].1 {
+                for i in r[0].0..=r[0].1 {
+                    let p = origin + V3::new(i as f64, j as f64, l as f64) * h;
+                    let q = closest_point_triangle(&p, &t[0], &t[1], &t[2]);
+                    let d = (q - p).norm();
+                    let id = i + dims[0] * (j + dims[1] * l);
+                    if d < best[id] {
+                        best[id] = d;
+                        closest[id] = ti as u32;
+                    }
+                }
+            }
+        }
+    }
+    (best, closest)
+}
+
+/// Closest-triangle propagation into the interior in order of increasing distance: each interior point takes
+/// the best of its neighbours' closest triangles.
+fn propagate_inward(
+    grid: &Grid,
+    tris: &[[V3; 3]],
+    inside: &[bool],
+    best: &mut [f64],
+    closest: &mut [u32],
+) {
+    let (origin, h, dims, total) = (grid.origin, grid.h, grid.dims, grid.total());
+    let mut heap: BinaryHeap<Entry> = (0..total)
+        .filter(|&id| closest[id] != u32::MAX)
+        .map(|id| Entry(best[id], id))
+        .collect();
+    let mut done = vec![false; total];
+    while let Some(Entry(d, id)) = heap.pop() {
+        if done[id] || d > best[id] {
+            continue;
+        }
+        done[id] = true;
+        let t = &tris[closest[id] as usize];
+        let (i, j, l) = (
+            id % dims[0],
+            (id / dims[0]) % dims[1],
+            id / (dims[0] * dims[1]),
+        );
+        let mut visit = |ni: usize, nj: usize, nl: usize| {
+            let nid = ni + dims[0] * (nj + dims[1] * nl);
+            if done[nid] || !inside[nid] {
+                return;
+            }
+            let p = origin + V3::new(ni as f64, nj as f64, nl as f64) * h;
+            let q = closest_point_triangle(&p, &t[0], &t[1], &t[2]);
+            let nd = (q - p).norm();
+            if nd < best[nid] {
+                best[nid] = nd;
+                closest[nid] = closest[id];
+                heap.push(Entry(nd, nid));
+            }
+        };
+        if i > 0 {
+            visit(i - 1, j, l);
+        }
+        if i + 1 < dims[0] {
+            visit(i + 1, j, l);
+        }
+        if j > 0 {
+            visit(i, j - 1, l);
+        }
+        if j + 1 < dims[1] {
+            visit(i, j + 1, l);
+        }
+        if l > 0 {
+            visit(i, j, l - 1);
+        }
+        if l + 1 < dims[2] {
+            visit(i, j, l + 1);
+        }
+    }
+}
+
+/// The signed depth, positive inside: an inside point the propagation did not reach is one cell deep, an
+/// outside point beyond the band −2 cells.
+fn signed_depth(grid: &Grid, inside: &[bool], best: &[f64]) -> Vec<f64> {
+    let h = grid.h;
+    (0..grid.total())
+        .map(|id| {
+            if inside[id] {
+                if best[id].is_finite() {
+                    best[id]
+                } else {
+                    h
+                }
+            } else if best[id].is_finite() {
+                -best[id]
+            } else {
+                -2.0 * h
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

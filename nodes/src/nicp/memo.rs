@@ -66,25 +66,7 @@ pub fn track_memo(
     put: &dyn Fn(&Digest, &[u8]),
     on_frame: &mut dyn FnMut(usize, usize) -> Result<(), NodeError>,
 ) -> Result<(Trajectory, MemoReport), NodeError> {
-    validate_inputs(mesh, graph)?;
-    if clouds.frames.is_empty() {
-        return Err(NodeError::invalid("no point-cloud frames"));
-    }
-    for (t, c) in clouds.frames.iter().enumerate() {
-        validate_cloud(t, c)?;
-    }
-    let check = |name: &str, v: f64| {
-        if v.is_finite() {
-            Ok(())
-        } else {
-            Err(NodeError::invalid(format!("param `{name}` is not finite")))
-        }
-    };
-    check("w_point", p.w_point)?;
-    check("w_plane", p.w_plane)?;
-    check("w_arap", p.w_arap)?;
-    check("max_distance", p.max_distance)?;
-    check("huber", p.huber)?;
+    validate_tracking(mesh, graph, clouds, p)?;
     let camera_center = clouds.camera.as_ref().map(|c| {
         V3::new(
             c.cam_to_world[(0, 3)],
@@ -92,6 +74,13 @@ pub fn track_memo(
             c.cam_to_world[(2, 3)],
         )
     });
+    let seq = Sequence {
+        mesh,
+        graph,
+        clouds,
+        p,
+        camera_center,
+    };
     let nn = graph.nodes.len();
     let mut base = KeyHasher::new();
     base.str("t4d/NICP").u64(NODE_VERSION as u64);
@@ -128,40 +117,7 @@ pub fn track_memo(
                 r
             }
             None => {
-                if problem.is_none() {
-                    let mut pr = Problem::new(mesh, graph, p.samples)?;
-                    let t0 = Target::new(&clouds.frames[0], camera_center, 0, 0.0)?;
-                    pr.orient_normals(&t0, p.max_distance);
-                    problem = Some(pr);
-                }
-                let pr = problem
-                    .as_ref()
-                    .ok_or_else(|| NodeError::Other("setup failed".into()))?;
-                let mut target = Target::new(cloud, camera_center, t, p.normal_search)?;
-                if p.w_free_space > 0.0
-                    || p.occlusion_gate
-                    || (p.island_visibility && p.w_island_body > 0.0)
-                {
-                    target = target.with_view(cloud, clouds.camera.as_ref());
-                }
-                let rec = if t == 0 {
-                    // Frame 0 is the source frame: identity transforms, stats against its cloud.
-                    let x = NodeTransforms::identity(nn);
-                    let stats = pr.frame_stats(&target, &x, p, 0, true);
-                    FrameRecord {
-                        transforms: x,
-                        stats,
-                    }
-                } else {
-                    let (x, stats) = match (&prev2, p.predict) {
-                        (Some(p2), true) => pr.register_frame(&target, &extrapolate(p2, &prev)?, p),
-                        _ => pr.register_frame_rescued(&target, &prev, prev2.as_ref(), p)?,
-                    };
-                    FrameRecord {
-                        transforms: x,
-                        stats,
-                    }
-                };
+                let rec = seq.register(&mut problem, t, &prev, prev2.as_ref())?;
                 if let Ok(b) = bincode::serialize(&rec) {
                     put(&key, &b);
                 }
@@ -175,7 +131,101 @@ pub fn track_memo(
         traj.node_rotations.push(rec.transforms.rotations);
         traj.node_translations.push(rec.transforms.translations);
     }
-    // Vertex positions (Eq. 2) for every frame.
+    traj.positions = deform_frames(mesh, graph, &traj);
+    Ok((traj, report))
+}
+
+/// Check the inputs of [`track_memo`]: the mesh and graph, every frame's cloud, the finite params.
+fn validate_tracking(
+    mesh: &Mesh,
+    graph: &DeformGraph,
+    clouds: &PointClouds,
+    p: &NicpParams,
+) -> Result<(), NodeError> {
+    validate_inputs(mesh, graph)?;
+    if clouds.frames.is_empty() {
+        return Err(NodeError::invalid("no point-cloud frames"));
+    }
+    for (t, c) in clouds.frames.iter().enumerate() {
+        validate_cloud(t, c)?;
+    }
+    let check = |name: &str, v: f64| {
+        if v.is_finite() {
+            Ok(())
+        } else {
+            Err(NodeError::invalid(format!("param `{name}` is not finite")))
+        }
+    };
+    check("w_point", p.w_point)?;
+    check("w_plane", p.w_plane)?;
+    check("w_arap", p.w_arap)?;
+    check("max_distance", p.max_distance)?;
+    check("huber", p.huber)?;
+    Ok(())
+}
+
+/// What a tracked sequence is: the source mesh and graph, the clouds, the params and the camera's centre.
+struct Sequence<'a> {
+    mesh: &'a Mesh,
+    graph: &'a DeformGraph,
+    clouds: &'a PointClouds,
+    p: &'a NicpParams,
+    camera_center: Option<V3>,
+}
+
+impl<'a> Sequence<'a> {
+    /// Register frame `t` (not in the memo), from the previous frames' transforms. The [`Problem`] is set up
+    /// on the first frame registered.
+    fn register(
+        &self,
+        problem: &mut Option<Problem<'a>>,
+        t: usize,
+        prev: &NodeTransforms,
+        prev2: Option<&NodeTransforms>,
+    ) -> Result<FrameRecord, NodeError> {
+        let (clouds, p, camera_center) = (self.clouds, self.p, self.camera_center);
+        let nn = self.graph.nodes.len();
+        let cloud = &clouds.frames[t];
+        if problem.is_none() {
+            let mut pr = Problem::new(self.mesh, self.graph, p.samples)?;
+            let t0 = Target::new(&clouds.frames[0], camera_center, 0, 0.0)?;
+            pr.orient_normals(&t0, p.max_distance);
+            *problem = Some(pr);
+        }
+        let pr = problem
+            .as_ref()
+            .ok_or_else(|| NodeError::Other("setup failed".into()))?;
+        let mut target = Target::new(cloud, camera_center, t, p.normal_search)?;
+        if p.w_free_space > 0.0
+            || p.occlusion_gate
+            || (p.island_visibility && p.w_island_body > 0.0)
+        {
+            target = target.with_view(cloud, clouds.camera.as_ref());
+        }
+        let rec = if t == 0 {
+            // Frame 0 is the source frame: identity transforms, stats against its cloud.
+            let x = NodeTransforms::identity(nn);
+            let stats = pr.frame_stats(&target, &x, p, 0, true);
+            FrameRecord {
+                transforms: x,
+                stats,
+            }
+        } else {
+            let (x, stats) = match (prev2, p.predict) {
+                (Some(p2), true) => pr.register_frame(&target, &extrapolate(p2, prev)?, p),
+                _ => pr.register_frame_rescued(&target, prev, prev2, p)?,
+            };
+            FrameRecord {
+                transforms: x,
+                stats,
+            }
+        };
+        Ok(rec)
+    }
+}
+
+/// Vertex positions (Eq. 2) for every frame.
+fn deform_frames(mesh: &Mesh, graph: &DeformGraph, traj: &Trajectory) -> Vec<Vec<V3>> {
     let weights = &graph.vertex_weights;
     let deform_all = |t: usize| -> Vec<V3> {
         let (rs, ts) = (&traj.node_rotations[t], &traj.node_translations[t]);
@@ -192,8 +242,7 @@ pub fn track_memo(
             })
             .collect()
     };
-    traj.positions = (0..n_frames).map(deform_all).collect();
-    Ok((traj, report))
+    (0..traj.node_rotations.len()).map(deform_all).collect()
 }
 
 impl<'a> Problem<'a> {

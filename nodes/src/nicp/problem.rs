@@ -96,140 +96,13 @@ impl<'a> Problem<'a> {
         graph: &'a DeformGraph,
         n_samples: usize,
     ) -> Result<Self, NodeError> {
-        let n = mesh.positions.len();
         let nn = graph.nodes.len();
-        let rest_normals = if mesh.normals.len() == n && mesh.normals.iter().all(finite) {
-            mesh.normals.clone()
-        } else {
-            crate::geom::vertex_normals(mesh)
-        };
-        let mut ids: Vec<u32> = (0..n as u32).collect();
-        if n > n_samples.max(1) {
-            crate::deform_graph::shuffle(&mut ids, 0x6e69_6370);
-            ids.truncate(n_samples.max(1));
-            ids.sort_unstable();
-        }
-        // Block pattern: node pairs sharing a sample, plus graph edges.
-        let mut pairs: Vec<(u32, u32)> = (0..nn as u32).map(|k| (k, k)).collect();
-        for &v in &ids {
-            let w = &graph.vertex_weights[v as usize];
-            for a in 0..w.len() {
-                for b in a + 1..w.len() {
-                    let (x, y) = (w[a].0.min(w[b].0), w[a].0.max(w[b].0));
-                    pairs.push((x, y));
-                }
-            }
-        }
-        for (j, e) in graph.edges.iter().chain(&graph.links).enumerate() {
-            let j = j % nn;
-            for &(k, _) in e {
-                let (x, y) = ((j as u32).min(k), (j as u32).max(k));
-                pairs.push((x, y));
-            }
-        }
-        // Order by column, then row.
-        pairs.sort_unstable_by_key(|&(r, c)| (c, r));
-        pairs.dedup();
-        let mut col_block_start = vec![0usize; nn + 1];
-        for &(_, c) in &pairs {
-            col_block_start[c as usize + 1] += 1;
-        }
-        for i in 0..nn {
-            col_block_start[i + 1] += col_block_start[i];
-        }
-        let block_id = |r: u32, c: u32| -> u32 {
-            let (r, c) = (r.min(c), r.max(c));
-            let s = &pairs[col_block_start[c as usize]..col_block_start[c as usize + 1]];
-            let p = s.partition_point(|&(x, _)| x < r);
-            (col_block_start[c as usize] + p) as u32
-        };
-        let mut samples = Vec::with_capacity(ids.len());
-        let mut influences = Vec::new();
-        let mut sample_blocks = Vec::with_capacity(ids.len());
-        for &v in &ids {
-            let w = &graph.vertex_weights[v as usize];
-            let lo = influences.len();
-            influences.extend(w.iter().copied());
-            let mut b = Vec::with_capacity(w.len() * (w.len() + 1) / 2);
-            for x in 0..w.len() {
-                for y in x..w.len() {
-                    b.push(block_id(w[x].0, w[y].0));
-                }
-            }
-            sample_blocks.push(b);
-            samples.push(Sample {
-                vertex: v,
-                rest: mesh.positions[v as usize],
-                normal: rest_normals[v as usize],
-                lo,
-                hi: influences.len(),
-            });
-        }
-        // Components of the edges alone (the islands that the links join), with their node counts.
-        let (component, n_components) = {
-            let mut adj = vec![Vec::new(); nn];
-            for (j, e) in graph.edges.iter().enumerate() {
-                for &(k, _) in e {
-                    adj[j].push(k);
-                    adj[k as usize].push(j as u32);
-                }
-            }
-            crate::skeleton::graph_components(&adj)
-        };
-        let mut component_size = vec![0usize; n_components];
-        for &c in &component {
-            component_size[c as usize] += 1;
-        }
-        let smaller = |j: u32, k: u32| {
-            let (a, b) = (component[j as usize], component[k as usize]);
-            if (component_size[a as usize], a) <= (component_size[b as usize], b) {
-                a
-            } else {
-                b
-            }
-        };
-        // Σα over the edges only: the links leave the ARAP term of a connected graph as it is.
-        let alpha_sum: f64 = graph.edges.iter().flatten().map(|e| e.1).sum();
-        let mut edges = Vec::new();
-        if alpha_sum > 0.0 {
-            let lists = graph.edges.iter().map(|e| (e, false));
-            for (j, (e, link)) in lists
-                .chain(graph.links.iter().map(|e| (e, true)))
-                .enumerate()
-            {
-                for &(k, a) in e {
-                    let j = (j % nn) as u32;
-                    edges.push(Edge {
-                        j,
-                        k,
-                        c: a / alpha_sum,
-                        island: link.then(|| smaller(j, k)),
-                        d: graph.nodes[k as usize] - graph.nodes[j as usize],
-                        jj: block_id(j, j),
-                        kk: block_id(k, k),
-                        jk: block_id(j, k),
-                    });
-                }
-            }
-        }
-        // Scalar CSC pattern of the upper triangle.
-        let dim = 6 * nn;
-        let mut col_ptr = Vec::with_capacity(dim + 1);
-        let mut row_idx = Vec::new();
-        col_ptr.push(0usize);
-        for c in 0..nn {
-            for b in 0..6 {
-                for &(r, _) in &pairs[col_block_start[c]..col_block_start[c + 1]] {
-                    let r = r as usize;
-                    let rows = if r == c { b + 1 } else { 6 };
-                    for a in 0..rows {
-                        row_idx.push(6 * r + a);
-                    }
-                }
-                col_ptr.push(row_idx.len());
-            }
-        }
-        let symbolic = SymbolicSparseColMat::new_checked(dim, dim, col_ptr, None, row_idx);
+        let ids = sample_ids(mesh.positions.len(), n_samples);
+        let pattern = BlockPattern::new(graph, &ids);
+        let (samples, influences, sample_blocks) = gather_samples(mesh, graph, &ids, &pattern);
+        let (component, n_components) = edge_components(graph);
+        let edges = arap_edges(graph, &component, n_components, &pattern);
+        let symbolic = scalar_pattern(nn, &pattern);
         let llt_symbolic = factorize_symbolic_cholesky(
             symbolic.as_ref(),
             Side::Upper,
@@ -247,8 +120,8 @@ impl<'a> Problem<'a> {
             edges,
             component,
             n_components,
-            blocks: pairs,
-            col_block_start,
+            blocks: pattern.pairs,
+            col_block_start: pattern.col_block_start,
             symbolic,
             llt_symbolic,
             normal_sign: None,
@@ -300,4 +173,191 @@ impl<'a> Problem<'a> {
             })
             .collect()
     }
+}
+
+/// The sampled vertex ids: all of them, or `n_samples` of them by a fixed shuffle, in order.
+fn sample_ids(n: usize, n_samples: usize) -> Vec<u32> {
+    let mut ids: Vec<u32> = (0..n as u32).collect();
+    if n > n_samples.max(1) {
+        crate::deform_graph::shuffle(&mut ids, 0x6e69_6370);
+        ids.truncate(n_samples.max(1));
+        ids.sort_unstable();
+    }
+    ids
+}
+
+/// The block pattern of the normal equations: node pairs sharing a sample, plus graph edges; blocks (row,
+/// column), row ≤ column, ordered by column then row, and where each column's blocks start.
+struct BlockPattern {
+    pairs: Vec<(u32, u32)>,
+    col_block_start: Vec<usize>,
+}
+
+impl BlockPattern {
+    fn new(graph: &DeformGraph, ids: &[u32]) -> Self {
+        let nn = graph.nodes.len();
+        let mut pairs: Vec<(u32, u32)> = (0..nn as u32).map(|k| (k, k)).collect();
+        for &v in ids {
+            let w = &graph.vertex_weights[v as usize];
+            for a in 0..w.len() {
+                for b in a + 1..w.len() {
+                    let (x, y) = (w[a].0.min(w[b].0), w[a].0.max(w[b].0));
+                    pairs.push((x, y));
+                }
+            }
+        }
+        for (j, e) in graph.edges.iter().chain(&graph.links).enumerate() {
+            let j = j % nn;
+            for &(k, _) in e {
+                let (x, y) = ((j as u32).min(k), (j as u32).max(k));
+                pairs.push((x, y));
+            }
+        }
+        // Order by column, then row.
+        pairs.sort_unstable_by_key(|&(r, c)| (c, r));
+        pairs.dedup();
+        let mut col_block_start = vec![0usize; nn + 1];
+        for &(_, c) in &pairs {
+            col_block_start[c as usize + 1] += 1;
+        }
+        for i in 0..nn {
+            col_block_start[i + 1] += col_block_start[i];
+        }
+        BlockPattern {
+            pairs,
+            col_block_start,
+        }
+    }
+
+    /// The id of block (r, c) (either order).
+    fn block_id(&self, r: u32, c: u32) -> u32 {
+        let col_block_start = &self.col_block_start;
+        let (r, c) = (r.min(c), r.max(c));
+        let s = &self.pairs[col_block_start[c as usize]..col_block_start[c as usize + 1]];
+        let p = s.partition_point(|&(x, _)| x < r);
+        (col_block_start[c as usize] + p) as u32
+    }
+}
+
+/// The samples, their influences and, per sample, the block ids of its influence pairs.
+type Gathered = (Vec<Sample>, Vec<(u32, f64)>, Vec<Vec<u32>>);
+
+/// The samples with their influences and, per sample, the block ids of its influence pairs.
+fn gather_samples(
+    mesh: &Mesh,
+    graph: &DeformGraph,
+    ids: &[u32],
+    pattern: &BlockPattern,
+) -> Gathered {
+    let n = mesh.positions.len();
+    let rest_normals = if mesh.normals.len() == n && mesh.normals.iter().all(finite) {
+        mesh.normals.clone()
+    } else {
+        crate::geom::vertex_normals(mesh)
+    };
+    let mut samples = Vec::with_capacity(ids.len());
+    let mut influences = Vec::new();
+    let mut sample_blocks = Vec::with_capacity(ids.len());
+    for &v in ids {
+        let w = &graph.vertex_weights[v as usize];
+        let lo = influences.len();
+        influences.extend(w.iter().copied());
+        let mut b = Vec::with_capacity(w.len() * (w.len() + 1) / 2);
+        for x in 0..w.len() {
+            for y in x..w.len() {
+                b.push(pattern.block_id(w[x].0, w[y].0));
+            }
+        }
+        sample_blocks.push(b);
+        samples.push(Sample {
+            vertex: v,
+            rest: mesh.positions[v as usize],
+            normal: rest_normals[v as usize],
+            lo,
+            hi: influences.len(),
+        });
+    }
+    (samples, influences, sample_blocks)
+}
+
+/// Components of the edges alone (the islands that the links join), and their count.
+fn edge_components(graph: &DeformGraph) -> (Vec<u32>, usize) {
+    let nn = graph.nodes.len();
+    let mut adj = vec![Vec::new(); nn];
+    for (j, e) in graph.edges.iter().enumerate() {
+        for &(k, _) in e {
+            adj[j].push(k);
+            adj[k as usize].push(j as u32);
+        }
+    }
+    crate::skeleton::graph_components(&adj)
+}
+
+/// The ARAP edges and island links, each weight divided by Σα over the edges only (the links leave the ARAP
+/// term of a connected graph as it is); a link's island is the smaller of the components it joins.
+fn arap_edges(
+    graph: &DeformGraph,
+    component: &[u32],
+    n_components: usize,
+    pattern: &BlockPattern,
+) -> Vec<Edge> {
+    let nn = graph.nodes.len();
+    let mut component_size = vec![0usize; n_components];
+    for &c in component {
+        component_size[c as usize] += 1;
+    }
+    let smaller = |j: u32, k: u32| {
+        let (a, b) = (component[j as usize], component[k as usize]);
+        if (component_size[a as usize], a) <= (component_size[b as usize], b) {
+            a
+        } else {
+            b
+        }
+    };
+    let alpha_sum: f64 = graph.edges.iter().flatten().map(|e| e.1).sum();
+    let mut edges = Vec::new();
+    if alpha_sum > 0.0 {
+        let lists = graph.edges.iter().map(|e| (e, false));
+        for (j, (e, link)) in lists
+            .chain(graph.links.iter().map(|e| (e, true)))
+            .enumerate()
+        {
+            for &(k, a) in e {
+                let j = (j % nn) as u32;
+                edges.push(Edge {
+                    j,
+                    k,
+                    c: a / alpha_sum,
+                    island: link.then(|| smaller(j, k)),
+                    d: graph.nodes[k as usize] - graph.nodes[j as usize],
+                    jj: pattern.block_id(j, j),
+                    kk: pattern.block_id(k, k),
+                    jk: pattern.block_id(j, k),
+                });
+            }
+        }
+    }
+    edges
+}
+
+/// Scalar CSC pattern of the upper triangle (6 unknowns per node).
+fn scalar_pattern(nn: usize, pattern: &BlockPattern) -> SymbolicSparseColMat<usize> {
+    let (pairs, col_block_start) = (&pattern.pairs, &pattern.col_block_start);
+    let dim = 6 * nn;
+    let mut col_ptr = Vec::with_capacity(dim + 1);
+    let mut row_idx = Vec::new();
+    col_ptr.push(0usize);
+    for c in 0..nn {
+        for b in 0..6 {
+            for &(r, _) in &pairs[col_block_start[c]..col_block_start[c + 1]] {
+                let r = r as usize;
+                let rows = if r == c { b + 1 } else { 6 };
+                for a in 0..rows {
+                    row_idx.push(6 * r + a);
+                }
+            }
+            col_ptr.push(row_idx.len());
+        }
+    }
+    SymbolicSparseColMat::new_checked(dim, dim, col_ptr, None, row_idx)
 }

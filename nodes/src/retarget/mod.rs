@@ -146,181 +146,50 @@ pub fn retarget(
     skel: &MotionSkeleton,
     opts: &RetargetOptions,
 ) -> Result<Animation, NodeError> {
+    // 1. Check the inputs.
     let use_bones = validate(rig, skel)? && opts.bone_twist;
-    let nf = skel.frames();
-    let nj = rig.joints.len();
     let rest = &skel.joint_positions[0];
-    let eps = 1e-9 * geom::bbox_diagonal(rest).max(1e-300);
     let order = geom::topological_joints(&rig.parents)
         .ok_or_else(|| NodeError::invalid("rig parents do not form a tree"))?;
 
+    // 2. Relate the frames.
     let align = match opts.frame {
         FrameAlign::Fit => fit_frame(rig, rest),
         FrameAlign::Identity => Quat::identity(),
     };
     let ratio = size_ratio(rig, rest);
-
-    // Source bone matching each rig joint: a→c, else the bone ending at c.
-    let find_bone = |a: usize, c: usize| -> Option<usize> {
-        if !use_bones {
-            return None;
-        }
-        let exact = skel
-            .bones
-            .iter()
-            .position(|b| b[0] as usize == a && b[1] as usize == c);
-        exact.or_else(|| skel.bones.iter().position(|b| b[1] as usize == c))
+    let cx = Transfer {
+        rig,
+        skel,
+        opts,
+        use_bones,
+        nf: skel.frames(),
+        nj: rig.joints.len(),
+        rest,
+        order,
+        align,
+        ratio,
     };
 
-    // Bone directions carried by the source bones (`rig_directions`): rig joint j's source-frame counterpart
-    // moved by its bone, its head's by the parent rig joint's bone.
-    let rig_bone = |j: usize| -> Option<usize> {
-        let c = rig.source_joint[j] as usize;
-        let a = rig.source_joint[rig.parents[j]? as usize] as usize;
-        find_bone(a, c)
-    };
-    let carried: Vec<Option<Vec<V3>>> = if use_bones && opts.rig_directions {
-        let counterpart: Vec<V3> = rig
-            .joints
-            .iter()
-            .map(|x| source_point(rig, rest, &align, ratio, x))
-            .collect();
-        let moved = |b: usize, t: usize, x: &V3| -> V3 {
-            let m = skel.bone_transforms[t][b] * skel.bone_transforms[0][b].inverse();
-            (m * nalgebra::Point3::from(*x)).coords
-        };
-        (0..nj)
-            .map(|j| {
-                let p = rig.parents[j]? as usize;
-                let b = rig_bone(j)?;
-                let bp = rig_bone(p).unwrap_or(b);
-                Some(
-                    (0..nf)
-                        .map(|t| moved(b, t, &counterpart[j]) - moved(bp, t, &counterpart[p]))
-                        .collect(),
-                )
-            })
-            .collect()
-    } else {
-        vec![None; nj]
-    };
-
-    // Global rotations per rig joint, in the source frame (None = follows parent).
-    let globals: Vec<Option<Vec<Quat>>> = (0..nj)
-        .into_par_iter()
-        .map(|j| {
-            let c = rig.source_joint[j] as usize;
-            match rig.parents[j] {
-                None => Some(root_globals(skel, c, use_bones)),
-                Some(_) if !is_embedded(rig, c) => None,
-                Some(p) => {
-                    let a = rig.source_joint[p as usize] as usize;
-                    bone_globals(
-                        skel,
-                        a,
-                        c,
-                        find_bone(a, c),
-                        eps,
-                        opts.joint_swing,
-                        carried[j].as_deref(),
-                    )
-                }
-            }
-        })
-        .collect();
-
-    // Into the target frame, resolve followers, then local rotations R_j = G_p⁻¹ G_j.
-    let a_inv = align.inverse();
-    let mut world: Vec<Vec<Quat>> = vec![Vec::new(); nj];
-    for &j in &order {
-        world[j] = match (&globals[j], rig.parents[j]) {
-            (Some(g), _) => g.iter().map(|q| align * q * a_inv).collect(),
-            (None, Some(p)) => world[p as usize].clone(),
-            (None, None) => vec![Quat::identity(); nf],
-        };
-    }
-    let mut local: Vec<Vec<Quat>> = (0..nf)
-        .map(|t| {
-            (0..nj)
-                .map(|j| match rig.parents[j] {
-                    None => world[j][t],
-                    Some(p) => world[p as usize][t].inverse() * world[j][t],
-                })
-                .collect()
-        })
-        .collect();
-
-    let root_src = order
-        .first()
-        .map(|&r| rig.source_joint[r] as usize)
-        .unwrap_or(0);
-    let root_bones: Vec<usize> = if use_bones && opts.root_from_bones {
-        (0..skel.bones.len())
-            .filter(|&b| skel.bones[b][0] as usize == root_src)
-            .collect()
-    } else {
-        Vec::new()
-    };
-    let mut root_translation: Vec<V3> = if root_bones.is_empty() {
-        (0..nf)
-            .map(|t| align * ((skel.joint_positions[t][root_src] - rest[root_src]) * ratio))
-            .collect()
-    } else {
-        // The rig root's counterpart in the source frame (inverse of the rest similarity fitted to the embedded
-        // joints), moved by the mean rigid motion of the root's bones.
-        let root_rig = order.first().copied().unwrap_or(0);
-        let p = source_point(rig, rest, &align, ratio, &rig.joints[root_rig]);
-        (0..nf)
-            .map(|t| {
-                let moved = root_bones
-                    .iter()
-                    .map(|&b| {
-                        let m = skel.bone_transforms[t][b] * skel.bone_transforms[0][b].inverse();
-                        (m * nalgebra::Point3::from(p)).coords
-                    })
-                    .sum::<V3>()
-                    / root_bones.len() as f64;
-                align * ((moved - p) * ratio)
-            })
-            .collect()
-    };
-
+    // 3. Global rotations in the source frame; 4. into the target frame, local rotations, root translation.
+    let globals = cx.global_rotations();
+    let mut local = cx.local_rotations(&globals);
+    let mut root_translation = cx.root_translation();
+    // 5. Mode `rigid`.
     let mut offsets: Vec<Vec<V3>> = Vec::new();
     if use_bones && opts.rigid {
-        let bone_of = |j: usize| -> Option<usize> {
-            let c = rig.source_joint[j] as usize;
-            match rig.parents[j] {
-                None => None,
-                Some(_) if !is_embedded(rig, c) => None,
-                Some(p) => find_bone(rig.source_joint[p as usize] as usize, c),
-            }
-        };
-        let bones: Vec<Option<usize>> = (0..nj).map(bone_of).collect();
-        let (l, o, r) = rigid_tracks(
-            rig,
-            skel,
-            &bones,
-            &order,
-            (&align, ratio),
-            (opts.rigid_blend, opts.rigid_tolerance),
-            &local,
-            &root_translation,
-        );
+        let (l, o, r) = cx.rigid_mode(&local, &root_translation);
         local = l;
         offsets = o;
         root_translation = r;
     }
+    // 6. Temporal smoothing; quaternion signs made continuous.
     smooth_tracks(&mut local, &mut root_translation, opts.smooth);
     smooth_vectors(&mut offsets, opts.smooth);
-    for j in 0..nj {
-        let mut track: Vec<Quat> = local.iter().map(|f| f[j]).collect();
-        make_continuous(&mut track);
-        for (t, q) in track.into_iter().enumerate() {
-            local[t][j] = q;
-        }
-    }
+    continuous_signs(&mut local, cx.nj);
 
-    let posed: Vec<(Vec<V3>, Vec<V3>)> = (0..nf)
+    // 7. Pose and skin every frame.
+    let posed: Vec<(Vec<V3>, Vec<V3>)> = (0..cx.nf)
         .into_par_iter()
         .map(|t| {
             let off = offsets.get(t).map_or(&[][..], Vec::as_slice);
@@ -337,6 +206,215 @@ pub fn retarget(
         joint_positions,
         vertices,
     })
+}
+
+/// What one [`retarget`] call relates: the rig, the source motion, the options, and the frames' relation
+/// (step 2).
+struct Transfer<'a> {
+    rig: &'a Rig,
+    skel: &'a MotionSkeleton,
+    opts: &'a RetargetOptions,
+    /// The bone transforms are used (present and `bone_twist`).
+    use_bones: bool,
+    nf: usize,
+    nj: usize,
+    /// The source rest pose (frame 0).
+    rest: &'a [V3],
+    /// Rig joints, parents first.
+    order: Vec<usize>,
+    /// The source→target rotation `A` and the size ratio `k`.
+    align: Quat,
+    ratio: f64,
+}
+
+impl Transfer<'_> {
+    /// Source bone matching each rig joint: a→c, else the bone ending at c.
+    fn find_bone(&self, a: usize, c: usize) -> Option<usize> {
+        if !self.use_bones {
+            return None;
+        }
+        let skel = self.skel;
+        let exact = skel
+            .bones
+            .iter()
+            .position(|b| b[0] as usize == a && b[1] as usize == c);
+        exact.or_else(|| skel.bones.iter().position(|b| b[1] as usize == c))
+    }
+
+    /// The source bone of rig joint j's bone (parent → j).
+    fn rig_bone(&self, j: usize) -> Option<usize> {
+        let rig = self.rig;
+        let c = rig.source_joint[j] as usize;
+        let a = rig.source_joint[rig.parents[j]? as usize] as usize;
+        self.find_bone(a, c)
+    }
+
+    /// Bone directions carried by the source bones (`rig_directions`): rig joint j's source-frame counterpart
+    /// moved by its bone, its head's by the parent rig joint's bone.
+    fn carried_directions(&self) -> Vec<Option<Vec<V3>>> {
+        let (rig, skel, rest, nj, nf) = (self.rig, self.skel, self.rest, self.nj, self.nf);
+        if !(self.use_bones && self.opts.rig_directions) {
+            return vec![None; nj];
+        }
+        let counterpart: Vec<V3> = rig
+            .joints
+            .iter()
+            .map(|x| source_point(rig, rest, &self.align, self.ratio, x))
+            .collect();
+        let moved = |b: usize, t: usize, x: &V3| -> V3 {
+            let m = skel.bone_transforms[t][b] * skel.bone_transforms[0][b].inverse();
+            (m * nalgebra::Point3::from(*x)).coords
+        };
+        (0..nj)
+            .map(|j| {
+                let p = rig.parents[j]? as usize;
+                let b = self.rig_bone(j)?;
+                let bp = self.rig_bone(p).unwrap_or(b);
+                Some(
+                    (0..nf)
+                        .map(|t| moved(b, t, &counterpart[j]) - moved(bp, t, &counterpart[p]))
+                        .collect(),
+                )
+            })
+            .collect()
+    }
+
+    /// Step 3: global rotations per rig joint, in the source frame (None = follows parent), Eq. 5.
+    fn global_rotations(&self) -> Vec<Option<Vec<Quat>>> {
+        let (rig, skel) = (self.rig, self.skel);
+        let eps = 1e-9 * geom::bbox_diagonal(self.rest).max(1e-300);
+        let carried = self.carried_directions();
+        (0..self.nj)
+            .into_par_iter()
+            .map(|j| {
+                let c = rig.source_joint[j] as usize;
+                match rig.parents[j] {
+                    None => Some(root_globals(skel, c, self.use_bones)),
+                    Some(_) if !is_embedded(rig, c) => None,
+                    Some(p) => {
+                        let a = rig.source_joint[p as usize] as usize;
+                        bone_globals(
+                            skel,
+                            a,
+                            c,
+                            self.find_bone(a, c),
+                            eps,
+                            self.opts.joint_swing,
+                            carried[j].as_deref(),
+                        )
+                    }
+                }
+            })
+            .collect()
+    }
+
+    /// Step 4: into the target frame, resolve followers, then local rotations R_j = G_p⁻¹ G_j (per frame, per joint).
+    fn local_rotations(&self, globals: &[Option<Vec<Quat>>]) -> Vec<Vec<Quat>> {
+        let (rig, nj, nf, align) = (self.rig, self.nj, self.nf, self.align);
+        let a_inv = align.inverse();
+        let mut world: Vec<Vec<Quat>> = vec![Vec::new(); nj];
+        for &j in &self.order {
+            world[j] = match (&globals[j], rig.parents[j]) {
+                (Some(g), _) => g.iter().map(|q| align * q * a_inv).collect(),
+                (None, Some(p)) => world[p as usize].clone(),
+                (None, None) => vec![Quat::identity(); nf],
+            };
+        }
+        (0..nf)
+            .map(|t| {
+                (0..nj)
+                    .map(|j| match rig.parents[j] {
+                        None => world[j][t],
+                        Some(p) => world[p as usize][t].inverse() * world[j][t],
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Step 4: the root translation per frame (`root_motion`).
+    fn root_translation(&self) -> Vec<V3> {
+        let (rig, skel, rest, nf, align, ratio) = (
+            self.rig, self.skel, self.rest, self.nf, self.align, self.ratio,
+        );
+        let order = &self.order;
+        let root_src = order
+            .first()
+            .map(|&r| rig.source_joint[r] as usize)
+            .unwrap_or(0);
+        let root_bones: Vec<usize> = if self.use_bones && self.opts.root_from_bones {
+            (0..skel.bones.len())
+                .filter(|&b| skel.bones[b][0] as usize == root_src)
+                .collect()
+        } else {
+            Vec::new()
+        };
+        if root_bones.is_empty() {
+            (0..nf)
+                .map(|t| align * ((skel.joint_positions[t][root_src] - rest[root_src]) * ratio))
+                .collect()
+        } else {
+            // The rig root's counterpart in the source frame (inverse of the rest similarity fitted to the
+            // embedded joints), moved by the mean rigid motion of the root's bones.
+            let root_rig = order.first().copied().unwrap_or(0);
+            let p = source_point(rig, rest, &align, ratio, &rig.joints[root_rig]);
+            (0..nf)
+                .map(|t| {
+                    let moved = root_bones
+                        .iter()
+                        .map(|&b| {
+                            let m =
+                                skel.bone_transforms[t][b] * skel.bone_transforms[0][b].inverse();
+                            (m * nalgebra::Point3::from(p)).coords
+                        })
+                        .sum::<V3>()
+                        / root_bones.len() as f64;
+                    align * ((moved - p) * ratio)
+                })
+                .collect()
+        }
+    }
+
+    /// Step 5, mode `rigid`: every bone moved by its source bone's rigid motion; returns the local rotations, the
+    /// joint offsets and the root translation.
+    #[allow(clippy::type_complexity)]
+    fn rigid_mode(
+        &self,
+        local: &[Vec<Quat>],
+        root_translation: &[V3],
+    ) -> (Vec<Vec<Quat>>, Vec<Vec<V3>>, Vec<V3>) {
+        let rig = self.rig;
+        let bone_of = |j: usize| -> Option<usize> {
+            let c = rig.source_joint[j] as usize;
+            match rig.parents[j] {
+                None => None,
+                Some(_) if !is_embedded(rig, c) => None,
+                Some(p) => self.find_bone(rig.source_joint[p as usize] as usize, c),
+            }
+        };
+        let bones: Vec<Option<usize>> = (0..self.nj).map(bone_of).collect();
+        rigid_tracks(
+            rig,
+            self.skel,
+            &bones,
+            &self.order,
+            (&self.align, self.ratio),
+            (self.opts.rigid_blend, self.opts.rigid_tolerance),
+            local,
+            root_translation,
+        )
+    }
+}
+
+/// Step 6: quaternion signs made continuous over time, per joint (`q(t)·q(t−1) ≥ 0`).
+fn continuous_signs(local: &mut [Vec<Quat>], nj: usize) {
+    for j in 0..nj {
+        let mut track: Vec<Quat> = local.iter().map(|f| f[j]).collect();
+        make_continuous(&mut track);
+        for (t, q) in track.into_iter().enumerate() {
+            local[t][j] = q;
+        }
+    }
 }
 
 t4d_runtime::params! {

@@ -1,20 +1,5 @@
-//! glTF 2.0 binary (`.glb`) of a rigged, animated mesh, in the bone convention documented on
-//! [`Rig`](crate::types::Rig).
-//!
-//! Layout of the document:
-//! - node 0: the mesh (skinned, untransformed, a scene root as the spec recommends for skinned meshes);
-//! - node 1: `Armature`, an identity-transform parent of the root joint(s) and the skin's `skeleton`; it is also
-//!   the skin's last joint when some vertex has no weights (such vertices stay put, like in
-//!   [`pose_rig`](crate::geom::pose_rig));
-//! - node 2 + j: rig joint `j` (`joint_<j>`), at `head(j)`: translation `head(j) − head(p)` (the root: `head(root)`),
-//!   rest rotation identity, inverse bind matrix `T(−head(j))`.
-//!
-//! One animation `capture`: per joint a LINEAR rotation channel `R_j(t)`, per root a LINEAR translation channel
-//! `head(root) + root_translation[t]`, and, when the animation moves joints (`joint_offsets`, Retarget's
-//! `rigid` mode), per such non-root joint a LINEAR translation channel `head(j) − head(p) + joint_offsets[t][j]`;
-//! keyframes at `t / fps`. Evaluated the glTF way
-//! (`Σ_j w_j · G_j(t) · IBM_j · v`), frame t reproduces the convention's LBS exactly (up to f32 rounding):
-//! `G_j(t) = W_j(t)` and `IBM_j = T(−head(j))`.
+//! The binary chunk of the glb: buffer views and accessors of the mesh (skinned by the vertex influences), of
+//! the skin and of the animation `capture`.
 
 use std::collections::BTreeMap;
 
@@ -22,20 +7,22 @@ use gltf_json as json;
 use json::accessor::{ComponentType as C, Type as Ty};
 use json::buffer::Target;
 use json::validation::{Checked::Valid, USize64};
+
 use t4d_runtime::NodeError;
 
-use crate::geom::{rig_head, topological_joints, vertex_normals};
+use super::{armature, joint_node};
+use crate::geom::vertex_normals;
 use crate::types::{Animation, Quat, V3};
 
 /// Collects the binary chunk: buffer views (4-byte aligned) and accessors.
-struct Bin {
-    data: Vec<u8>,
-    views: Vec<json::buffer::View>,
-    accessors: Vec<json::Accessor>,
+pub(super) struct Bin {
+    pub(super) data: Vec<u8>,
+    pub(super) views: Vec<json::buffer::View>,
+    pub(super) accessors: Vec<json::Accessor>,
 }
 
 impl Bin {
-    fn view(
+    pub(super) fn view(
         &mut self,
         bytes: &[u8],
         target: Option<json::buffer::Target>,
@@ -59,7 +46,7 @@ impl Bin {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn accessor(
+    pub(super) fn accessor(
         &mut self,
         bytes: &[u8],
         target: Option<json::buffer::Target>,
@@ -92,15 +79,15 @@ impl Bin {
     }
 }
 
-fn f32_bytes(v: impl IntoIterator<Item = f32>) -> Vec<u8> {
+pub(super) fn f32_bytes(v: impl IntoIterator<Item = f32>) -> Vec<u8> {
     v.into_iter().flat_map(f32::to_le_bytes).collect()
 }
 
-fn v3f(v: &V3) -> [f32; 3] {
+pub(super) fn v3f(v: &V3) -> [f32; 3] {
     [v.x as f32, v.y as f32, v.z as f32]
 }
 
-fn min_max3(points: impl Iterator<Item = [f32; 3]>) -> (Vec<f32>, Vec<f32>) {
+pub(super) fn min_max3(points: impl Iterator<Item = [f32; 3]>) -> (Vec<f32>, Vec<f32>) {
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
     for p in points {
@@ -110,116 +97,12 @@ fn min_max3(points: impl Iterator<Item = [f32; 3]>) -> (Vec<f32>, Vec<f32>) {
     (lo.to_vec(), hi.to_vec())
 }
 
-/// Check an [`Animation`] for what the exporters need: sizes, finiteness, a joint forest, weights in range.
-pub fn validate_animation(anim: &Animation) -> Result<(), NodeError> {
-    let rig = &anim.rig;
-    let n = rig.joints.len();
-    let nv = rig.mesh.positions.len();
-    let bad = |m: String| Err(NodeError::invalid(format!("animation {m}")));
-    if n == 0 {
-        return bad("has a rig with no joints".into());
-    }
-    if rig.parents.len() != n {
-        return bad(format!(
-            "rig has {} parents for {n} joints",
-            rig.parents.len()
-        ));
-    }
-    if topological_joints(&rig.parents).is_none() {
-        return bad("rig parents do not form a tree (cycle or index out of range)".into());
-    }
-    if rig.joints.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
-        return bad("rig has non-finite joint positions".into());
-    }
-    if rig
-        .mesh
-        .positions
-        .iter()
-        .any(|p| !p.iter().all(|c| c.is_finite()))
-    {
-        return bad("rig mesh has non-finite vertex positions".into());
-    }
-    if let Some(t) = rig
-        .mesh
-        .triangles
-        .iter()
-        .find(|t| t.iter().any(|&i| i as usize >= nv))
-    {
-        return bad(format!(
-            "rig mesh triangle {t:?} indexes past {nv} vertices"
-        ));
-    }
-    if !rig.weights.is_empty() && rig.weights.len() != nv {
-        return bad(format!(
-            "rig has weights for {} vertices, mesh has {nv}",
-            rig.weights.len()
-        ));
-    }
-    for (v, ws) in rig.weights.iter().enumerate() {
-        for &(j, w) in ws {
-            if j as usize >= n || !w.is_finite() || w < 0.0 {
-                return bad(format!("rig weight ({j}, {w}) of vertex {v} is invalid"));
-            }
-        }
-    }
-    let frames = anim.local_rotations.len();
-    if let Some((t, r)) = anim
-        .local_rotations
-        .iter()
-        .enumerate()
-        .find(|(_, r)| r.len() != n)
-    {
-        return bad(format!(
-            "frame {t} has {} rotations for {n} joints",
-            r.len()
-        ));
-    }
-    if anim
-        .local_rotations
-        .iter()
-        .flatten()
-        .any(|q| !q.coords.iter().all(|c| c.is_finite()))
-    {
-        return bad("has non-finite rotations".into());
-    }
-    if !anim.root_translation.is_empty() && anim.root_translation.len() != frames {
-        return bad(format!(
-            "has {} root translations for {frames} frames",
-            anim.root_translation.len()
-        ));
-    }
-    if anim
-        .root_translation
-        .iter()
-        .any(|p| !p.iter().all(|c| c.is_finite()))
-    {
-        return bad("has non-finite root translations".into());
-    }
-    if !anim.joint_offsets.is_empty()
-        && (anim.joint_offsets.len() != frames || anim.joint_offsets.iter().any(|o| o.len() != n))
-    {
-        return bad(format!(
-            "has {} frames of joint offsets for {frames} frames of {n} joints",
-            anim.joint_offsets.len()
-        ));
-    }
-    if anim
-        .joint_offsets
-        .iter()
-        .flatten()
-        .any(|p| !p.iter().all(|c| c.is_finite()))
-    {
-        return bad("has non-finite joint offsets".into());
-    }
-    if frames > 0 && !(anim.fps.is_finite() && anim.fps > 0.0) {
-        return bad(format!("has an invalid frame rate {}", anim.fps));
-    }
-    Ok(())
-}
-
 /// Per vertex: up to 4 (joint, weight) pairs, weights normalised in f32 so that they sum to 1 there.
 /// Vertices with no weights get the static joint `static_joint` (returned flag says whether it is used).
-fn vertex_influences(anim: &Animation, static_joint: u32) -> (Vec<[(u32, f32); 4]>, bool) {
+pub(super) fn vertex_influences(
+    anim: &Animation,
+    static_joint: u32,
+) -> (Vec<[(u32, f32); 4]>, bool) {
     let nv = anim.rig.mesh.positions.len();
     let mut used_static = false;
     let out = (0..nv)
@@ -251,110 +134,15 @@ fn vertex_influences(anim: &Animation, static_joint: u32) -> (Vec<[(u32, f32); 4
     (out, used_static)
 }
 
-/// The glb bytes of an animated rig (see the module doc for the layout).
-pub fn glb_bytes(anim: &Animation) -> Result<Vec<u8>, NodeError> {
-    validate_animation(anim)?;
-    let rig = &anim.rig;
-    let n = rig.joints.len();
-    let nv = rig.mesh.positions.len();
-    let heads: Vec<V3> = (0..n)
-        .map(|j| rig_head(&rig.joints, &rig.parents, j))
-        .collect();
-    let mut bin = Bin {
-        data: Vec::new(),
-        views: Vec::new(),
-        accessors: Vec::new(),
-    };
-    let static_joint = n as u32; // the armature node, used only when some vertex has no weights
-    let (infl, used_static) = vertex_influences(anim, static_joint);
-    let (attributes, indices) = mesh_accessors(&mut bin, anim, &infl, used_static)?;
-    let (ibm_acc, skin_joints) = skin_accessor(&mut bin, &heads, used_static);
-    let nodes = scene_nodes(anim, &heads);
-    let animations = animation_accessors(&mut bin, anim, &heads)?;
-
-    while bin.data.len() & 3 != 0 {
-        bin.data.push(0);
-    }
-    let root = json::Root {
-        accessors: bin.accessors,
-        animations,
-        asset: json::Asset {
-            generator: Some("t4d Export".into()),
-            ..Default::default()
-        },
-        buffers: vec![json::Buffer {
-            byte_length: USize64::from(bin.data.len()),
-            name: None,
-            uri: None,
-            extensions: None,
-            extras: Default::default(),
-        }],
-        buffer_views: bin.views,
-        meshes: if nv > 0 {
-            vec![json::Mesh {
-                extensions: None,
-                extras: Default::default(),
-                name: Some("mesh".into()),
-                primitives: vec![json::mesh::Primitive {
-                    attributes,
-                    extensions: None,
-                    extras: Default::default(),
-                    indices,
-                    material: None,
-                    mode: Valid(json::mesh::Mode::Triangles),
-                    targets: None,
-                }],
-                weights: None,
-            }]
-        } else {
-            vec![]
-        },
-        nodes,
-        scene: Some(json::Index::new(0)),
-        scenes: vec![json::Scene {
-            extensions: None,
-            extras: Default::default(),
-            name: Some("scene".into()),
-            nodes: vec![json::Index::new(0), armature()],
-        }],
-        skins: if nv > 0 {
-            vec![json::Skin {
-                extensions: None,
-                extras: Default::default(),
-                inverse_bind_matrices: Some(ibm_acc),
-                joints: skin_joints,
-                name: Some("rig".into()),
-                skeleton: Some(armature()),
-            }]
-        } else {
-            vec![]
-        },
-        ..Default::default()
-    };
-    let json_bytes = json::serialize::to_vec(&root)
-        .map_err(|e| NodeError::Other(format!("glTF JSON serialisation failed: {e}")))?;
-    Ok(glb_container(&json_bytes, &bin.data))
-}
-
-/// Node 1 of the layout: the armature.
-fn armature() -> json::Index<json::Node> {
-    json::Index::<json::Node>::new(1)
-}
-
-/// Node of rig joint `j` (node 2 + j of the layout).
-fn joint_node(j: usize) -> json::Index<json::Node> {
-    json::Index::<json::Node>::new(2 + j as u32)
-}
-
 /// The mesh of the layout: the accessors of its attributes (POSITION, NORMAL, JOINTS_0, WEIGHTS_0) and of its
 /// indices, none when the rig has no vertices.
-type MeshAccessors = (
+pub(super) type MeshAccessors = (
     BTreeMap<json::validation::Checked<json::mesh::Semantic>, json::Index<json::Accessor>>,
     Option<json::Index<json::Accessor>>,
 );
 
 /// The mesh's accessors (see [`MeshAccessors`]), skinned by the vertex influences `infl`.
-fn mesh_accessors(
+pub(super) fn mesh_accessors(
     bin: &mut Bin,
     anim: &Animation,
     infl: &[[(u32, f32); 4]],
@@ -436,7 +224,7 @@ fn mesh_accessors(
 
 /// The NORMAL attribute: the mesh's normals (or its vertex normals) normalised in f32, `(0, 1, 0)` where that
 /// is not possible.
-fn unit_normals(anim: &Animation) -> Vec<f32> {
+pub(super) fn unit_normals(anim: &Animation) -> Vec<f32> {
     let rig = &anim.rig;
     let normals = if rig.mesh.normals.len() == rig.mesh.positions.len() {
         rig.mesh.normals.clone()
@@ -458,7 +246,7 @@ fn unit_normals(anim: &Animation) -> Vec<f32> {
 }
 
 /// The JOINTS_0 attribute for a skin of `skin_joints` joints: u8 indices up to 256 joints, u16 up to 65536.
-fn joint_index_bytes(
+pub(super) fn joint_index_bytes(
     infl: &[[(u32, f32); 4]],
     skin_joints: usize,
 ) -> Result<(Vec<u8>, C), NodeError> {
@@ -484,7 +272,7 @@ fn joint_index_bytes(
 
 /// The skin: its inverse bind matrices `T(−head(j))` (identity for the armature when it is the static joint)
 /// and its joint nodes.
-fn skin_accessor(
+pub(super) fn skin_accessor(
     bin: &mut Bin,
     heads: &[V3],
     used_static: bool,
@@ -530,52 +318,9 @@ fn skin_accessor(
     (ibm_acc, skin_joints)
 }
 
-/// The nodes of the layout: the mesh, the armature (parent of the roots) and one node per joint at its rest
-/// offset from its parent.
-fn scene_nodes(anim: &Animation, heads: &[V3]) -> Vec<json::Node> {
-    let rig = &anim.rig;
-    let n = heads.len();
-    let nv = rig.mesh.positions.len();
-    let mut children: Vec<Vec<json::Index<json::Node>>> = vec![Vec::new(); n];
-    let mut roots = Vec::new();
-    for (j, p) in rig.parents.iter().enumerate() {
-        match p {
-            Some(p) => children[*p as usize].push(joint_node(j)),
-            None => roots.push(joint_node(j)),
-        }
-    }
-    let mut nodes = vec![
-        json::Node {
-            mesh: (nv > 0).then(|| json::Index::new(0)),
-            skin: (nv > 0).then(|| json::Index::new(0)),
-            name: Some("mesh".into()),
-            ..Default::default()
-        },
-        json::Node {
-            children: Some(roots),
-            name: Some("Armature".into()),
-            ..Default::default()
-        },
-    ];
-    for j in 0..n {
-        let t = match rig.parents[j] {
-            Some(p) => heads[j] - heads[p as usize],
-            None => heads[j],
-        };
-        let ch = std::mem::take(&mut children[j]);
-        nodes.push(json::Node {
-            children: (!ch.is_empty()).then_some(ch),
-            name: Some(format!("joint_{j}")),
-            translation: (t != V3::zeros()).then(|| v3f(&t)),
-            ..Default::default()
-        });
-    }
-    nodes
-}
-
 /// The animation `capture` (none without frames): the key times, a rotation channel per joint and the
 /// translation channels of the roots and of the joints the animation moves.
-fn animation_accessors(
+pub(super) fn animation_accessors(
     bin: &mut Bin,
     anim: &Animation,
     heads: &[V3],
@@ -685,7 +430,7 @@ fn animation_accessors(
 
 /// The rotation keys of joint `j`, (x, y, z, w) normalised in f32, consecutive keys in one hemisphere so that
 /// slerp between them takes the short way.
-fn rotation_keys(anim: &Animation, j: usize) -> Vec<f32> {
+pub(super) fn rotation_keys(anim: &Animation, j: usize) -> Vec<f32> {
     let frames = anim.local_rotations.len();
     let mut prev: Option<Quat> = None;
     let mut q4 = Vec::with_capacity(frames * 4);
@@ -703,27 +448,4 @@ fn rotation_keys(anim: &Animation, j: usize) -> Vec<f32> {
         q4.extend(f.iter().map(|x| x / l));
     }
     q4
-}
-
-/// Wrap a JSON chunk and a BIN chunk into a GLB container (both chunks padded to 4 bytes).
-pub fn glb_container(json_bytes: &[u8], bin: &[u8]) -> Vec<u8> {
-    let pad = |n: usize| (4 - n % 4) % 4;
-    let jl = json_bytes.len() + pad(json_bytes.len());
-    let bl = bin.len() + pad(bin.len());
-    let total = 12 + 8 + jl + if bl > 0 { 8 + bl } else { 0 };
-    let mut out = Vec::with_capacity(total);
-    out.extend_from_slice(b"glTF");
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(jl as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(json_bytes);
-    out.extend(std::iter::repeat_n(b' ', jl - json_bytes.len()));
-    if bl > 0 {
-        out.extend_from_slice(&(bl as u32).to_le_bytes());
-        out.extend_from_slice(b"BIN\0");
-        out.extend_from_slice(bin);
-        out.extend(std::iter::repeat_n(0u8, bl - bin.len()));
-    }
-    out
 }
