@@ -15,6 +15,10 @@
 //!   GRAPH=graphs/eval_oracle.ron SETS='render.azimuth_deg=90;render.elevation_deg=10' TRAJ=oracle \
 //!   cargo test --release -p t4d-tests --test chain_diag -- --ignored --nocapture
 
+// Test helpers panic on a failure, as the tests that call them do (clippy's allow-unwrap-in-tests covers only
+// the #[test] functions themselves).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use t4d_nodes::geom;
 use t4d_nodes::retarget::{self, FrameAlign, RetargetOptions};
 use t4d_nodes::types::{Animation, MeshSequence, MotionSkeleton, Rig, Trajectory, V3};
@@ -144,7 +148,7 @@ fn evaluate_chain(traj_node: &str) -> (t4d_runtime::Graph, t4d_runtime::Evaluato
     (g, ev, c)
 }
 
-/// 0. Per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the tracker).
+/// Step 0: per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the tracker).
 fn print_tracking_error(g: &t4d_runtime::Graph, ev: &t4d_runtime::Evaluator, traj: &Trajectory) {
     // Per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the
     // tracker), in % of the capture's diagonal: the mean hides lost limbs, the upper quantiles show them.
@@ -207,16 +211,9 @@ fn print_tracking_error(g: &t4d_runtime::Graph, ev: &t4d_runtime::Evaluator, tra
     );
 }
 
-/// 1. SSDR reconstruction of the source trajectory.
+/// Step 1: SSDR reconstruction of the source trajectory.
 fn ssdr_reconstruction(c: &Chain) -> Vec<Vec<V3>> {
-    let Chain {
-        anim,
-        skel,
-        rig,
-        truth,
-        traj,
-        ..
-    } = c;
+    let (skel, traj) = (&c.skel, &c.traj);
     let (s, nf) = (c.s, c.nf);
     // 1. SSDR reconstruction of the source trajectory.
     let lbs = |t: usize, i: usize, u: &V3| c.lbs(t, i, u);
@@ -239,22 +236,14 @@ fn ssdr_reconstruction(c: &Chain) -> Vec<Vec<V3>> {
     recon
 }
 
-/// 2. Nearest source vertex transfer: per target vertex its nearest source rest vertex, and the target moved by
+/// Step 2: nearest source vertex transfer: per target vertex its nearest source rest vertex, and the target moved by
 /// their LBS.
 fn nearest_source(c: &Chain) -> (Vec<usize>, Vec<Vec<V3>>) {
-    let Chain {
-        anim,
-        skel,
-        rig,
-        truth,
-        traj,
-        ..
-    } = c;
+    let (skel, truth) = (&c.skel, &c.truth);
     let (s, nf) = (c.s, c.nf);
-    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
     let lbs = |t: usize, i: usize, u: &V3| c.lbs(t, i, u);
     // 2. nearest source vertex transfer.
-    let tgt0: Vec<V3> = truth.frames[0].iter().map(to_s).collect();
+    let tgt0: Vec<V3> = truth.frames[0].iter().map(|p| c.to_s(p)).collect();
     let tgt0 = &tgt0;
     let nearest: Vec<usize> = tgt0
         .iter()
@@ -272,7 +261,7 @@ fn nearest_source(c: &Chain) -> (Vec<usize>, Vec<Vec<V3>>) {
         .map(|t| {
             tgt0.iter()
                 .zip(&nearest)
-                .map(|(p, &i)| to_t(lbs(t, i, p)))
+                .map(|(p, &i)| c.to_t(lbs(t, i, p)))
                 .collect()
         })
         .collect();
@@ -282,17 +271,9 @@ fn nearest_source(c: &Chain) -> (Vec<usize>, Vec<Vec<V3>>) {
 }
 
 fn seen_split(c: &Chain, nearest: &[usize], near: &[Vec<V3>], recon: &[Vec<V3>]) {
-    let Chain {
-        anim,
-        skel,
-        rig,
-        truth,
-        traj,
-        ..
-    } = c;
+    let (anim, skel, truth, traj) = (&c.anim, &c.skel, &c.truth, &c.traj);
     let (s, nf) = (c.s, c.nf);
-    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
-    let tgt0: Vec<V3> = truth.frames[0].iter().map(to_s).collect();
+    let tgt0: Vec<V3> = truth.frames[0].iter().map(|p| c.to_s(p)).collect();
     let tgt0 = &tgt0;
     // 2b. The same split by whether the target vertex was seen (its nearest captured rest vertex within
     //     `gap` of it): the seen part's error, and the hidden part moved like its nearest source vertex, kept
@@ -303,7 +284,7 @@ fn seen_split(c: &Chain, nearest: &[usize], near: &[Vec<V3>], recon: &[Vec<V3>])
         .unwrap_or(0.02);
     let seen: Vec<bool> = tgt0
         .iter()
-        .zip(&nearest)
+        .zip(nearest)
         .map(|(p, &i)| (skel.rest_vertices[i] - p).norm() < gap)
         .collect();
     let root_bones: Vec<usize> = (0..skel.bones.len())
@@ -337,11 +318,11 @@ fn seen_split(c: &Chain, nearest: &[usize], near: &[Vec<V3>], recon: &[Vec<V3>])
     let static_pred = |_t: usize, i: usize| truth.frames[0][i];
     let traj_pred = |t: usize, i: usize| {
         let j = nearest[i];
-        to_t(tgt0[i] + traj.positions[t][j] - traj.positions[0][j])
+        c.to_t(tgt0[i] + traj.positions[t][j] - traj.positions[0][j])
     };
     let true_src = |t: usize, i: usize| {
         // the captured vertex's own error: trajectory vs the SSDR reconstruction
-        to_t(tgt0[i] + recon[t][nearest[i]] - recon[0][nearest[i]])
+        c.to_t(tgt0[i] + recon[t][nearest[i]] - recon[0][nearest[i]])
     };
     for t in (0..nf).step_by(5) {
         let (mut e, mut n, mut worst) = (0.0, 0usize, (0.0f64, 0usize));
@@ -370,7 +351,7 @@ fn seen_split(c: &Chain, nearest: &[usize], near: &[Vec<V3>], recon: &[Vec<V3>])
         sub_rms(&true_src, true),
         sub_rms(&traj_pred, false)
     );
-    let root_pred = |t: usize, i: usize| to_t(root_motion(t, &tgt0[i]));
+    let root_pred = |t: usize, i: usize| c.to_t(root_motion(t, &tgt0[i]));
     println!(
         "2b. seen {} / hidden {} target vertices (gap {gap}): seen RMS nearest {:.4} static {:.4}; hidden RMS nearest {:.4} static {:.4} root {:.4}",
         seen.iter().filter(|&&x| x).count(),
@@ -394,7 +375,7 @@ fn seen_split(c: &Chain, nearest: &[usize], near: &[Vec<V3>], recon: &[Vec<V3>])
                     .map(|i| match (seen[i], hidden) {
                         (true, _) => near[t][i],
                         (false, 0) => truth.frames[0][i],
-                        _ => to_t(root_motion(t, &tgt0[i])),
+                        _ => c.to_t(root_motion(t, &tgt0[i])),
                     })
                     .collect()
             })
@@ -404,18 +385,10 @@ fn seen_split(c: &Chain, nearest: &[usize], near: &[Vec<V3>], recon: &[Vec<V3>])
     }
 }
 
-/// 3. Rigid transforms through the rig mapping; returns each rig joint's source bone.
+/// Step 3: rigid transforms through the rig mapping; returns each rig joint's source bone.
 fn rigid_via_rig(c: &Chain, nearest: &[usize], near: &[Vec<V3>]) -> Vec<Option<usize>> {
-    let Chain {
-        anim,
-        skel,
-        rig,
-        truth,
-        traj,
-        ..
-    } = c;
+    let (skel, rig, truth) = (&c.skel, &c.rig, &c.truth);
     let (s, nf) = (c.s, c.nf);
-    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
     // 3. rigid transforms through the rig mapping.
     let bone_of = |j: usize| -> Option<usize> {
         let c = rig.source_joint[j] as usize;
@@ -438,8 +411,8 @@ fn rigid_via_rig(c: &Chain, nearest: &[usize], near: &[Vec<V3>]) -> Vec<Option<u
                 .iter()
                 .enumerate()
                 .map(|(i, p)| {
-                    let p = &to_s(p);
-                    to_t(
+                    let p = &c.to_s(p);
+                    c.to_t(
                         rig.weights[i]
                             .iter()
                             .map(|&(j, w)| match jb[j as usize] {
@@ -511,26 +484,19 @@ fn rigid_via_rig(c: &Chain, nearest: &[usize], near: &[Vec<V3>]) -> Vec<Option<u
     jb
 }
 
-/// 4. Retarget variants.
+/// Step 4: retarget variants.
 fn retarget_variants(c: &Chain) {
-    let Chain {
-        anim,
-        skel,
-        rig,
-        truth,
-        traj,
-        ..
-    } = c;
+    let (anim, skel, rig, truth) = (&c.anim, &c.skel, &c.rig, &c.truth);
     let (s, nf) = (c.s, c.nf);
     // 4. Retarget variants.
     let (re, rr) = ratio(&anim.vertices, &truth.frames[..nf], s);
     println!("4. retarget (graph):         RE {re:.4}  ratio {rr:.3}");
     let rest = &skel.joint_positions[0];
-    let a = retarget::fit_frame(&rig, rest);
+    let a = retarget::fit_frame(rig, rest);
     println!(
         "   fit frame angle {:.2}°, size ratio {:.3}, embedded {}/{}",
         a.angle().to_degrees(),
-        retarget::size_ratio(&rig, rest),
+        retarget::size_ratio(rig, rest),
         rig.embedded.iter().filter(|&&e| e).count(),
         rig.embedded.len()
     );
@@ -566,23 +532,15 @@ fn retarget_variants(c: &Chain) {
             },
         ),
     ] {
-        let an = retarget::retarget(&rig, &skel, &opts).unwrap();
+        let an = retarget::retarget(rig, skel, &opts).unwrap();
         let (re, rr) = ratio(&an.vertices, &truth.frames[..nf], s);
         println!("   {name:9}                 RE {re:.4}  ratio {rr:.3}");
     }
 }
 
 fn heads_vs_bones(c: &Chain, jb: &[Option<usize>]) {
-    let Chain {
-        anim,
-        skel,
-        rig,
-        truth,
-        traj,
-        ..
-    } = c;
+    let (anim, skel, rig) = (&c.anim, &c.skel, &c.rig);
     let (s, nf) = (c.s, c.nf);
-    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
     // Per rig joint: FK head position vs the head moved by the joint's own source bone (stage 3).
     #[allow(clippy::needless_range_loop)] // j indexes jb, rig.parents and rig.joints together
     for j in 0..rig.joints.len() {
@@ -595,7 +553,7 @@ fn heads_vs_bones(c: &Chain, jb: &[Option<usize>]) {
         let mut er = 0.0;
         for t in 0..nf {
             let m = &skel.bone_transforms[t][b];
-            let rigid_h = to_t(m.rotation * to_s(&h) + m.translation.vector);
+            let rigid_h = c.to_t(m.rotation * c.to_s(&h) + m.translation.vector);
             let fk_h = match rig.parents[j] {
                 Some(p) => anim.joint_positions[t][p as usize],
                 None => anim.joint_positions[t][j] - (rig.joints[j] - h),
@@ -608,7 +566,7 @@ fn heads_vs_bones(c: &Chain, jb: &[Option<usize>]) {
         let mut ang: f64 = 0.0;
         for t in 0..nf {
             let m = &skel.bone_transforms[t][b];
-            let rigid_t = to_t(m.rotation * to_s(&rig.joints[j]) + m.translation.vector);
+            let rigid_t = c.to_t(m.rotation * c.to_s(&rig.joints[j]) + m.translation.vector);
             et += (s * (rigid_t - anim.joint_positions[t][j]).norm()).powi(2);
             ang = ang.max(m.rotation.angle().to_degrees());
         }
@@ -622,24 +580,16 @@ fn heads_vs_bones(c: &Chain, jb: &[Option<usize>]) {
 
 /// Pivots: the source rest joints, and fitted to the bone motions.
 fn pivots(c: &Chain) {
-    let Chain {
-        anim,
-        skel,
-        rig,
-        truth,
-        traj,
-        ..
-    } = c;
+    let (skel, rig, truth) = (&c.skel, &c.rig, &c.truth);
     let (s, nf) = (c.s, c.nf);
-    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
     let rest = &skel.joint_positions[0];
     let dd = c.dd;
     // Pivots: the rig's joints replaced by the source rest joints (render frame → target frame).
     let mut rig2 = rig.clone();
     for j in 0..rig2.joints.len() {
-        rig2.joints[j] = to_t(rest[rig.source_joint[j] as usize]);
+        rig2.joints[j] = c.to_t(rest[rig.source_joint[j] as usize]);
     }
-    let an = retarget::retarget(&rig2, &skel, &RetargetOptions::default()).unwrap();
+    let an = retarget::retarget(&rig2, skel, &RetargetOptions::default()).unwrap();
     let (re, rr) = ratio(&an.vertices, &truth.frames[..nf], s);
     println!("   source pivots             RE {re:.4}  ratio {rr:.3}");
     // Pivots fitted to the bone motions: each source joint at the point its parent bone and child bones move
@@ -690,12 +640,12 @@ fn pivots(c: &Chain) {
     }
     let mut rig3 = rig.clone();
     for j in 0..rig3.joints.len() {
-        rig3.joints[j] = to_t(centers[rig.source_joint[j] as usize]);
+        rig3.joints[j] = c.to_t(centers[rig.source_joint[j] as usize]);
     }
     for (name, r, o) in [
         (
             "rig pivots, pure Q",
-            &rig,
+            rig,
             RetargetOptions {
                 joint_swing: false,
                 root_from_bones: true,
@@ -705,7 +655,7 @@ fn pivots(c: &Chain) {
         ("fitted pivots", &rig3, RetargetOptions::default()),
         (
             "rig dirs",
-            &rig,
+            rig,
             RetargetOptions {
                 rig_directions: true,
                 ..Default::default()
@@ -713,7 +663,7 @@ fn pivots(c: &Chain) {
         ),
         (
             "rig dirs, rootb",
-            &rig,
+            rig,
             RetargetOptions {
                 rig_directions: true,
                 root_from_bones: true,
@@ -739,30 +689,22 @@ fn pivots(c: &Chain) {
             },
         ),
     ] {
-        let an = retarget::retarget(r, &skel, &o).unwrap();
+        let an = retarget::retarget(r, skel, &o).unwrap();
         let (re, rr) = ratio(&an.vertices, &truth.frames[..nf], s);
         println!("   {name:26} RE {re:.4}  ratio {rr:.3}");
     }
 }
 
 fn root_motion_error(c: &Chain, jb: &[Option<usize>]) {
-    let Chain {
-        anim,
-        skel,
-        rig,
-        truth,
-        traj,
-        ..
-    } = c;
+    let (anim, skel, rig, truth) = (&c.anim, &c.skel, &c.rig, &c.truth);
     let (s, nf) = (c.s, c.nf);
-    let (to_s, to_t) = (|p: &V3| c.to_s(p), |x: V3| c.to_t(x));
     let rest = &skel.joint_positions[0];
     // Root motion: truth centroid vs animation centroid.
-    let c = |f: &[V3]| f.iter().sum::<V3>() / f.len() as f64;
+    let centroid = |f: &[V3]| f.iter().sum::<V3>() / f.len() as f64;
     let mut dc = 0.0;
     for t in 0..nf {
-        let e = (c(&anim.vertices[t]) - c(&anim.vertices[0]))
-            - (c(&truth.frames[t]) - c(&truth.frames[0]));
+        let e = (centroid(&anim.vertices[t]) - centroid(&anim.vertices[0]))
+            - (centroid(&truth.frames[t]) - centroid(&truth.frames[0]));
         dc += (s * e.norm()).powi(2);
     }
     println!(
@@ -777,7 +719,7 @@ fn root_motion_error(c: &Chain, jb: &[Option<usize>]) {
             "   rig {j} parent {:?} src {sj} bone {:?} d={:.3}",
             rig.parents[j],
             jb[j],
-            s * (rig.joints[j] - to_t(rest[sj])).norm()
+            s * (rig.joints[j] - c.to_t(rest[sj])).norm()
         );
     }
 }

@@ -2,6 +2,10 @@
 //! nothing; after an SSDR edit exactly the cached inputs of the nodes that must cook are loaded (never the depth
 //! video or the point clouds, which only the cached NICP reads). The event log tells.
 
+// Test helpers panic on a failure, as the tests that call them do (clippy's allow-unwrap-in-tests covers only
+// the #[test] functions themselves).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

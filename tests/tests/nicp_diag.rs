@@ -7,6 +7,10 @@
 //! Eq. 4 there). Prints the per-frame error, iterations, the graph's components, the mean error vector, the error of
 //! visible and occluded vertices along and across the camera ray, errors by height band and side, and writes `/tmp/diag/frameN.png`: a side view with the true positions in grey,
 //! the tracked ones coloured by error, and green error vectors.
+
+// Test helpers panic on a failure, as the tests that call them do (clippy's allow-unwrap-in-tests covers only
+// the #[test] functions themselves).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -32,6 +36,11 @@ fn nicp_diag() {
     }
     print_height_bands(&f.bins);
     draw_pictures(&r, &f);
+}
+
+/// Output `port` of node `node`, of type `T`.
+fn output<'a, T: t4d_runtime::PortValue>(r: &'a EvalResult, node: &str, port: &str) -> &'a T {
+    r.output(node, port).and_then(|v| v.get::<T>()).unwrap()
 }
 
 /// The diagnostic graph (source → render → back-projection → deformation graph → NICP → tracking error),
@@ -83,36 +92,18 @@ fn evaluate_diag() -> (Graph, EvalResult) {
 
 /// The per-frame error, iterations and camera; returns the frame to analyse (`FRAME`, default the worst).
 fn summarise(r: &EvalResult) -> usize {
-    let m = r
-        .output("err", "metrics")
-        .and_then(|v| v.get::<Metrics>())
-        .unwrap();
+    let m = output::<Metrics>(r, "err", "metrics");
     let pct = &m.series["error_pct"];
     eprintln!("per-frame % : {:.2?}", pct);
     eprintln!(
         "mean {:.3} worst {:.3}",
         m.values["mean_error_pct"], m.values["worst_frame_error_pct"]
     );
-    let traj = r
-        .output("nicp", "trajectory")
-        .and_then(|v| v.get::<Trajectory>())
-        .unwrap();
+    let traj = output::<Trajectory>(r, "nicp", "trajectory");
     let its: Vec<u32> = traj.stats.iter().map(|s| s.iterations).collect();
     let conv = traj.stats.iter().filter(|s| s.converged).count();
     eprintln!("iterations {its:?}, converged {conv}");
-    let mesh = r
-        .output("bp", "mesh")
-        .and_then(|v| v.get::<Mesh>())
-        .unwrap();
-    let video = r
-        .output("render", "video")
-        .and_then(|v| v.get::<DepthVideo>())
-        .unwrap();
-    let seq = r
-        .output("source", "sequence")
-        .and_then(|v| v.get::<MeshSequence>())
-        .unwrap();
-    let truth = video.truth.as_ref().unwrap();
+    let video = output::<DepthVideo>(r, "render", "video");
     eprintln!("cam_to_world {}", video.camera.cam_to_world);
     let worst = (0..pct.len())
         .max_by(|&a, &b| pct[a].total_cmp(&pct[b]))
@@ -126,10 +117,7 @@ fn summarise(r: &EvalResult) -> usize {
 
 /// The deformation graph's components (of its edges) by node count.
 fn print_components(r: &EvalResult) {
-    let graph = r
-        .output("graph", "graph")
-        .and_then(|v| v.get::<t4d_nodes::types::DeformGraph>())
-        .unwrap();
+    let graph = output::<t4d_nodes::types::DeformGraph>(r, "graph", "graph");
     let n = graph.nodes.len();
     let mut comp: Vec<usize> = (0..n).collect();
     fn find(c: &mut [usize], i: usize) -> usize {
@@ -171,22 +159,10 @@ struct FrameErrors<'a> {
 }
 
 fn frame_errors(r: &EvalResult, fr: usize) -> FrameErrors<'_> {
-    let traj = r
-        .output("nicp", "trajectory")
-        .and_then(|v| v.get::<Trajectory>())
-        .unwrap();
-    let mesh = r
-        .output("bp", "mesh")
-        .and_then(|v| v.get::<Mesh>())
-        .unwrap();
-    let video = r
-        .output("render", "video")
-        .and_then(|v| v.get::<DepthVideo>())
-        .unwrap();
-    let seq = r
-        .output("source", "sequence")
-        .and_then(|v| v.get::<MeshSequence>())
-        .unwrap();
+    let traj = output::<Trajectory>(r, "nicp", "trajectory");
+    let mesh = output::<Mesh>(r, "bp", "mesh");
+    let video = output::<DepthVideo>(r, "render", "video");
+    let seq = output::<MeshSequence>(r, "source", "sequence");
     let truth = video.truth.as_ref().unwrap();
     let (lo, hi) = t4d_nodes::geom::bbox(&mesh.positions).unwrap();
     eprintln!("bbox lo {lo:?} hi {hi:?}");
@@ -315,14 +291,8 @@ fn oracle_fit(g: &Graph, r: &EvalResult, f: &FrameErrors) {
     let (mesh, fr) = (*mesh, *fr);
     use t4d_nodes::nicp::{NicpParams, NodeTransforms, Problem, Target};
     use t4d_runtime::Params;
-    let graph = r
-        .output("graph", "graph")
-        .and_then(|v| v.get::<t4d_nodes::types::DeformGraph>())
-        .unwrap();
-    let clouds = r
-        .output("bp", "clouds")
-        .and_then(|v| v.get::<t4d_nodes::types::PointClouds>())
-        .unwrap();
+    let graph = output::<t4d_nodes::types::DeformGraph>(r, "graph", "graph");
+    let clouds = output::<t4d_nodes::types::PointClouds>(r, "bp", "clouds");
     let np = NicpParams::from_map(&g.nodes["nicp"].params).unwrap();
     let c2w = video.camera.cam_to_world;
     let cc = V3::new(c2w[(0, 3)], c2w[(1, 3)], c2w[(2, 3)]);
@@ -431,10 +401,7 @@ fn draw_pictures(r: &EvalResult, f: &FrameErrors) {
     }
     // Second picture: the observed cloud of the frame (grey); vertices off by > 3 cm: tracked red, truth blue.
     {
-        let clouds = r
-            .output("bp", "clouds")
-            .and_then(|v| v.get::<t4d_nodes::types::PointClouds>())
-            .unwrap();
+        let clouds = output::<t4d_nodes::types::PointClouds>(r, "bp", "clouds");
         let mut img2 = vec![255u8; w * h * 3];
         let mut put2 = |x: i64, y: i64, c: [u8; 3]| {
             if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {

@@ -1,5 +1,9 @@
 //! End-to-end tests on the bundled data, through the runtime exactly as `t4d-graph eval` runs graphs.
 
+// Test helpers panic on a failure, as the tests that call them do (clippy's allow-unwrap-in-tests covers only
+// the #[test] functions themselves).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 

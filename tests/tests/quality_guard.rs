@@ -3,6 +3,10 @@
 //! onto a re-proportioned Fox (cross-character ground truth). The full suite is `t4d-graph suite
 //! suites/quality.ron` (docs/quality.md); these thresholds sit a margin above what it measures on these cases.
 
+// Test helpers panic on a failure, as the tests that call them do (clippy's allow-unwrap-in-tests covers only
+// the #[test] functions themselves).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 

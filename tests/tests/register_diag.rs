@@ -16,6 +16,10 @@
 //! by 177°, docs/quality.md "Embed v15"); `BONE_SCALE` re-proportions the target (the suite's cross-character
 //! cases).
 
+// Test helpers panic on a failure, as the tests that call them do (clippy's allow-unwrap-in-tests covers only
+// the #[test] functions themselves).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 

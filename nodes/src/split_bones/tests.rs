@@ -1,6 +1,8 @@
+use super::cost::Stats;
 use super::*;
 use crate::skeleton::validate_skeleton;
 use crate::ssdr::tests::synth::*;
+use crate::types::V3;
 
 #[test]
 fn decomposes_a_star_and_a_cycle() {

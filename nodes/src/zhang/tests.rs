@@ -1,6 +1,7 @@
 use super::*;
 use crate::skeleton::validate_skeleton;
 use crate::ssdr::tests::synth::*;
+use crate::ssdr::transforms::Rt;
 
 #[test]
 fn joint_between_recovers_a_hinge() {

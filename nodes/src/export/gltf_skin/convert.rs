@@ -1,10 +1,10 @@
 //! The steps of [`super::rig_from_gltf_data`] (see the module doc of [`super`]): bind positions, the skin
 //! hierarchy, the rig root, the rig joints and weights, the sample times and the motion.
 
-use nalgebra::{Matrix3, Matrix4, Point3, UnitQuaternion};
+use nalgebra::{Matrix3, Matrix4, Point3};
 use t4d_runtime::NodeError;
 
-use super::clip::{node_world_matrices, read_clip, Clip};
+use super::clip::{node_parents, node_world_matrices, read_clip, Clip};
 use super::{GltfData, Influences};
 use crate::geom::topological_joints;
 use crate::types::{Quat, Rig, V3};

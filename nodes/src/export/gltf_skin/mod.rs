@@ -25,7 +25,7 @@ use t4d_runtime::NodeError;
 use crate::geom::{bbox_diagonal, pose_rig, vertex_normals};
 use crate::load_animated_mesh::gltf_scene;
 use crate::types::{Animation, Mesh, Rig, V3};
-pub use clip::{node_world_matrices, read_clip, Clip};
+use clip::{node_world_matrices, read_clip};
 use convert::{
     bind_positions, rig_joints, rig_root, rig_weights, sample_motion, sample_times, skin_children,
     skin_parents, SkinJoints,
