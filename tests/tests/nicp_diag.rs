@@ -198,15 +198,7 @@ fn frame_errors(r: &EvalResult, fr: usize) -> FrameErrors<'_> {
 }
 
 fn print_mean_error_vector(f: &FrameErrors) {
-    let FrameErrors {
-        mesh,
-        traj,
-        fr,
-        errs,
-        truths,
-        ..
-    } = f;
-    let fr = *fr;
+    let (mesh, traj, fr, errs, truths) = (f.mesh, f.traj, f.fr, &f.errs, &f.truths);
     let (mut me, mut md, mut n) = (V3::zeros(), V3::zeros(), 0.0);
     for v in 0..mesh.positions.len() {
         if errs[v].is_nan() {
@@ -226,16 +218,7 @@ fn print_mean_error_vector(f: &FrameErrors) {
 /// Visible at this frame (the true point is what its pixel sees) or occluded; error split along the camera ray
 /// (depth) and across it.
 fn print_visibility_split(f: &FrameErrors) {
-    let FrameErrors {
-        mesh,
-        video,
-        traj,
-        fr,
-        errs,
-        truths,
-        ..
-    } = f;
-    let fr = *fr;
+    let (mesh, video, traj, fr, errs, truths) = (f.mesh, f.video, f.traj, f.fr, &f.errs, &f.truths);
     let cam = &video.camera;
     let c2w = cam.cam_to_world;
     let rot = c2w.fixed_view::<3, 3>(0, 0).into_owned();
@@ -279,16 +262,7 @@ fn print_visibility_split(f: &FrameErrors) {
 /// Representation floor: fit the deformation graph to the true positions themselves (known correspondences),
 /// starting from the tracked result, and compare Eq. 4 (with the tracker's own params) at both poses.
 fn oracle_fit(g: &Graph, r: &EvalResult, f: &FrameErrors) {
-    let FrameErrors {
-        mesh,
-        video,
-        traj,
-        fr,
-        errs,
-        truths,
-        ..
-    } = f;
-    let (mesh, fr) = (*mesh, *fr);
+    let (mesh, video, traj, fr, errs, truths) = (f.mesh, f.video, f.traj, f.fr, &f.errs, &f.truths);
     use t4d_nodes::nicp::{NicpParams, NodeTransforms, Problem, Target};
     use t4d_runtime::Params;
     let graph = output::<t4d_nodes::types::DeformGraph>(r, "graph", "graph");
@@ -341,17 +315,8 @@ fn print_height_bands(bins: &[(f64, usize); 12]) {
 /// Pictures: a side view (z right, y up) of the truth and the tracked vertices, and the observed cloud of the
 /// frame with the vertices off by > 3 cm.
 fn draw_pictures(r: &EvalResult, f: &FrameErrors) {
-    let FrameErrors {
-        mesh,
-        traj,
-        fr,
-        errs,
-        truths,
-        lo,
-        hi,
-        ..
-    } = f;
-    let fr = *fr;
+    let (mesh, traj, fr, errs, truths, lo, hi) =
+        (f.mesh, f.traj, f.fr, &f.errs, &f.truths, f.lo, f.hi);
     // picture: side view (z right, y up): target cloud gray, tracked colored by error, truth of worst in blue
     let (w, h) = (900usize, 700usize);
     let mut img = vec![255u8; w * h * 3];
