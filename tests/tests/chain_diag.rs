@@ -15,6 +15,10 @@
 //!   GRAPH=graphs/eval_oracle.ron SETS='render.azimuth_deg=90;render.elevation_deg=10' TRAJ=oracle \
 //!   cargo test --release -p t4d-tests --test chain_diag -- --ignored --nocapture
 
+// Test helpers panic on a failure, as the tests that call them do (clippy's allow-unwrap-in-tests covers only
+// the #[test] functions themselves).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use t4d_nodes::geom;
 use t4d_nodes::retarget::{self, FrameAlign, RetargetOptions};
 use t4d_nodes::types::{Animation, MeshSequence, MotionSkeleton, Rig, Trajectory, V3};
@@ -29,21 +33,67 @@ fn ratio(pred: &[Vec<V3>], truth: &[Vec<V3>], s: f64) -> (f64, f64) {
     ((e / n as f64).sqrt(), (e / f.max(1e-300)).sqrt())
 }
 
+/// What the chain produced: the graph's outputs, the error scale `s` (2 / the truth's diagonal) and the render's
+/// world frame: (model − cc) / dd over the clip (object_size_m = 1).
+struct Chain {
+    anim: Animation,
+    skel: MotionSkeleton,
+    rig: Rig,
+    truth: MeshSequence,
+    traj: Trajectory,
+    s: f64,
+    nf: usize,
+    cc: V3,
+    dd: f64,
+}
+
+impl Chain {
+    fn to_s(&self, p: &V3) -> V3 {
+        (p - self.cc) / self.dd
+    }
+    fn to_t(&self, x: V3) -> V3 {
+        x * self.dd + self.cc
+    }
+    /// The SSDR LBS of source vertex i (rest `u`) at frame t.
+    fn lbs(&self, t: usize, i: usize, u: &V3) -> V3 {
+        let skel = &self.skel;
+        skel.weights[i]
+            .iter()
+            .map(|&(b, w)| {
+                w * {
+                    let m = &skel.bone_transforms[t][b as usize];
+                    m.rotation * u + m.translation.vector
+                }
+            })
+            .sum()
+    }
+}
+
 #[test]
 #[ignore]
 fn chain_decomposition() {
     let traj_node = std::env::var("TRAJ").unwrap_or_else(|_| "oracle".into());
+    let (g, ev, c) = evaluate_chain(&traj_node);
+    if std::env::var("ORACLE").is_ok() {
+        print_tracking_error(&g, &ev, &c.traj);
+    }
+    let recon = ssdr_reconstruction(&c);
+    let (nearest, near) = nearest_source(&c);
+    seen_split(&c, &nearest, &near, &recon);
+    let jb = rigid_via_rig(&c, &nearest, &near);
+    retarget_variants(&c);
+    heads_vs_bones(&c, &jb);
+    pivots(&c);
+    root_motion_error(&c, &jb);
+}
+
+/// Evaluate the graph (`GRAPH`, default `graphs/eval_oracle.ron`) up to the retarget, the tracker `traj_node`.
+fn evaluate_chain(traj_node: &str) -> (t4d_runtime::Graph, t4d_runtime::Evaluator, Chain) {
     let (g, ev) = t4d_tests::diag_graph("graphs/eval_oracle.ron");
-    let targets: Vec<String> = [
-        "retarget",
-        "skeleton",
-        "embed",
-        "target",
-        traj_node.as_str(),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let targets: Vec<String> = ["retarget", "skeleton", "embed", "target", traj_node]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     let r = ev.evaluate(&g, &targets).unwrap_or_else(|e| panic!("{e}"));
     for (id, n) in &r.nodes {
         assert!(n.status.ok(), "node `{id}`: {:?}", n.status);
@@ -73,81 +123,100 @@ fn chain_decomposition() {
         .cloned()
         .expect("the output's type");
     let traj = ev
-        .value(&r, &traj_node, "trajectory")
+        .value(&r, traj_node, "trajectory")
         .unwrap_or_else(|e| panic!("{e}"))
         .get::<Trajectory>()
         .cloned()
         .expect("the output's type");
     let s = 2.0 / geom::bbox_diagonal(&truth.frames[0]);
-    if std::env::var("ORACLE").is_ok() {
-        // Per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the
-        // tracker), in % of the capture's diagonal: the mean hides lost limbs, the upper quantiles show them.
-        let mut g2 = g.clone();
-        g2.nodes.insert(
-            "chain_diag_truth".into(),
-            t4d_runtime::graph::NodeDecl {
-                type_name: "TrueTrajectory".into(),
-                params: Default::default(),
-                bypass: false,
-            },
-        );
-        for (from, to) in [
-            ("backproject.mesh", "chain_diag_truth.mesh"),
-            ("render.video", "chain_diag_truth.video"),
-            ("source.sequence", "chain_diag_truth.truth"),
-        ] {
-            g2.wires.push(t4d_runtime::graph::Wire {
-                from: t4d_runtime::graph::PortRef::parse(from).unwrap(),
-                to: t4d_runtime::graph::PortRef::parse(to).unwrap(),
-            });
-        }
-        let r2 = ev
-            .evaluate(&g2, &["chain_diag_truth".to_string()])
-            .unwrap_or_else(|e| panic!("{e}"));
-        let orc = r2
-            .output("chain_diag_truth", "trajectory")
-            .and_then(|v| v.get::<Trajectory>())
-            .cloned()
-            .unwrap();
-        let d = geom::bbox_diagonal(&orc.positions[0]);
-        let mut all = Vec::new();
-        for t in 0..orc.positions.len().min(traj.positions.len()) {
-            let mut e: Vec<f64> = orc.positions[t]
-                .iter()
-                .zip(&traj.positions[t])
-                .map(|(a, b)| 100.0 * (a - b).norm() / d)
-                .collect();
-            e.sort_by(f64::total_cmp);
-            let q = |f: f64| e[((e.len() - 1) as f64 * f) as usize];
-            if t % 5 == 0 {
-                println!("   tracking frame {t}: mean {:.2} p50 {:.2} p90 {:.2} p99 {:.2} % of the diagonal", e.iter().sum::<f64>() / e.len() as f64, q(0.5), q(0.9), q(0.99));
-            }
-            all.extend(e);
-        }
-        all.sort_by(f64::total_cmp);
-        let q = |f: f64| all[((all.len() - 1) as f64 * f) as usize];
-        println!(
-            "0. tracking over all frames: p50 {:.2} p90 {:.2} p95 {:.2} p99 {:.2} %",
-            q(0.5),
-            q(0.9),
-            q(0.95),
-            q(0.99)
-        );
-    }
     let nf = skel.frames().min(truth.frames.len());
-
-    // 1. SSDR reconstruction of the source trajectory.
-    let lbs = |t: usize, i: usize, u: &V3| -> V3 {
-        skel.weights[i]
-            .iter()
-            .map(|&(b, w)| {
-                w * {
-                    let m = &skel.bone_transforms[t][b as usize];
-                    m.rotation * u + m.translation.vector
-                }
-            })
-            .sum()
+    // The render's world frame: (model − c) / diag over the clip (object_size_m = 1).
+    let all: Vec<V3> = truth.frames.iter().flatten().copied().collect();
+    let (lo, hi) = geom::bbox(&all).unwrap();
+    let (cc, dd) = ((lo + hi) / 2.0, geom::bbox_diagonal(&all));
+    let c = Chain {
+        anim,
+        skel,
+        rig,
+        truth,
+        traj,
+        s,
+        nf,
+        cc,
+        dd,
     };
+    (g, ev, c)
+}
+
+/// Step 0: per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the tracker).
+fn print_tracking_error(g: &t4d_runtime::Graph, ev: &t4d_runtime::Evaluator, traj: &Trajectory) {
+    // Per-vertex tracking error against the render's truth (a TrueTrajectory node added beside the
+    // tracker), in % of the capture's diagonal: the mean hides lost limbs, the upper quantiles show them.
+    let mut g2 = g.clone();
+    g2.nodes.insert(
+        "chain_diag_truth".into(),
+        t4d_runtime::graph::NodeDecl {
+            type_name: "TrueTrajectory".into(),
+            params: Default::default(),
+            bypass: false,
+        },
+    );
+    for (from, to) in [
+        ("backproject.mesh", "chain_diag_truth.mesh"),
+        ("render.video", "chain_diag_truth.video"),
+        ("source.sequence", "chain_diag_truth.truth"),
+    ] {
+        g2.wires.push(t4d_runtime::graph::Wire {
+            from: t4d_runtime::graph::PortRef::parse(from).unwrap(),
+            to: t4d_runtime::graph::PortRef::parse(to).unwrap(),
+        });
+    }
+    let r2 = ev
+        .evaluate(&g2, &["chain_diag_truth".to_string()])
+        .unwrap_or_else(|e| panic!("{e}"));
+    let orc = r2
+        .output("chain_diag_truth", "trajectory")
+        .and_then(|v| v.get::<Trajectory>())
+        .cloned()
+        .unwrap();
+    let d = geom::bbox_diagonal(&orc.positions[0]);
+    let mut all = Vec::new();
+    for t in 0..orc.positions.len().min(traj.positions.len()) {
+        let mut e: Vec<f64> = orc.positions[t]
+            .iter()
+            .zip(&traj.positions[t])
+            .map(|(a, b)| 100.0 * (a - b).norm() / d)
+            .collect();
+        e.sort_by(f64::total_cmp);
+        let q = |f: f64| e[((e.len() - 1) as f64 * f) as usize];
+        if t % 5 == 0 {
+            println!(
+                "   tracking frame {t}: mean {:.2} p50 {:.2} p90 {:.2} p99 {:.2} % of the diagonal",
+                e.iter().sum::<f64>() / e.len() as f64,
+                q(0.5),
+                q(0.9),
+                q(0.99)
+            );
+        }
+        all.extend(e);
+    }
+    all.sort_by(f64::total_cmp);
+    let q = |f: f64| all[((all.len() - 1) as f64 * f) as usize];
+    println!(
+        "0. tracking over all frames: p50 {:.2} p90 {:.2} p95 {:.2} p99 {:.2} %",
+        q(0.5),
+        q(0.9),
+        q(0.95),
+        q(0.99)
+    );
+}
+
+/// Step 1: SSDR reconstruction of the source trajectory.
+fn ssdr_reconstruction(c: &Chain) -> Vec<Vec<V3>> {
+    let (skel, traj) = (&c.skel, &c.traj);
+    let (s, nf) = (c.s, c.nf);
+    // 1. SSDR reconstruction of the source trajectory.
+    let lbs = |t: usize, i: usize, u: &V3| c.lbs(t, i, u);
     let recon: Vec<Vec<V3>> = (0..nf)
         .map(|t| {
             skel.rest_vertices
@@ -164,14 +233,17 @@ fn chain_decomposition() {
         skel.joints.len()
     );
 
-    // The render's world frame: (model − c) / diag over the clip (object_size_m = 1).
-    let all: Vec<V3> = truth.frames.iter().flatten().copied().collect();
-    let (lo, hi) = geom::bbox(&all).unwrap();
-    let (cc, dd) = ((lo + hi) / 2.0, geom::bbox_diagonal(&all));
-    let to_s = |p: &V3| (p - cc) / dd;
-    let to_t = |x: V3| x * dd + cc;
+    recon
+}
+
+/// Step 2: nearest source vertex transfer: per target vertex its nearest source rest vertex, and the target moved by
+/// their LBS.
+fn nearest_source(c: &Chain) -> (Vec<usize>, Vec<Vec<V3>>) {
+    let (skel, truth) = (&c.skel, &c.truth);
+    let (s, nf) = (c.s, c.nf);
+    let lbs = |t: usize, i: usize, u: &V3| c.lbs(t, i, u);
     // 2. nearest source vertex transfer.
-    let tgt0: Vec<V3> = truth.frames[0].iter().map(to_s).collect();
+    let tgt0: Vec<V3> = truth.frames[0].iter().map(|p| c.to_s(p)).collect();
     let tgt0 = &tgt0;
     let nearest: Vec<usize> = tgt0
         .iter()
@@ -189,12 +261,20 @@ fn chain_decomposition() {
         .map(|t| {
             tgt0.iter()
                 .zip(&nearest)
-                .map(|(p, &i)| to_t(lbs(t, i, p)))
+                .map(|(p, &i)| c.to_t(lbs(t, i, p)))
                 .collect()
         })
         .collect();
     let (re, rr) = ratio(&near, &truth.frames[..nf], s);
     println!("2. nearest-source LBS:       RE {re:.4}  ratio {rr:.3}");
+    (nearest, near)
+}
+
+fn seen_split(c: &Chain, nearest: &[usize], near: &[Vec<V3>], recon: &[Vec<V3>]) {
+    let (anim, skel, truth, traj) = (&c.anim, &c.skel, &c.truth, &c.traj);
+    let (s, nf) = (c.s, c.nf);
+    let tgt0: Vec<V3> = truth.frames[0].iter().map(|p| c.to_s(p)).collect();
+    let tgt0 = &tgt0;
     // 2b. The same split by whether the target vertex was seen (its nearest captured rest vertex within
     //     `gap` of it): the seen part's error, and the hidden part moved like its nearest source vertex, kept
     //     static, or moved rigidly with the root's bones.
@@ -204,7 +284,7 @@ fn chain_decomposition() {
         .unwrap_or(0.02);
     let seen: Vec<bool> = tgt0
         .iter()
-        .zip(&nearest)
+        .zip(nearest)
         .map(|(p, &i)| (skel.rest_vertices[i] - p).norm() < gap)
         .collect();
     let root_bones: Vec<usize> = (0..skel.bones.len())
@@ -238,11 +318,11 @@ fn chain_decomposition() {
     let static_pred = |_t: usize, i: usize| truth.frames[0][i];
     let traj_pred = |t: usize, i: usize| {
         let j = nearest[i];
-        to_t(tgt0[i] + traj.positions[t][j] - traj.positions[0][j])
+        c.to_t(tgt0[i] + traj.positions[t][j] - traj.positions[0][j])
     };
     let true_src = |t: usize, i: usize| {
         // the captured vertex's own error: trajectory vs the SSDR reconstruction
-        to_t(tgt0[i] + recon[t][nearest[i]] - recon[0][nearest[i]])
+        c.to_t(tgt0[i] + recon[t][nearest[i]] - recon[0][nearest[i]])
     };
     for t in (0..nf).step_by(5) {
         let (mut e, mut n, mut worst) = (0.0, 0usize, (0.0f64, 0usize));
@@ -271,7 +351,7 @@ fn chain_decomposition() {
         sub_rms(&true_src, true),
         sub_rms(&traj_pred, false)
     );
-    let root_pred = |t: usize, i: usize| to_t(root_motion(t, &tgt0[i]));
+    let root_pred = |t: usize, i: usize| c.to_t(root_motion(t, &tgt0[i]));
     println!(
         "2b. seen {} / hidden {} target vertices (gap {gap}): seen RMS nearest {:.4} static {:.4}; hidden RMS nearest {:.4} static {:.4} root {:.4}",
         seen.iter().filter(|&&x| x).count(),
@@ -295,7 +375,7 @@ fn chain_decomposition() {
                     .map(|i| match (seen[i], hidden) {
                         (true, _) => near[t][i],
                         (false, 0) => truth.frames[0][i],
-                        _ => to_t(root_motion(t, &tgt0[i])),
+                        _ => c.to_t(root_motion(t, &tgt0[i])),
                     })
                     .collect()
             })
@@ -303,7 +383,12 @@ fn chain_decomposition() {
         let (re, rr) = ratio(&mixed, &truth.frames[..nf], s);
         println!("2c. seen nearest, hidden {name}: RE {re:.4}  ratio {rr:.3}");
     }
+}
 
+/// Step 3: rigid transforms through the rig mapping; returns each rig joint's source bone.
+fn rigid_via_rig(c: &Chain, nearest: &[usize], near: &[Vec<V3>]) -> Vec<Option<usize>> {
+    let (skel, rig, truth) = (&c.skel, &c.rig, &c.truth);
+    let (s, nf) = (c.s, c.nf);
     // 3. rigid transforms through the rig mapping.
     let bone_of = |j: usize| -> Option<usize> {
         let c = rig.source_joint[j] as usize;
@@ -326,8 +411,8 @@ fn chain_decomposition() {
                 .iter()
                 .enumerate()
                 .map(|(i, p)| {
-                    let p = &to_s(p);
-                    to_t(
+                    let p = &c.to_s(p);
+                    c.to_t(
                         rig.weights[i]
                             .iter()
                             .map(|&(j, w)| match jb[j as usize] {
@@ -396,15 +481,22 @@ fn chain_decomposition() {
         jb.iter().filter(|b| b.is_none()).count()
     );
 
+    jb
+}
+
+/// Step 4: retarget variants.
+fn retarget_variants(c: &Chain) {
+    let (anim, skel, rig, truth) = (&c.anim, &c.skel, &c.rig, &c.truth);
+    let (s, nf) = (c.s, c.nf);
     // 4. Retarget variants.
     let (re, rr) = ratio(&anim.vertices, &truth.frames[..nf], s);
     println!("4. retarget (graph):         RE {re:.4}  ratio {rr:.3}");
     let rest = &skel.joint_positions[0];
-    let a = retarget::fit_frame(&rig, rest);
+    let a = retarget::fit_frame(rig, rest);
     println!(
         "   fit frame angle {:.2}°, size ratio {:.3}, embedded {}/{}",
         a.angle().to_degrees(),
-        retarget::size_ratio(&rig, rest),
+        retarget::size_ratio(rig, rest),
         rig.embedded.iter().filter(|&&e| e).count(),
         rig.embedded.len()
     );
@@ -440,10 +532,15 @@ fn chain_decomposition() {
             },
         ),
     ] {
-        let an = retarget::retarget(&rig, &skel, &opts).unwrap();
+        let an = retarget::retarget(rig, skel, &opts).unwrap();
         let (re, rr) = ratio(&an.vertices, &truth.frames[..nf], s);
         println!("   {name:9}                 RE {re:.4}  ratio {rr:.3}");
     }
+}
+
+fn heads_vs_bones(c: &Chain, jb: &[Option<usize>]) {
+    let (anim, skel, rig) = (&c.anim, &c.skel, &c.rig);
+    let (s, nf) = (c.s, c.nf);
     // Per rig joint: FK head position vs the head moved by the joint's own source bone (stage 3).
     #[allow(clippy::needless_range_loop)] // j indexes jb, rig.parents and rig.joints together
     for j in 0..rig.joints.len() {
@@ -456,7 +553,7 @@ fn chain_decomposition() {
         let mut er = 0.0;
         for t in 0..nf {
             let m = &skel.bone_transforms[t][b];
-            let rigid_h = to_t(m.rotation * to_s(&h) + m.translation.vector);
+            let rigid_h = c.to_t(m.rotation * c.to_s(&h) + m.translation.vector);
             let fk_h = match rig.parents[j] {
                 Some(p) => anim.joint_positions[t][p as usize],
                 None => anim.joint_positions[t][j] - (rig.joints[j] - h),
@@ -469,7 +566,7 @@ fn chain_decomposition() {
         let mut ang: f64 = 0.0;
         for t in 0..nf {
             let m = &skel.bone_transforms[t][b];
-            let rigid_t = to_t(m.rotation * to_s(&rig.joints[j]) + m.translation.vector);
+            let rigid_t = c.to_t(m.rotation * c.to_s(&rig.joints[j]) + m.translation.vector);
             et += (s * (rigid_t - anim.joint_positions[t][j]).norm()).powi(2);
             ang = ang.max(m.rotation.angle().to_degrees());
         }
@@ -479,12 +576,20 @@ fn chain_decomposition() {
         };
         println!("   head {j}: FK vs own bone RMS {:.4}, tail {:.4}, bone len {hl:.3}, max angle {ang:.0}°, bone verts {}", (e / nf as f64).sqrt(), (et / nf as f64).sqrt(), skel.weights.iter().filter(|w| w.iter().any(|&(bb, x)| bb as usize == b && x > 0.5)).count());
     }
+}
+
+/// Pivots: the source rest joints, and fitted to the bone motions.
+fn pivots(c: &Chain) {
+    let (skel, rig, truth) = (&c.skel, &c.rig, &c.truth);
+    let (s, nf) = (c.s, c.nf);
+    let rest = &skel.joint_positions[0];
+    let dd = c.dd;
     // Pivots: the rig's joints replaced by the source rest joints (render frame → target frame).
     let mut rig2 = rig.clone();
     for j in 0..rig2.joints.len() {
-        rig2.joints[j] = to_t(rest[rig.source_joint[j] as usize]);
+        rig2.joints[j] = c.to_t(rest[rig.source_joint[j] as usize]);
     }
-    let an = retarget::retarget(&rig2, &skel, &RetargetOptions::default()).unwrap();
+    let an = retarget::retarget(&rig2, skel, &RetargetOptions::default()).unwrap();
     let (re, rr) = ratio(&an.vertices, &truth.frames[..nf], s);
     println!("   source pivots             RE {re:.4}  ratio {rr:.3}");
     // Pivots fitted to the bone motions: each source joint at the point its parent bone and child bones move
@@ -535,12 +640,12 @@ fn chain_decomposition() {
     }
     let mut rig3 = rig.clone();
     for j in 0..rig3.joints.len() {
-        rig3.joints[j] = to_t(centers[rig.source_joint[j] as usize]);
+        rig3.joints[j] = c.to_t(centers[rig.source_joint[j] as usize]);
     }
     for (name, r, o) in [
         (
             "rig pivots, pure Q",
-            &rig,
+            rig,
             RetargetOptions {
                 joint_swing: false,
                 root_from_bones: true,
@@ -550,7 +655,7 @@ fn chain_decomposition() {
         ("fitted pivots", &rig3, RetargetOptions::default()),
         (
             "rig dirs",
-            &rig,
+            rig,
             RetargetOptions {
                 rig_directions: true,
                 ..Default::default()
@@ -558,7 +663,7 @@ fn chain_decomposition() {
         ),
         (
             "rig dirs, rootb",
-            &rig,
+            rig,
             RetargetOptions {
                 rig_directions: true,
                 root_from_bones: true,
@@ -584,16 +689,22 @@ fn chain_decomposition() {
             },
         ),
     ] {
-        let an = retarget::retarget(r, &skel, &o).unwrap();
+        let an = retarget::retarget(r, skel, &o).unwrap();
         let (re, rr) = ratio(&an.vertices, &truth.frames[..nf], s);
         println!("   {name:26} RE {re:.4}  ratio {rr:.3}");
     }
+}
+
+fn root_motion_error(c: &Chain, jb: &[Option<usize>]) {
+    let (anim, skel, rig, truth) = (&c.anim, &c.skel, &c.rig, &c.truth);
+    let (s, nf) = (c.s, c.nf);
+    let rest = &skel.joint_positions[0];
     // Root motion: truth centroid vs animation centroid.
-    let c = |f: &[V3]| f.iter().sum::<V3>() / f.len() as f64;
+    let centroid = |f: &[V3]| f.iter().sum::<V3>() / f.len() as f64;
     let mut dc = 0.0;
     for t in 0..nf {
-        let e = (c(&anim.vertices[t]) - c(&anim.vertices[0]))
-            - (c(&truth.frames[t]) - c(&truth.frames[0]));
+        let e = (centroid(&anim.vertices[t]) - centroid(&anim.vertices[0]))
+            - (centroid(&truth.frames[t]) - centroid(&truth.frames[0]));
         dc += (s * e.norm()).powi(2);
     }
     println!(
@@ -608,7 +719,7 @@ fn chain_decomposition() {
             "   rig {j} parent {:?} src {sj} bone {:?} d={:.3}",
             rig.parents[j],
             jb[j],
-            s * (rig.joints[j] - to_t(rest[sj])).norm()
+            s * (rig.joints[j] - c.to_t(rest[sj])).norm()
         );
     }
 }
