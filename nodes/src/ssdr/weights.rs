@@ -60,8 +60,42 @@ pub fn smoothness_weights(
 /// ρ^k for plain Jacobi: 8 sweeps instead of 14 for the default step 1, both run to 1e-4.
 pub fn smooth_dense(w: &[Vec<f64>], lap: &[Vec<(u32, f64)>], step: f64) -> Vec<Vec<f64>> {
     let nb = w.first().map_or(0, Vec::len);
-    let n = w.len();
     let flat: Vec<f64> = w.iter().flat_map(|r| r.iter().copied()).collect();
+    let mut x = smooth_flat(&flat, nb, &StepGraph::new(lap, step), step);
+    clip_rows(&mut x, &flat, nb);
+    x.chunks(nb.max(1)).map(<[f64]>::to_vec).collect()
+}
+
+/// The smoothness graph in compressed rows, each edge weight p premultiplied by the smoothing step: the
+/// products `step · p` that [`smooth_flat`] would otherwise form in every sweep (the same values, so the same
+/// results bit for bit).
+pub(super) struct StepGraph {
+    /// Row i's edges are `start[i]..start[i + 1]`.
+    start: Vec<usize>,
+    col: Vec<usize>,
+    sp: Vec<f64>,
+}
+
+impl StepGraph {
+    pub(super) fn new(lap: &[Vec<(u32, f64)>], step: f64) -> Self {
+        let mut start = Vec::with_capacity(lap.len() + 1);
+        start.push(0);
+        let m: usize = lap.iter().map(Vec::len).sum();
+        let (mut col, mut sp) = (Vec::with_capacity(m), Vec::with_capacity(m));
+        for row in lap {
+            for &(j, p) in row {
+                col.push(j as usize);
+                sp.push(step * p);
+            }
+            start.push(col.len());
+        }
+        StepGraph { start, col, sp }
+    }
+}
+
+/// [`smooth_dense`]'s Chebyshev iteration on row-major `n × nb` weights, before the clipping ([`clip_rows`]).
+pub(super) fn smooth_flat(flat: &[f64], nb: usize, g: &StepGraph, step: f64) -> Vec<f64> {
+    let n = g.start.len().saturating_sub(1);
     let rho = step / (1.0 + step);
     let iters = if rho <= 0.0 || nb == 0 || !rho.is_finite() {
         0
@@ -71,8 +105,8 @@ pub fn smooth_dense(w: &[Vec<f64>], lap: &[Vec<(u32, f64)>], step: f64) -> Vec<V
             .ceil()
             .clamp(1.0, 100.0) as usize
     };
-    let mut prev = flat.clone();
-    let mut x = flat.clone();
+    let mut prev = flat.to_vec();
+    let mut x = flat.to_vec();
     let mut next = vec![0.0; n * nb];
     let mut omega = 1.0;
     for k in 0..iters {
@@ -81,37 +115,45 @@ pub fn smooth_dense(w: &[Vec<f64>], lap: &[Vec<(u32, f64)>], step: f64) -> Vec<V
             1 => 1.0 / (1.0 - rho * rho / 2.0),
             _ => 1.0 / (1.0 - rho * rho * omega / 4.0),
         };
-        next.par_chunks_mut(nb).enumerate().for_each(|(i, acc)| {
-            let row = i * nb..(i + 1) * nb;
-            acc.copy_from_slice(&flat[row.clone()]);
-            for &(j, p) in &lap[i] {
-                let xj = &x[j as usize * nb..(j as usize + 1) * nb];
-                for (a, v) in acc.iter_mut().zip(xj) {
-                    *a += step * p * v;
+        next.par_chunks_mut(nb)
+            .enumerate()
+            .with_min_len(256)
+            .for_each(|(i, acc)| {
+                let row = i * nb..(i + 1) * nb;
+                acc.copy_from_slice(&flat[row.clone()]);
+                let edges = g.start[i]..g.start[i + 1];
+                for (&j, &sp) in g.col[edges.clone()].iter().zip(&g.sp[edges]) {
+                    let xj = &x[j * nb..(j + 1) * nb];
+                    for (a, v) in acc.iter_mut().zip(xj) {
+                        *a += sp * v;
+                    }
                 }
-            }
-            for (a, q) in acc.iter_mut().zip(&prev[row]) {
-                *a = q + omega * (*a / (1.0 + step) - q);
-            }
-        });
+                for (a, q) in acc.iter_mut().zip(&prev[row]) {
+                    *a = q + omega * (*a / (1.0 + step) - q);
+                }
+            });
         std::mem::swap(&mut prev, &mut x);
         std::mem::swap(&mut x, &mut next);
     }
-    x.chunks(nb.max(1))
-        .zip(w)
-        .map(|(xi, wi)| {
-            let mut xi: Vec<f64> = xi.iter().map(|v| v.max(0.0)).collect();
-            let s: f64 = xi.iter().sum();
-            if s < 0.1 {
-                xi.clone_from(wi);
-            } else {
-                for v in xi.iter_mut() {
-                    *v /= s;
-                }
+    x
+}
+
+/// Clip smoothed rows (`x`, row-major with `nb` columns) at zero and renormalise each; a row whose sum is below
+/// 0.1 gets its unsmoothed weights (`w`) back.
+pub(super) fn clip_rows(x: &mut [f64], w: &[f64], nb: usize) {
+    for (xi, wi) in x.chunks_mut(nb.max(1)).zip(w.chunks(nb.max(1))) {
+        for v in xi.iter_mut() {
+            *v = v.max(0.0);
+        }
+        let s: f64 = xi.iter().sum();
+        if s < 0.1 {
+            xi.copy_from_slice(wi);
+        } else {
+            for v in xi.iter_mut() {
+                *v /= s;
             }
-            xi
-        })
-        .collect()
+        }
+    }
 }
 
 /// Minimise ½ xᵀQx − cᵀx subject to x ≥ 0, Σ x = 1 (primal active-set method, exact for small dense problems).
@@ -132,24 +174,31 @@ pub fn simplex_qp(q: &DMatrix<f64>, c: &DVector<f64>, x0: &DVector<f64>) -> DVec
     for _ in 0..(10 * n + 20) {
         let idx: Vec<usize> = (0..n).filter(|&i| free[i]).collect();
         let m = idx.len();
-        // KKT system [Q_FF 1; 1ᵀ 0] [z; ν] = [c_F; 1].
-        let mut k = DMatrix::zeros(m + 1, m + 1);
+        // KKT system [Q_FF 1; 1ᵀ 0] [z; ν] = [c_F; 1]; built again (the same values) with a jitter on Q_FF's
+        // diagonal for the retry, rather than cloned before the first LU.
+        let kkt = |jitter: bool| {
+            let mut k = DMatrix::zeros(m + 1, m + 1);
+            for (a, &i) in idx.iter().enumerate() {
+                for (b, &j) in idx.iter().enumerate() {
+                    k[(a, b)] = q[(i, j)];
+                }
+                if jitter {
+                    k[(a, a)] += 1e-12 * (1.0 + q[(i, i)].abs());
+                }
+                k[(a, m)] = 1.0;
+                k[(m, a)] = 1.0;
+            }
+            k
+        };
         let mut rhs = DVector::zeros(m + 1);
         for (a, &i) in idx.iter().enumerate() {
-            for (b, &j) in idx.iter().enumerate() {
-                k[(a, b)] = q[(i, j)];
-            }
-            k[(a, m)] = 1.0;
-            k[(m, a)] = 1.0;
             rhs[a] = c[i];
         }
         rhs[m] = 1.0;
-        let sol = k.clone().lu().solve(&rhs).or_else(|| {
-            for a in 0..m {
-                k[(a, a)] += 1e-12 * (1.0 + q[(idx[a], idx[a])].abs());
-            }
-            k.lu().solve(&rhs)
-        });
+        let sol = kkt(false)
+            .lu()
+            .solve(&rhs)
+            .or_else(|| kkt(true).lu().solve(&rhs));
         let Some(sol) = sol else {
             return x;
         };
@@ -303,24 +352,24 @@ pub fn update_weights(
     // per (vertex, candidate bone) and kept.
     let mut c_cache: Vec<Vec<(usize, f64)>> = vec![Vec::new(); rest.len()];
     let mut w = weights.clone();
+    let (n, nb) = (rest.len(), n_bones);
+    let graph = StepGraph::new(lap, opt.weights_smooth_step);
+    let mut dense = vec![0.0; n * nb];
     for _ in 0..opt.weights_iters.max(1) {
-        let dense: Vec<Vec<f64>> = w
-            .iter()
-            .map(|wi| {
-                let mut d = vec![0.0; n_bones];
-                for &(j, x) in wi {
-                    if (j as usize) < n_bones {
-                        d[j as usize] += x;
-                    }
+        dense.fill(0.0);
+        for (d, wi) in dense.chunks_mut(nb.max(1)).zip(&w) {
+            for &(j, x) in wi {
+                if (j as usize) < nb {
+                    d[j as usize] += x;
                 }
-                d
-            })
-            .collect();
-        let ws = smooth_dense(&dense, lap, opt.weights_smooth_step);
+            }
+        }
+        let mut ws = smooth_flat(&dense, nb, &graph, opt.weights_smooth_step);
+        clip_rows(&mut ws, &dense, nb);
         w = c_cache
             .par_iter_mut()
             .enumerate()
-            .map(|(i, c_known)| solver.vertex(i, &w[i], &ws[i], c_known))
+            .map(|(i, c_known)| solver.vertex(i, &w[i], &ws[i * nb..(i + 1) * nb], c_known))
             .collect();
     }
     w
@@ -366,15 +415,20 @@ impl VertexSolver<'_> {
         let opt = self.opt;
         let (dom, cand) = self.candidates(wi, wsi);
         let u = self.rest[i];
+        // The missing c_a, all in one pass over the frames (each still summed over t in order, from −0.0 as
+        // `Iterator::sum` does).
+        let first_new = c_known.len();
         for &a in &cand {
             if !c_known.iter().any(|x| x.0 == a) {
-                let v: f64 = self
-                    .transforms
-                    .iter()
-                    .zip(self.frames)
-                    .map(|(f, v)| f[a].apply(&u).dot(&v[i]))
-                    .sum();
-                c_known.push((a, v));
+                c_known.push((a, -0.0));
+            }
+        }
+        if c_known.len() > first_new {
+            for (f, v) in self.transforms.iter().zip(self.frames) {
+                let vi = &v[i];
+                for e in &mut c_known[first_new..] {
+                    e.1 += f[e.0].apply(&u).dot(vi);
+                }
             }
         }
         let c_known = &*c_known;
